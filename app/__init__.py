@@ -1,0 +1,3 @@
+"""crossmon: condition monitoring for railway crossing panels."""
+
+__version__ = "0.1.0"

@@ -1,0 +1,39 @@
+"""Settings from the environment (``CROSSMON_`` prefix) or a ``.env`` file."""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class Settings(BaseSettings):
+    """Runtime settings. ``database_url`` empty means SQLite under ``data_dir``."""
+
+    model_config = SettingsConfigDict(env_prefix="CROSSMON_", env_file=".env", extra="ignore")
+
+    data_dir: Path = Path("crossmon-data")
+    database_url: str = ""
+    store_dir: Path | None = None  # raw passage files; default <data_dir>/store
+    max_upload_bytes: int = 16 * 1024 * 1024
+    max_duration_s: float = 120.0
+    sensor_range_g: float = 50.0
+    job_max_attempts: int = 5
+    job_lease_s: float = 60.0
+    environment: str = "development"  # "production" disables debug conveniences
+
+    @property
+    def effective_database_url(self) -> str:
+        if self.database_url:
+            return self.database_url
+        return f"sqlite:///{(self.data_dir / 'crossmon.db').resolve()}"
+
+    @property
+    def effective_store_dir(self) -> Path:
+        return self.store_dir if self.store_dir is not None else self.data_dir / "store"
+
+
+@lru_cache
+def get_settings() -> Settings:
+    return Settings()

@@ -1,0 +1,1 @@
+"""Pure long-term analytics (numpy/pandas): trends, confidence bands, alert rules, forecasts."""

@@ -1,0 +1,1 @@
+"""Dashboard pages and plotly figure builders."""

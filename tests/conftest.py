@@ -1,0 +1,1 @@
+"""Shared test configuration. Service fixtures (SQLite and PostgreSQL) live in tests/service."""

@@ -1,0 +1,1 @@
+"""The job loop: claim, run the pipeline, store, retry, dead-letter, graceful stop."""
