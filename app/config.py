@@ -22,6 +22,10 @@ class Settings(BaseSettings):
     job_max_attempts: int = 5
     job_lease_s: float = 60.0
     environment: str = "development"  # "production" disables debug conveniences
+    admin_token: str = ""  # Bearer token of the admin endpoints until users/roles exist
+    max_batch_bytes: int = 256 * 1024 * 1024  # body of one archive upload
+    max_batch_members: int = 1000  # files per archive
+    max_batch_expanded_bytes: int = 1024 * 1024 * 1024  # total uncompressed archive content
 
     @property
     def effective_database_url(self) -> str:
