@@ -18,7 +18,7 @@ SpeedSource = Literal["given", "identified", "estimated"]
 
 @dataclass(frozen=True)
 class Axle:
-    t_s: float  # time of the axle's displacement maximum, from the first recorded sample
+    t_s: float  # time of the axle over the sensor sleeper, s from the first recorded sample
     disp_mm: float  # sleeper displacement maximum under this axle, positive down
 
 

@@ -1,0 +1,377 @@
+"""Axles and bogies of one passage (paper section 4.4, METHOD.md "Axles and bogies").
+
+The paper finds bogie centres as peaks of the displacement low-passed at a 10 m wavelength and
+then the two largest displacement maxima around each centre. At a crossing that merges the
+bogies of neighbouring cars (about 6.7 m apart in an X2), so the default here uses the wheel
+impacts in the acceleration, which mark every wheel crossing the transition:
+
+1. merge impacts closer than ``merge_m`` of travel into one wheel event (multiple impacts of
+   one wheel at a worn crossing);
+2. drop events under which the sleeper is not loaded (noise impacts in the at-rest gaps);
+3. estimate the constant lag between a wheel's impact and its displacement maximum (the sensor
+   sleeper is not exactly at the transition) as the median over all wheels, then locate every
+   axle as the displacement maximum in a short window around its lagged impact time;
+4. pair neighbouring axles into bogies by plausible wheelbase, shortest gaps first (the gap
+   inside a bogie is shorter than the gap between the inner axles of two coupled cars).
+
+Without impacts the paper's low-pass method is used (``method="displacement"``) and flagged.
+All times are seconds from the first sample of ``disp_mm``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import signal
+
+# Plausible axle spacing inside one bogie, metres (freight Y25: 1.8 m; passenger: 2.5-3 m).
+DEFAULT_WHEELBASE_RANGE_M = (1.4, 3.4)
+
+
+@dataclass(frozen=True)
+class AxleDetection:
+    """Axles and bogies found in one passage.
+
+    Attributes
+    ----------
+    axle_times_s : ndarray, shape (n_axles,)
+        Time of each axle over the sensor sleeper, s from the first sample, increasing: the
+        wheel impact shifted by the median impact-to-maximum lag (``method="impacts"``), or the
+        displacement maximum (``method="displacement"``).
+    axle_disp_mm : ndarray, shape (n_axles,)
+        Displacement maximum under each axle, mm, positive down.
+    bogie_times_s : ndarray, shape (n_bogies,)
+        Bogie centres (mean time of the bogie's axles), s.
+    bogie_max_disp_mm : ndarray, shape (n_bogies,)
+        Maximum displacement between the first and last axle of each bogie (windows included), mm.
+    bogie_axles : list of tuple of int
+        Indices into the axle arrays of each bogie's axles.
+    last_bogie : int or None
+        Index of the last bogie in time (paper section 6: free of neighbouring-car interference).
+    method : str
+        ``"impacts"`` or ``"displacement"`` (paper 4.4 low-pass fallback).
+    impact_lag_s : float
+        Median lag of the displacement maximum after the wheel impact, s (0 without impacts).
+    flags : list of str
+        Quality flags, e.g. ``"unpaired_axles"``, ``"no_bogies"``, ``"axles_from_displacement"``.
+    """
+
+    axle_times_s: np.ndarray
+    axle_disp_mm: np.ndarray
+    bogie_times_s: np.ndarray
+    bogie_max_disp_mm: np.ndarray
+    bogie_axles: list[tuple[int, ...]]
+    last_bogie: int | None
+    method: str
+    impact_lag_s: float = 0.0
+    flags: list[str] = field(default_factory=list)
+
+    @property
+    def n_axles(self) -> int:
+        return int(self.axle_times_s.size)
+
+
+def axle_maxima(
+    disp_mm: np.ndarray,
+    fs_hz: float,
+    speed_mps: float,
+    axle_times_s: np.ndarray,
+    *,
+    window_m: float = 0.5,
+    spacing_fraction: float = 0.3,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Displacement maximum under each axle, searched in a short window around its time.
+
+    The half-window is ``window_m`` of travel, but never more than ``spacing_fraction`` of the
+    distance to the nearest other axle, so a neighbour's basin is not taken. Use the same
+    function on the true displacement when validating, so both sides use one definition.
+
+    Parameters
+    ----------
+    disp_mm : ndarray, shape (n,)
+        Displacement, mm, positive down.
+    fs_hz : float
+        Sample rate, Hz.
+    speed_mps : float
+        Train speed, m/s.
+    axle_times_s : ndarray, shape (n_axles,)
+        Approximate axle times, s from the first sample.
+    window_m, spacing_fraction : float
+        Half-window in metres and its cap as a fraction of the nearest axle spacing.
+
+    Returns
+    -------
+    times_s, disp_mm : ndarray, shape (n_axles,)
+        Time of each maximum (s) and its value (mm).
+    """
+    disp_mm = np.asarray(disp_mm, dtype=float)
+    t = np.asarray(axle_times_s, dtype=float)
+    n = disp_mm.size
+    out_t = np.empty(t.size)
+    out_d = np.empty(t.size)
+    if t.size == 0:
+        return out_t, out_d
+    gaps = np.diff(t)
+    nearest = np.full(t.size, np.inf)
+    if t.size > 1:
+        nearest[:-1] = gaps
+        nearest[1:] = np.minimum(nearest[1:], gaps)
+    half_s = np.minimum(window_m / speed_mps, spacing_fraction * nearest)
+    for i, (ti, hi) in enumerate(zip(t, half_s, strict=True)):
+        lo = int(np.clip(np.floor((ti - hi) * fs_hz), 0, n - 1))
+        up = int(np.clip(np.ceil((ti + hi) * fs_hz), lo, n - 1))
+        k = lo + int(np.argmax(disp_mm[lo : up + 1]))
+        out_t[i] = k / fs_hz
+        out_d[i] = disp_mm[k]
+    return out_t, out_d
+
+
+def merge_impacts(impact_times_s: np.ndarray, speed_mps: float, merge_m: float) -> np.ndarray:
+    """Merge impacts closer than ``merge_m`` of travel into one wheel event (first impact kept).
+
+    Parameters
+    ----------
+    impact_times_s : ndarray
+        Impact times, s.
+    speed_mps : float
+        Train speed, m/s.
+    merge_m : float
+        Impacts within this travel distance of the cluster's first impact belong to one wheel.
+
+    Returns
+    -------
+    ndarray
+        Time of the first impact of every wheel event, s, increasing.
+    """
+    t = np.sort(np.asarray(impact_times_s, dtype=float))
+    if t.size == 0:
+        return t
+    merge_s = merge_m / speed_mps
+    keep = [t[0]]
+    for ti in t[1:]:
+        if ti - keep[-1] > merge_s:
+            keep.append(ti)
+    return np.asarray(keep)
+
+
+def pair_bogies(
+    axle_times_s: np.ndarray, speed_mps: float, wheelbase_range_m: tuple[float, float]
+) -> list[tuple[int, ...]]:
+    """Group axles into bogies: neighbouring axles whose spacing is a plausible wheelbase.
+
+    Gaps are taken shortest first, so the bogie's own gap wins over the gap to the next car.
+    An axle left over next to a bogie at (almost) the same spacing joins it (three-axle bogie).
+
+    Returns
+    -------
+    list of tuple of int
+        Axle indices per bogie, in time order.
+    """
+    t = np.asarray(axle_times_s, dtype=float)
+    if t.size < 2:
+        return []
+    gaps_m = np.diff(t) * speed_mps
+    lo, hi = wheelbase_range_m
+    owner = np.full(t.size, -1)
+    groups: list[list[int]] = []
+    for g in np.argsort(gaps_m, kind="stable"):
+        if not lo <= gaps_m[g] <= hi:
+            continue
+        a, b = int(g), int(g) + 1
+        if owner[a] < 0 and owner[b] < 0:
+            owner[a] = owner[b] = len(groups)
+            groups.append([a, b])
+    # Three-axle bogies (Co'Co' locomotives): a lone axle at the same spacing as its bogie.
+    for i in np.flatnonzero(owner < 0):
+        for j, side in ((i - 1, "left"), (i + 1, "right")):
+            if not 0 <= j < t.size or owner[j] < 0:
+                continue
+            grp = groups[owner[j]]
+            at_edge = j == grp[-1] if side == "left" else j == grp[0]
+            if len(grp) != 2 or not at_edge:
+                continue
+            own_gap = (t[grp[1]] - t[grp[0]]) * speed_mps
+            gap = abs(t[i] - t[j]) * speed_mps
+            if lo <= gap <= hi and abs(gap - own_gap) <= 0.15 * own_gap:
+                grp.append(int(i))
+                grp.sort()
+                owner[i] = owner[j]
+                break
+    groups.sort(key=lambda grp: grp[0])
+    return [tuple(grp) for grp in groups]
+
+
+def impact_lag(
+    disp_mm: np.ndarray,
+    fs_hz: float,
+    speed_mps: float,
+    events_s: np.ndarray,
+    search_m: float,
+    step_m: float = 0.01,
+) -> float:
+    """Constant lag from the wheel impacts to the axles' passage over the sensor sleeper, s.
+
+    The sensor sleeper is not exactly at the wing-rail/crossing-nose transition, so all wheels
+    hit a fixed distance before (or after) they load it. The lag maximises the summed
+    displacement under all lagged impacts: unlike a per-axle argmax this stays centred when the
+    two basins of a short bogie merge into one.
+    """
+    t = np.arange(disp_mm.size) / fs_hz
+    lags_s = np.arange(-search_m, search_m + 0.5 * step_m, step_m) / speed_mps
+    score = [np.sum(np.interp(events_s + lag, t, disp_mm, left=0.0, right=0.0)) for lag in lags_s]
+    return float(lags_s[int(np.argmax(score))])
+
+
+def _low_pass(x: np.ndarray, fs_hz: float, cutoff_hz: float) -> np.ndarray:
+    """Zero-phase 4th-order Butterworth low-pass (forward-backward)."""
+    cutoff_hz = min(cutoff_hz, 0.45 * fs_hz)
+    sos = signal.butter(4, cutoff_hz, btype="low", fs=fs_hz, output="sos")
+    return signal.sosfiltfilt(sos, x)
+
+
+def _axles_from_displacement(
+    disp_mm: np.ndarray, fs_hz: float, speed_mps: float, wheelbase_range_m: tuple[float, float]
+) -> np.ndarray:
+    """Paper section 4.4: bogie centres from the 10 m low-pass, two axle maxima around each."""
+    lp = _low_pass(disp_mm, fs_hz, speed_mps / 10.0)
+    top = float(np.max(lp)) if lp.size else 0.0
+    if top <= 0:
+        return np.empty(0)
+    peaks, _ = signal.find_peaks(
+        lp,
+        prominence=0.2 * top,
+        height=0.2 * top,
+        distance=max(1, int(wheelbase_range_m[1] / speed_mps * fs_hz)),
+    )
+    reach = int((wheelbase_range_m[1] / 2 + 0.4) / speed_mps * fs_hz)
+    guard = int(0.3 * wheelbase_range_m[0] / speed_mps * fs_hz)
+    times: list[float] = []
+    for c in peaks:
+        for lo, up in ((c - reach, c - guard), (c + guard, c + reach)):
+            lo, up = max(lo, 0), min(up, disp_mm.size - 1)
+            if up <= lo:
+                continue
+            seg = disp_mm[lo : up + 1]
+            loc, _ = signal.find_peaks(seg)
+            k = int(loc[np.argmax(seg[loc])]) if loc.size else int(np.argmax(seg))
+            times.append((lo + k) / fs_hz)
+    return np.unique(np.asarray(times))
+
+
+def find_axles_and_bogies(
+    disp_mm: np.ndarray,
+    fs_hz: float,
+    speed_mps: float,
+    *,
+    impact_times_s: np.ndarray | None = None,
+    wheelbase_range_m: tuple[float, float] = DEFAULT_WHEELBASE_RANGE_M,
+    merge_m: float = 1.0,
+    min_load_fraction: float = 0.15,
+    axle_window_m: float = 0.5,
+    lag_search_m: float = 0.8,
+) -> AxleDetection:
+    """Find every axle (time and displacement maximum), the bogies and the last bogie.
+
+    Parameters
+    ----------
+    disp_mm : ndarray, shape (n,)
+        Reconstructed sleeper displacement, mm, positive down.
+    fs_hz : float
+        Sample rate, Hz.
+    speed_mps : float
+        Train speed, m/s.
+    impact_times_s : ndarray or None
+        Wheel impact times from the acceleration (``impacts.find_wheel_impacts``), s from the
+        first sample. ``None`` or empty: paper 4.4 low-pass method (flag
+        ``"axles_from_displacement"``).
+    wheelbase_range_m : (float, float)
+        Plausible axle spacing inside a bogie, m.
+    merge_m : float
+        Impacts within this travel distance are one wheel, m.
+    min_load_fraction : float
+        A wheel event counts only if the displacement under it reaches this fraction of the
+        90th percentile of all events (rejects impacts in the unloaded gaps).
+    axle_window_m : float
+        Half-window in which an axle's displacement maximum is searched, m.
+    lag_search_m : float
+        Half-window used to estimate the impact-to-maximum lag, m.
+
+    Returns
+    -------
+    AxleDetection
+    """
+    disp_mm = np.asarray(disp_mm, dtype=float)
+    flags: list[str] = []
+    lag_s = 0.0
+    n = disp_mm.size
+    duration_s = n / fs_hz
+    events = (
+        np.empty(0) if impact_times_s is None else np.asarray(impact_times_s, dtype=float).ravel()
+    )
+    events = events[(events >= 0) & (events < duration_s)]
+    if events.size:
+        method = "impacts"
+        events = merge_impacts(events, speed_mps, merge_m)
+        # Which impacts carry load: the displacement maximum near each must be substantial.
+        _, wide_d = axle_maxima(
+            disp_mm, fs_hz, speed_mps, events, window_m=lag_search_m, spacing_fraction=0.45
+        )
+        ref = float(np.percentile(wide_d, 90)) if wide_d.size else 0.0
+        loaded = wide_d >= min_load_fraction * ref if ref > 0 else np.zeros(events.size, bool)
+        if np.any(~loaded):
+            flags.append("impacts_without_load")
+        events = events[loaded]
+        if events.size:
+            lag_s = impact_lag(disp_mm, fs_hz, speed_mps, events, lag_search_m)
+        centres = events + lag_s
+    else:
+        method = "displacement"
+        flags.append("axles_from_displacement")
+        centres = _axles_from_displacement(disp_mm, fs_hz, speed_mps, wheelbase_range_m)
+
+    centres = np.sort(np.clip(centres, 0.0, (n - 1) / fs_hz))
+    # Two events closer than the merge distance after the lag shift are one wheel.
+    if centres.size > 1:
+        distinct = np.concatenate([[True], np.diff(centres) > merge_m / speed_mps])
+        centres = centres[distinct]
+    _, axle_d = axle_maxima(disp_mm, fs_hz, speed_mps, centres, window_m=axle_window_m)
+    # The axle's time is its passage over the sensor (lagged impact), not the argmax: under a
+    # short bogie on soft support the two basins merge and the argmax sits between the axles.
+    axle_t = centres
+
+    groups = pair_bogies(axle_t, speed_mps, wheelbase_range_m)
+    bogie_t = np.array([float(np.mean(axle_t[list(g)])) for g in groups])
+    half = int(axle_window_m / speed_mps * fs_hz)
+    bogie_d = np.array(
+        [
+            float(
+                np.max(
+                    disp_mm[
+                        max(int(axle_t[g[0]] * fs_hz) - half, 0) : min(
+                            int(axle_t[g[-1]] * fs_hz) + half + 1, n
+                        )
+                    ]
+                )
+            )
+            for g in groups
+        ]
+    )
+    paired = sum(len(g) for g in groups)
+    if axle_t.size == 0:
+        flags.append("no_axles")
+    elif not groups:
+        flags.append("no_bogies")
+    elif paired < axle_t.size:
+        flags.append("unpaired_axles")
+    return AxleDetection(
+        axle_times_s=axle_t,
+        axle_disp_mm=axle_d,
+        bogie_times_s=bogie_t,
+        bogie_max_disp_mm=bogie_d,
+        bogie_axles=groups,
+        last_bogie=len(groups) - 1 if groups else None,
+        method=method,
+        impact_lag_s=lag_s,
+        flags=flags,
+    )
