@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from alembic import context
 
+import app.db.monitoring_models  # noqa: F401  (alert tables share Base.metadata)
 from app.db.models import Base
 
 config = context.config
