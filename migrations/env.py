@@ -6,10 +6,10 @@ from __future__ import annotations
 from alembic import context
 
 import app.db.monitoring_models  # noqa: F401  (alert tables share Base.metadata)
-from app.db.models import Base
+from app.db.models import import_all_models
 
 config = context.config
-target_metadata = Base.metadata
+target_metadata = import_all_models()  # the whole schema, for autogenerate
 
 
 def _url() -> str:

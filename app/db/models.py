@@ -341,3 +341,18 @@ class Job(Base):
     created_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
     updated_at: Mapped[dt.datetime] = mapped_column(default=utcnow, onupdate=utcnow)
     finished_at: Mapped[dt.datetime | None] = mapped_column()
+
+
+# Modules that add tables to Base.metadata (owned by other parts of the service).
+MODEL_MODULES = ("app.db.monitoring_models",)
+
+
+def import_all_models() -> MetaData:
+    """Import every model module so ``Base.metadata`` holds the whole schema; return it."""
+    import contextlib
+    import importlib
+
+    for name in MODEL_MODULES:
+        with contextlib.suppress(ModuleNotFoundError):
+            importlib.import_module(name)
+    return Base.metadata
