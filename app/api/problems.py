@@ -58,7 +58,12 @@ class ProblemError(Exception):
 
 
 def problem_body(
-    status: int, code: str, detail: str, *, title: str | None = None, instance: str | None = None,
+    status: int,
+    code: str,
+    detail: str,
+    *,
+    title: str | None = None,
+    instance: str | None = None,
     **extra: Any,
 ) -> dict[str, Any]:
     """The JSON body of a problem (also used for per-member results of a batch upload)."""
@@ -76,8 +81,14 @@ def problem_body(
 
 
 def problem_response(
-    status: int, code: str, detail: str, *, instance: str | None = None,
-    title: str | None = None, headers: dict[str, str] | None = None, **extra: Any,
+    status: int,
+    code: str,
+    detail: str,
+    *,
+    instance: str | None = None,
+    title: str | None = None,
+    headers: dict[str, str] | None = None,
+    **extra: Any,
 ) -> JSONResponse:
     return JSONResponse(
         problem_body(status, code, detail, title=title, instance=instance, **extra),
@@ -120,16 +131,24 @@ def install_problem_handlers(app: FastAPI) -> None:
     @app.exception_handler(ProblemError)
     async def _problem(request: Request, exc: ProblemError) -> JSONResponse:
         return problem_response(
-            exc.status, exc.code, exc.detail, title=exc.title, instance=request.url.path,
-            headers=exc.headers, **exc.extra,
+            exc.status,
+            exc.code,
+            exc.detail,
+            title=exc.title,
+            instance=request.url.path,
+            headers=exc.headers,
+            **exc.extra,
         )
 
     @app.exception_handler(StarletteHTTPException)
     async def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
         detail = exc.detail if isinstance(exc.detail, str) else str(exc.detail)
         return problem_response(
-            exc.status_code, _HTTP_CODES.get(exc.status_code, "http_error"), detail,
-            instance=request.url.path, headers=getattr(exc, "headers", None),
+            exc.status_code,
+            _HTTP_CODES.get(exc.status_code, "http_error"),
+            detail,
+            instance=request.url.path,
+            headers=getattr(exc, "headers", None),
         )
 
     @app.exception_handler(RequestValidationError)
@@ -141,6 +160,9 @@ def install_problem_handlers(app: FastAPI) -> None:
         first = errors[0] if errors else {"loc": [], "msg": "invalid request"}
         where = ".".join(str(p) for p in first["loc"])
         return problem_response(
-            422, "validation_error", f"{where}: {first['msg']}" if where else first["msg"],
-            instance=request.url.path, errors=errors,
+            422,
+            "validation_error",
+            f"{where}: {first['msg']}" if where else first["msg"],
+            instance=request.url.path,
+            errors=errors,
         )

@@ -1,0 +1,135 @@
+"""FastAPI dependencies: settings, database sessions, the file store and authentication.
+
+Routers never build sessions or parse ``Authorization`` themselves: they declare what they
+need (``SessionDep``, ``AdminDep``, ``GatewayUpload``). Roles (issue 6) then plug in here by
+adding dependencies such as ``require_role("engineer")``, without touching the routers.
+
+Sessions: the SQLite engine opens every transaction with ``BEGIN IMMEDIATE`` (it takes the
+write lock) so a read would serialise with the writers. Read-only endpoints therefore use
+:data:`ReadSessionDep` (deferred transactions); endpoints that write use :data:`SessionDep`
+and commit once.
+"""
+
+from __future__ import annotations
+
+import hmac
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Annotated
+
+from fastapi import Depends, Path, Request
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from sqlalchemy.orm import Session
+
+from app.api.problems import ProblemError
+from app.config import Settings
+from app.db import crossings as crossings_repo
+from app.db import gateway_keys as keys_repo
+from app.db.models import Crossing, GatewayKey
+from app.storage import FileStore
+
+_bearer = HTTPBearer(auto_error=False, description="Gateway key or admin token")
+_WWW_AUTH = {"WWW-Authenticate": "Bearer"}
+
+
+def get_app_settings(request: Request) -> Settings:
+    return request.app.state.settings
+
+
+def get_session(request: Request) -> Iterator[Session]:
+    """A read-write session; the endpoint commits (the edge owns the transaction)."""
+    with request.app.state.session_factory() as session:
+        yield session
+
+
+def get_read_session(request: Request) -> Iterator[Session]:
+    """A session whose transactions do not take SQLite's write lock."""
+    with request.app.state.read_session_factory() as session:
+        yield session
+
+
+def get_store(request: Request) -> FileStore:
+    return request.app.state.store
+
+
+SettingsDep = Annotated[Settings, Depends(get_app_settings)]
+SessionDep = Annotated[Session, Depends(get_session)]
+ReadSessionDep = Annotated[Session, Depends(get_read_session)]
+StoreDep = Annotated[FileStore, Depends(get_store)]
+BearerDep = Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]
+
+
+def _token(credentials: HTTPAuthorizationCredentials | None) -> str:
+    if credentials is None or not credentials.credentials:
+        raise ProblemError(
+            401, "missing_credentials", "send 'Authorization: Bearer <token>'", headers=_WWW_AUTH
+        )
+    return credentials.credentials
+
+
+@dataclass(frozen=True)
+class Principal:
+    """Who is calling. ``kind`` is "admin" for now; issue 6 adds users with roles."""
+
+    kind: str
+    name: str
+
+
+def require_admin(settings: SettingsDep, credentials: BearerDep) -> Principal:
+    """The admin token (``CROSSMON_ADMIN_TOKEN``) as Bearer; stands in for an admin user."""
+    token = _token(credentials)
+    if not settings.admin_token:
+        raise ProblemError(
+            403,
+            "admin_disabled",
+            "admin endpoints are disabled: set CROSSMON_ADMIN_TOKEN on the server",
+        )
+    if not hmac.compare_digest(token.encode(), settings.admin_token.encode()):
+        if keys_repo.split_key(token) is not None:
+            raise ProblemError(403, "forbidden", "a gateway key cannot use admin endpoints")
+        raise ProblemError(401, "invalid_credentials", "invalid admin token", headers=_WWW_AUTH)
+    return Principal(kind="admin", name="admin")
+
+
+AdminDep = Annotated[Principal, Depends(require_admin)]
+
+
+@dataclass(frozen=True)
+class GatewayContext:
+    """An authenticated gateway key allowed to upload to ``crossing``.
+
+    Plain values, not ORM objects: the upload continues in another thread and session.
+    """
+
+    key_id: int
+    key_name: str
+    crossing_id: int
+    crossing_code: str
+
+
+def require_gateway_for_crossing(
+    code: Annotated[str, Path(description="Crossing code, e.g. HOR-22A", max_length=32)],
+    session: ReadSessionDep,
+    credentials: BearerDep,
+) -> GatewayContext:
+    """401 without a valid active key, 404 for an unknown crossing, 403 when not scoped."""
+    token = _token(credentials)
+    key: GatewayKey | None = keys_repo.authenticate(session, token)
+    if key is None:
+        raise ProblemError(
+            401, "invalid_credentials", "unknown or revoked gateway key", headers=_WWW_AUTH
+        )
+    crossing: Crossing | None = crossings_repo.get_by_code(session, code)
+    if crossing is None:
+        raise ProblemError(404, "unknown_crossing", f"no crossing with code {code!r}")
+    if not keys_repo.is_scoped_to(key, crossing):
+        raise ProblemError(
+            403, "key_not_scoped", f"this gateway key may not upload to crossing {code!r}"
+        )
+    ctx = GatewayContext(key.id, key.name, crossing.id, crossing.code)
+    # End the read transaction now: the body is streamed and parsed before any write.
+    session.rollback()
+    return ctx
+
+
+GatewayUpload = Annotated[GatewayContext, Depends(require_gateway_for_crossing)]

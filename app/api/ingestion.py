@@ -1,0 +1,210 @@
+"""Accepting passage files: bounded body reading, validation, durable storage, one commit.
+
+The order is what makes an acknowledged upload safe and a refused one leave nothing behind:
+
+1. authenticate and resolve the crossing (dependency, before the body is read);
+2. read the body, refusing with 413 as soon as it exceeds the limit (never read whole);
+3. parse and validate with :func:`app.processing.passage_file.read_passage` (4xx on error,
+   nothing written yet);
+4. write the raw bytes to the content-addressed store (temp file, fsync, rename, fsync dir);
+5. insert the passage and its job and commit, in one transaction;
+6. only then answer 2xx.
+
+A crash between 4 and 5 leaves an unreferenced file under its hash (harmless: a retry of the
+upload reuses it). Duplicates are decided by the UNIQUE (crossing_id, sha256) constraint, so
+concurrent uploads of the same content end as one passage and one job.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import logging
+from collections.abc import AsyncIterator
+from dataclasses import dataclass
+from typing import Any
+
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session, sessionmaker
+
+from app.api.problems import ProblemError
+from app.config import Settings
+from app.db import gateway_keys as keys_repo
+from app.db import ingest
+from app.processing.passage_file import PassageFileError, Recording, read_passage
+from app.storage import FileStore, content_key
+
+log = logging.getLogger(__name__)
+
+# Content types of a single raw passage file (the parser sniffs the actual format).
+RAW_CONTENT_TYPES = frozenset(
+    {
+        "application/octet-stream",
+        "text/csv",
+        "text/plain",
+        "text/tab-separated-values",
+        "application/gzip",
+        "application/x-gzip",
+        "application/x-npy",
+    }
+)
+MULTIPART = "multipart/form-data"
+
+
+def media_type(content_type: str | None) -> str:
+    """``"text/csv"`` of ``"text/csv; charset=utf-8"``; empty string if absent."""
+    return (content_type or "").split(";", 1)[0].strip().lower()
+
+
+def too_large(limit: int, what: str = "request body") -> ProblemError:
+    return ProblemError(
+        413,
+        "payload_too_large",
+        f"{what} exceeds the limit of {limit} bytes",
+        limit_bytes=limit,
+    )
+
+
+async def read_limited(
+    stream: AsyncIterator[bytes], content_length: str | None, limit: int
+) -> bytes:
+    """Read a request body of at most ``limit`` bytes.
+
+    A declared ``Content-Length`` above the limit is refused before any byte is read; an
+    undeclared (chunked) or lying body is refused as soon as the running count passes it.
+    """
+    if content_length is not None:
+        try:
+            declared = int(content_length)
+        except ValueError:
+            raise ProblemError(
+                400, "bad_content_length", "Content-Length is not an integer"
+            ) from None
+        if declared > limit:
+            raise too_large(limit)
+    buf = bytearray()
+    async for chunk in stream:
+        buf += chunk
+        if len(buf) > limit:
+            raise too_large(limit)
+    return bytes(buf)
+
+
+@dataclass(frozen=True)
+class IngestOutcome:
+    passage_id: int
+    status: str
+    duplicate: bool
+    sha256: str
+
+
+def parse_timestamp(value: str, what: str) -> dt.datetime:
+    """ISO 8601 to aware UTC; a naive value is taken as UTC (gateways log UTC)."""
+    try:
+        ts = dt.datetime.fromisoformat(value.strip().replace("Z", "+00:00"))
+    except ValueError:
+        raise ProblemError(
+            422, "bad_recorded_at", f"{what} {value!r} is not an ISO 8601 timestamp"
+        ) from None
+    if ts.tzinfo is None:
+        ts = ts.replace(tzinfo=dt.UTC)
+    return ts.astimezone(dt.UTC)
+
+
+def parse_passage(data: bytes, *, fs_hz: float | None, settings: Settings) -> Recording:
+    """Validate ``data`` as a passage file; any refusal becomes a 422 problem."""
+    if not data:
+        raise ProblemError(422, "empty", "the uploaded file is empty")
+    try:
+        return read_passage(data, fs_hz=fs_hz, max_duration_s=settings.max_duration_s)
+    except PassageFileError as exc:
+        raise ProblemError(422, exc.code, exc.message) from None
+    except Exception as exc:  # a parser bug must not look like a server crash to a gateway
+        log.exception("read_passage raised an untyped error")
+        raise ProblemError(
+            422, "unreadable", f"the file could not be read as a passage ({type(exc).__name__})"
+        ) from None
+
+
+def _recorded_at(
+    explicit: dt.datetime | None, recording: Recording, fallback: dt.datetime | None
+) -> dt.datetime:
+    if explicit is not None:
+        if explicit.tzinfo is None:
+            explicit = explicit.replace(tzinfo=dt.UTC)
+        return explicit.astimezone(dt.UTC)
+    meta = recording.metadata.get("recorded_at")
+    if meta:
+        return parse_timestamp(meta, "metadata recorded_at")
+    return fallback or dt.datetime.now(dt.UTC)
+
+
+def _outcome(passage: Any, duplicate: bool) -> IngestOutcome:
+    return IngestOutcome(passage.id, passage.status, duplicate, passage.sha256)
+
+
+def ingest_bytes(
+    data: bytes,
+    *,
+    crossing_id: int,
+    crossing_code: str,
+    key_id: int | None,
+    session_factory: sessionmaker[Session],
+    read_session_factory: sessionmaker[Session],
+    store: FileStore,
+    settings: Settings,
+    recorded_at: dt.datetime | None = None,
+    fs_hz: float | None = None,
+    recorded_at_fallback: dt.datetime | None = None,
+) -> IngestOutcome:
+    """Validate, store and enqueue one passage file (blocking: run it in a worker thread).
+
+    Raises :class:`ProblemError` (4xx) for a refused file; nothing is written then.
+    """
+    if len(data) > settings.max_upload_bytes:
+        raise too_large(settings.max_upload_bytes, "passage file")
+    sha = content_key(data)
+    with read_session_factory() as rs:
+        existing = ingest.find_duplicate(rs, crossing_id, sha)
+        if existing is not None:
+            return _outcome(existing, True)
+
+    recording = parse_passage(data, fs_hz=fs_hz, settings=settings)
+    meta_crossing = recording.metadata.get("crossing")
+    if meta_crossing and meta_crossing.strip() != crossing_code:
+        raise ProblemError(
+            422,
+            "crossing_mismatch",
+            f"the file's metadata names crossing {meta_crossing.strip()!r}, "
+            f"but it was uploaded to {crossing_code!r}",
+        )
+    when = _recorded_at(recorded_at, recording, recorded_at_fallback)
+
+    # Durable before the row that points to it is committed.
+    key = store.put(data)
+    with session_factory() as session:
+        try:
+            passage, _job = ingest.add_passage(
+                session,
+                crossing_id=crossing_id,
+                sha256=sha,
+                size_bytes=len(data),
+                format=recording.format,
+                storage_key=key,
+                recorded_at=when,
+                fs_hz=float(recording.fs_hz),
+                duration_s=float(recording.duration_s),
+                metadata=dict(recording.metadata),
+                max_attempts=settings.job_max_attempts,
+            )
+            if key_id is not None:
+                keys_repo.touch(session, key_id)
+            session.commit()
+        except IntegrityError:
+            # Lost the race against a concurrent upload of the same content: theirs stands.
+            session.rollback()
+            existing = ingest.find_duplicate(session, crossing_id, sha)
+            session.rollback()
+            if existing is None:
+                raise
+            return _outcome(existing, True)
+        return _outcome(passage, False)

@@ -1,0 +1,237 @@
+"""Passage ingestion and read queries of the API (all SQL here; flushes, never commits).
+
+The caller (an API request, the import command) owns the transaction: it calls
+:func:`add_passage` and commits once, so the passage row and its job become visible together.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from sqlalchemy import and_, exists, func, or_, select
+from sqlalchemy.orm import Session
+
+from app.db import queue
+from app.db.models import Job, Passage, PassageResult, utcnow
+
+ACTIVE_JOB_STATUSES = ("queued", "running")
+
+
+def find_duplicate(session: Session, crossing_id: int, sha256: str) -> Passage | None:
+    """The passage of ``crossing_id`` with this content hash, if already stored."""
+    return session.scalars(
+        select(Passage).where(Passage.crossing_id == crossing_id, Passage.sha256 == sha256)
+    ).one_or_none()
+
+
+def known_hashes(session: Session, crossing_id: int) -> set[str]:
+    """Content hashes already stored for a crossing (the resumable import skips them)."""
+    return set(session.scalars(select(Passage.sha256).where(Passage.crossing_id == crossing_id)))
+
+
+def add_passage(
+    session: Session,
+    *,
+    crossing_id: int,
+    sha256: str,
+    size_bytes: int,
+    format: str,
+    storage_key: str,
+    recorded_at: dt.datetime,
+    fs_hz: float | None,
+    duration_s: float | None,
+    metadata: dict[str, Any] | None,
+    max_attempts: int = queue.DEFAULT_MAX_ATTEMPTS,
+) -> tuple[Passage, Job]:
+    """Insert a queued passage and its analysis job (flush only).
+
+    A concurrent insert of the same (crossing, sha256) raises ``IntegrityError`` at the flush
+    or the commit: the UNIQUE constraint is the arbiter, the caller maps it to "duplicate".
+    """
+    now = utcnow()
+    passage = Passage(
+        crossing_id=crossing_id,
+        recorded_at=recorded_at,
+        received_at=now,
+        sha256=sha256,
+        size_bytes=size_bytes,
+        format=format,
+        storage_key=storage_key,
+        status="queued",
+        fs_hz=fs_hz,
+        duration_s=duration_s,
+        file_metadata=metadata or None,
+        updated_at=now,
+    )
+    session.add(passage)
+    session.flush()
+    job = queue.enqueue(session, passage.id, max_attempts=max_attempts)
+    return passage, job
+
+
+def get_passage(session: Session, passage_id: int) -> Passage | None:
+    return session.get(Passage, passage_id)
+
+
+def current_result(session: Session, passage_id: int) -> PassageResult | None:
+    """The current (latest stored) result of a passage, if any."""
+    return session.scalars(
+        select(PassageResult).where(
+            PassageResult.passage_id == passage_id, PassageResult.is_current.is_(True)
+        )
+    ).one_or_none()
+
+
+def pending_jobs(session: Session, passage_id: int) -> int:
+    """Number of queued or running jobs of a passage (reprocessing in progress)."""
+    return (
+        session.scalar(
+            select(func.count(Job.id)).where(
+                Job.passage_id == passage_id, Job.status.in_(ACTIVE_JOB_STATUSES)
+            )
+        )
+        or 0
+    )
+
+
+def last_job(session: Session, passage_id: int) -> Job | None:
+    return session.scalars(
+        select(Job).where(Job.passage_id == passage_id).order_by(Job.id.desc()).limit(1)
+    ).first()
+
+
+@dataclass(frozen=True)
+class PassageCursor:
+    """Keyset position: the last row of the previous page (order: recorded_at desc, id desc)."""
+
+    recorded_at: dt.datetime
+    passage_id: int
+
+
+def list_passages(
+    session: Session,
+    crossing_id: int,
+    *,
+    recorded_from: dt.datetime | None = None,
+    recorded_to: dt.datetime | None = None,
+    status: str | None = None,
+    train_type: str | None = None,
+    after: PassageCursor | None = None,
+    limit: int = 100,
+) -> list[tuple[Passage, PassageResult | None]]:
+    """Passages of a crossing, newest first, with their current result.
+
+    ``recorded_from`` is inclusive, ``recorded_to`` exclusive. Keyset pagination on
+    (recorded_at, id) uses ``ix_passages_crossing_id_recorded_at``: a page costs the same
+    whatever its depth.
+    """
+    stmt = (
+        select(Passage, PassageResult)
+        .outerjoin(
+            PassageResult,
+            and_(PassageResult.passage_id == Passage.id, PassageResult.is_current.is_(True)),
+        )
+        .where(Passage.crossing_id == crossing_id)
+    )
+    if recorded_from is not None:
+        stmt = stmt.where(Passage.recorded_at >= recorded_from)
+    if recorded_to is not None:
+        stmt = stmt.where(Passage.recorded_at < recorded_to)
+    if status is not None:
+        stmt = stmt.where(Passage.status == status)
+    if train_type is not None:
+        stmt = stmt.where(PassageResult.train_type == train_type)
+    if after is not None:
+        # Expanded row-value comparison: portable and index-friendly on both backends.
+        stmt = stmt.where(
+            or_(
+                Passage.recorded_at < after.recorded_at,
+                and_(Passage.recorded_at == after.recorded_at, Passage.id < after.passage_id),
+            )
+        )
+    stmt = stmt.order_by(Passage.recorded_at.desc(), Passage.id.desc()).limit(limit)
+    return [(p, r) for p, r in session.execute(stmt).all()]
+
+
+def reprocess_crossing(
+    session: Session, crossing_id: int, *, max_attempts: int = queue.DEFAULT_MAX_ATTEMPTS
+) -> tuple[int, int]:
+    """Enqueue a new analysis job for every passage of a crossing (flush only).
+
+    Passages that already have a queued or running job are skipped (that job will run the
+    current algorithm anyway). Results are not touched: the worker replaces the current
+    result only once the new one is stored. Returns ``(enqueued, skipped)``.
+    """
+    active = exists().where(Job.passage_id == Passage.id, Job.status.in_(ACTIVE_JOB_STATUSES))
+    ids: Sequence[int] = session.scalars(
+        select(Passage.id).where(Passage.crossing_id == crossing_id, ~active).order_by(Passage.id)
+    ).all()
+    total = (
+        session.scalar(select(func.count(Passage.id)).where(Passage.crossing_id == crossing_id))
+        or 0
+    )
+    for pid in ids:
+        queue.enqueue(session, pid, max_attempts=max_attempts)
+    return len(ids), total - len(ids)
+
+
+@dataclass(frozen=True)
+class QueueStats:
+    """What /metrics exports (all from the shared database, so every process agrees)."""
+
+    jobs_by_status: dict[str, int]
+    passages_by_status: dict[str, int]
+    jobs_with_error: int
+    attempts_total: int
+    results_by_status: dict[str, int]
+    processing_seconds_sum: float | None
+    processing_seconds_count: int
+
+
+def queue_stats(session: Session) -> QueueStats:
+    jobs = dict(session.execute(select(Job.status, func.count(Job.id)).group_by(Job.status)).all())
+    passages = dict(
+        session.execute(
+            select(Passage.status, func.count(Passage.id)).group_by(Passage.status)
+        ).all()
+    )
+    results = dict(
+        session.execute(
+            select(PassageResult.status, func.count(PassageResult.id)).group_by(
+                PassageResult.status
+            )
+        ).all()
+    )
+    with_error = session.scalar(select(func.count(Job.id)).where(Job.last_error.is_not(None)))
+    attempts = session.scalar(select(func.coalesce(func.sum(Job.attempts), 0)))
+    seconds_sum, seconds_count = _processing_seconds(session)
+    return QueueStats(
+        jobs_by_status={k: int(v) for k, v in jobs.items()},
+        passages_by_status={k: int(v) for k, v in passages.items()},
+        jobs_with_error=int(with_error or 0),
+        attempts_total=int(attempts or 0),
+        results_by_status={k: int(v) for k, v in results.items()},
+        processing_seconds_sum=seconds_sum,
+        processing_seconds_count=seconds_count,
+    )
+
+
+def _processing_seconds(session: Session) -> tuple[float | None, int]:
+    """Sum and count of per-job processing time, when the schema records it.
+
+    Uses ``jobs.started_at`` if the data layer has it (asked for in docs/api.md); without it
+    the time cannot be known from the database and ``None`` is returned.
+    """
+    started = getattr(Job, "started_at", None)
+    if started is None:
+        return None, 0
+    rows = session.execute(
+        select(started, Job.finished_at).where(
+            Job.status == "done", started.is_not(None), Job.finished_at.is_not(None)
+        )
+    ).all()
+    total = sum((f - s).total_seconds() for s, f in rows)
+    return total, len(rows)

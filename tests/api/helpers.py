@@ -1,0 +1,69 @@
+"""Helpers of the API tests: small valid passage files and a client wrapper."""
+
+from __future__ import annotations
+
+import gzip
+from dataclasses import dataclass
+
+import numpy as np
+from fastapi.testclient import TestClient
+from sqlalchemy import func, select
+
+from app.config import Settings
+from app.db.models import Job, Passage
+from app.storage import FilesystemStore
+
+ADMIN_TOKEN = "test-admin-token"
+ADMIN = {"Authorization": f"Bearer {ADMIN_TOKEN}"}
+CODE = "HOR-22A"
+
+
+def passage_csv(seconds: float = 1.5, fs_hz: float = 2000.0, seed: int = 0, **meta: str) -> bytes:
+    """A small valid passage: noise plus a few impact-like bursts, with ``# fs_hz``."""
+    rng = np.random.default_rng(seed)
+    n = int(seconds * fs_hz)
+    t = np.arange(n) / fs_hz
+    acc = 0.05 * rng.standard_normal(n)
+    for t_imp in (0.3, 0.5, 0.9, 1.1):
+        acc += 8.0 * np.exp(-(((t - t_imp) / 0.002) ** 2)) * np.sin(2 * np.pi * 300 * (t - t_imp))
+    lines = [f"# fs_hz: {fs_hz:g}"] + [f"# {k}: {v}" for k, v in meta.items()] + ["acc_g"]
+    lines += [f"{v:.6f}" for v in acc]
+    return ("\n".join(lines) + "\n").encode()
+
+
+@dataclass
+class Api:
+    client: TestClient
+    settings: Settings
+    key: str
+
+    @property
+    def auth(self) -> dict[str, str]:
+        return {"Authorization": f"Bearer {self.key}"}
+
+    @property
+    def store(self) -> FilesystemStore:
+        return self.client.app.state.store  # type: ignore[attr-defined]
+
+    def upload(self, data: bytes, content_type: str = "text/csv", code: str = CODE, **kw):
+        headers = {**self.auth, "Content-Type": content_type, **kw.pop("headers", {})}
+        return self.client.post(
+            f"/api/v1/crossings/{code}/passages", content=data, headers=headers, **kw
+        )
+
+    def counts(self) -> tuple[int, int]:
+        """(passages, jobs) rows in the database."""
+        with self.client.app.state.session_factory() as s:  # type: ignore[attr-defined]
+            return (
+                s.scalar(select(func.count(Passage.id))) or 0,
+                s.scalar(select(func.count(Job.id))) or 0,
+            )
+
+    def assert_nothing_stored(self) -> None:
+        assert self.counts() == (0, 0)
+        assert self.store.keys() == []
+        assert self.store.tmp_files() == []
+
+
+def gz(data: bytes) -> bytes:
+    return gzip.compress(data, mtime=0)
