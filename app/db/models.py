@@ -223,7 +223,7 @@ class Passage(Base):
     storage_key: Mapped[str] = mapped_column(String(128))
     status: Mapped[str] = mapped_column(String(16), default="queued")
     reject_reason: Mapped[str | None] = mapped_column(Text)
-    algorithm_version: Mapped[str | None] = mapped_column(String(32))  # of the current result
+    algorithm_version: Mapped[str | None] = mapped_column(String(64))  # of the current result
     fs_hz: Mapped[float | None] = mapped_column(Float)
     duration_s: Mapped[float | None] = mapped_column(Float)
     file_metadata: Mapped[dict[str, Any] | None] = mapped_column("metadata", JSON)
@@ -265,7 +265,7 @@ class PassageResult(Base):
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     passage_id: Mapped[int] = mapped_column(ForeignKey("passages.id", ondelete="CASCADE"))
-    algorithm_version: Mapped[str] = mapped_column(String(32))
+    algorithm_version: Mapped[str] = mapped_column(String(64))
     is_current: Mapped[bool] = mapped_column(Boolean, default=False, server_default=false())
     job_id: Mapped[int | None] = mapped_column(Integer)  # the job that stored it (audit)
     created_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
