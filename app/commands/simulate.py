@@ -1,0 +1,165 @@
+"""``crossmon simulate``: write synthetic passage files (with optional truth and labels)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+NAME = "simulate"
+HELP = "Write synthetic crossing-passage acceleration files (known true displacement)."
+
+_EXT = {"csv": ".csv", "tsv": ".tsv", "npy": ".npy", "npz": ".npz"}
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    """Add the options of ``crossmon simulate``."""
+    parser.add_argument("--train", default="X2", help="X2, X31, freight, regional or 'mix'")
+    parser.add_argument("--cars", type=int, default=None, help="number of cars/coaches/wagons")
+    parser.add_argument(
+        "--speed-mps",
+        type=float,
+        default=None,
+        help="train speed, m/s (default 44; with --count: drawn 20-60)",
+    )
+    parser.add_argument(
+        "--ballast",
+        type=float,
+        default=30.0,
+        help="ballast stiffness, MN/m per m of sleeper (10-45)",
+    )
+    parser.add_argument("--pad", choices=["soft", "nominal", "stiff"], default="nominal")
+    parser.add_argument("--direction", choices=["facing", "trailing"], default="facing")
+    parser.add_argument("--voided-sleepers", type=int, default=0)
+    parser.add_argument(
+        "--void-gap-mm",
+        type=float,
+        default=0.0,
+        help="gap under voided sleepers, mm (0 = fully voided)",
+    )
+    parser.add_argument(
+        "--geometry-factor",
+        type=float,
+        default=1.0,
+        help="crossing dip degradation factor (1 nominal, ~1.8 worn)",
+    )
+    parser.add_argument(
+        "--noise",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="paper section 4.3 noise (default on)",
+    )
+    parser.add_argument(
+        "--noise-ratio", type=float, default=0.2, help="noise RMS / signal RMS (paper 0.2)"
+    )
+    parser.add_argument("--bias-g", type=float, default=0.0)
+    parser.add_argument("--wakeup", action="store_true", help="add a wake-up transient")
+    parser.add_argument("--clip-g", type=float, default=None, help="sensor range, g (e.g. 50)")
+    parser.add_argument("--quantise-bits", type=int, default=None, help="e.g. 16 over +-50 g")
+    parser.add_argument(
+        "--missing-bogies", type=int, default=0, help="leading bogies missing from the recording"
+    )
+    parser.add_argument("--fs-hz", type=float, default=20000.0)
+    parser.add_argument("--format", choices=sorted(_EXT), default="csv", dest="fmt")
+    parser.add_argument("--gzip", action="store_true")
+    parser.add_argument("--unit", choices=["g", "mps2"], default="g")
+    parser.add_argument("--time-column", action="store_true", help="write t_s,acc_g")
+    parser.add_argument(
+        "--labelled",
+        action="store_true",
+        help="write train_type and speed_mps metadata (reference passages)",
+    )
+    parser.add_argument(
+        "--truth",
+        action="store_true",
+        help="also write the true displacement beside (<name>.truth.csv)",
+    )
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--count", type=int, default=1, help="number of passages")
+    parser.add_argument("--out", type=Path, default=None, help="output file (one passage)")
+    parser.add_argument("--out-dir", type=Path, default=None, help="output directory")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Simulate ``--count`` passages and write them."""
+    import numpy as np
+
+    from app.processing import synthetic as syn
+
+    if args.count < 1:
+        print("crossmon simulate: --count must be >= 1", file=sys.stderr)
+        return 2
+    if args.count > 1 and args.out is not None:
+        print("crossmon simulate: use --out-dir with --count > 1", file=sys.stderr)
+        return 2
+    if args.out is None and args.out_dir is None:
+        print("crossmon simulate: give --out FILE or --out-dir DIR", file=sys.stderr)
+        return 2
+    rng = np.random.default_rng(args.seed)
+    kinds = sorted(syn.TRAINS)
+    if args.train != "mix" and args.train not in kinds and args.train != "freight_y25":
+        print(f"crossmon simulate: unknown train {args.train!r}", file=sys.stderr)
+        return 2
+    noise = None
+    if args.noise or args.wakeup or args.bias_g or args.clip_g or args.quantise_bits:
+        noise = syn.NoiseParams(
+            noise_rms_ratio=args.noise_ratio if args.noise else 0.0,
+            bias_g=args.bias_g,
+            wakeup=args.wakeup,
+            clip_g=args.clip_g,
+            quantise_bits=args.quantise_bits,
+        )
+    track = syn.TrackParams(
+        ballast_stiffness_mn_m2=args.ballast,
+        pad=args.pad,
+        direction=args.direction,
+        voided_sleepers=args.voided_sleepers,
+        void_gap_mm=args.void_gap_mm,
+        geometry_factor=args.geometry_factor,
+    )
+    if args.out_dir is not None:
+        args.out_dir.mkdir(parents=True, exist_ok=True)
+    for i in range(args.count):
+        seed = args.seed + i
+        train = str(rng.choice(kinds)) if args.train == "mix" else args.train
+        if args.speed_mps is not None:
+            speed = args.speed_mps
+        elif args.count > 1:
+            speed = float(np.round(rng.uniform(20.0, 60.0), 2))
+        else:
+            speed = 44.0
+        passage = syn.simulate_passage(
+            train,
+            speed,
+            track=track,
+            noise=noise,
+            fs_hz=args.fs_hz,
+            seed=seed,
+            first_bogies_missing=args.missing_bogies,
+            cars=args.cars,
+        )
+        meta = syn.labelled_metadata(passage) if args.labelled else None
+        data = syn.passage_file_bytes(
+            passage,
+            fmt=args.fmt,
+            gz=args.gzip,
+            metadata=meta,
+            unit=args.unit,
+            time_column=args.time_column,
+        )
+        if args.out is not None:
+            path = args.out
+        else:
+            name = f"{train}_{speed:.2f}mps_s{seed}{_EXT[args.fmt]}" + (".gz" if args.gzip else "")
+            path = args.out_dir / name
+        path.write_bytes(data)
+        if args.truth:
+            stem = path.name
+            for suffix in (".gz", _EXT[args.fmt]):
+                stem = stem.removesuffix(suffix)
+            path.with_name(stem + ".truth.csv").write_bytes(syn.truth_csv_bytes(passage))
+        print(
+            f"{path}\t{passage.train}\t{speed:.2f} m/s\t{passage.n_axles} axles\t"
+            f"max {passage.disp_mm.max():.3f} mm"
+        )
+    return 0

@@ -1,0 +1,971 @@
+"""Synthetic crossing-panel passages with a known true sleeper displacement.
+
+Physically based, self-consistent test data for the reconstruction, axle, identification and
+indicator code (paper sections 3, 4.3 and 6.2; see ``docs/synthetic.md`` for the derivations,
+calibration figures and limits).
+
+The true sleeper displacement is built first, in millimetres, positive down:
+
+* **quasi-static** part: a UIC60 rail (Euler-Bernoulli beam, Hermite elements at 0.3 m) on
+  discrete sleepers (0.6 m spacing), each sleeper coupled to the rail through the rail pad spring
+  and resting on the ballast (Winkler) spring, i.e. pad and ballast in series. The exact
+  influence line of the sensor sleeper is evaluated for every axle position; voided sleepers
+  (bilinear ballast with a gap) are solved exactly with an active set over the voided sleepers.
+* **dynamic** part: one impact per wheel crossing the transition. A P2-type response (wheel plus
+  track mass on the track stiffness, ~30-60 Hz, damped) and a P1-type response (~400-700 Hz,
+  transmitted through the rail pad: soft pads attenuate it) are damped-oscillator impulse
+  responses, built in the frequency domain with a smooth contact pulse.
+
+The clean acceleration is exactly the spectral second time-derivative of that displacement (one
+``rfft``), so a reconstruction can be validated against ``disp_mm`` sample by sample. Noise
+(paper section 4.3), bias, a wake-up transient, clipping and quantisation are then added to the
+acceleration only, each switchable.
+"""
+
+from __future__ import annotations
+
+import gzip
+import io
+import math
+from dataclasses import dataclass, field
+from itertools import combinations
+from typing import Literal
+
+import numpy as np
+from scipy import fft as sfft
+
+G_MPS2 = 9.80665
+TONNE_KN = G_MPS2  # 1 t of axle load is 9.80665 kN
+
+PAD_STIFFNESS_MN_M: dict[str, float] = {"soft": 60.0, "nominal": 120.0, "stiff": 1200.0}
+"""Vertical rail-pad stiffness per fastening (paper Table 4): EV-60E soft pad, nominal, UIC60
+direct fixing."""
+
+# --- calibration constants (see docs/synthetic.md, "Calibration") -------------------------------
+_SLEEPER_SPACING_M = 0.6
+_NODE_SPACING_M = 0.3  # rail element length: two elements per sleeper bay (paper Table 4)
+_MODEL_SLEEPERS = 61  # +-18 m of track; the influence line is < 1e-5 of its peak beyond 12 m
+_INFLUENCE_TAPER_M = (12.0, 15.0)  # smooth cut to exactly zero (rest before/after the train)
+_SLEEPER_LENGTH_EFF_M = 2.4  # effective ballast-bearing length of the sensor sleeper (calibrated)
+_CROSSING_EI_FACTOR = 1.5  # crossing rail 3x EI (Table 4) on one rail of two; calibrated
+_CROSSING_HALF_LENGTH_M = 3.0
+_TRACK_MASS_KG = 250.0  # rail + sleeper mass per rail taking part in the P2 motion
+_P2_TRANSMISSION = 0.15  # share of the P2 force reaching the sensor sleeper as displacement
+_P2_DAMPING = 0.3
+_P1_DAMPING = 0.2
+_P1_PEAK_G_REF = 20.0  # P1 peak sleeper acceleration at 44 m/s, nominal dip, infinitely stiff pad
+_P1_PAD_REF_MN_M = 100.0
+_P1_PAD_EXPONENT = 1.3
+_NOMINAL_DIP_MRAD = {"facing": 4.0, "trailing": 4.6}  # trailing: higher forces (paper 6.2)
+_IMPACT_OFFSET_M = {"facing": -0.2, "trailing": 0.5}  # impact point relative to sensor sleeper
+_REF_SPEED_MPS = 44.0
+
+
+# ================================================================================================
+# Trains
+# ================================================================================================
+
+
+@dataclass(frozen=True)
+class TrainLayout:
+    """Axle layout and loads of one train.
+
+    Parameters
+    ----------
+    name : str
+        Identifier (e.g. ``"X2"``, ``"X2-5c"``).
+    axle_positions_m : np.ndarray
+        Distance of each axle behind the first axle, m, shape (n_axles,), increasing, first 0.
+    axle_loads_kn : np.ndarray
+        Static axle load, kN, shape (n_axles,).
+    bogie_centres_m : np.ndarray
+        Distance of each bogie centre behind the first axle, m, shape (n_bogies,).
+    train_type : str or None
+        Label written as ``train_type`` metadata (default: ``name``).
+    unsprung_mass_kg : float
+        Unsprung mass per wheel, kg (half a wheelset), for the P2 impact.
+    bogie_of_axle : np.ndarray or None
+        Index of the bogie of each axle, shape (n_axles,).
+    """
+
+    name: str
+    axle_positions_m: np.ndarray
+    axle_loads_kn: np.ndarray
+    bogie_centres_m: np.ndarray
+    train_type: str | None = None
+    unsprung_mass_kg: float = 670.0
+    bogie_of_axle: np.ndarray | None = None
+
+    @property
+    def label(self) -> str:
+        """Train type label (``train_type`` or ``name``)."""
+        return self.train_type or self.name
+
+    @property
+    def n_axles(self) -> int:
+        return int(np.asarray(self.axle_positions_m).size)
+
+    @property
+    def length_m(self) -> float:
+        """Distance first to last axle, m."""
+        return float(np.asarray(self.axle_positions_m)[-1])
+
+
+def _build_train(
+    name: str,
+    cars: list[tuple[float, float, float, float]],
+    *,
+    train_type: str | None = None,
+    unsprung_mass_kg: float = 670.0,
+) -> TrainLayout:
+    """Build a layout from cars ``(length_m, bogie_centre_distance_m, wheelbase_m, axle_t)``.
+
+    Each car has two two-axle bogies placed symmetrically in it (overhang = (length - centre
+    distance) / 2), so the gap between neighbouring bogie centres of adjacent cars is the sum of
+    the two overhangs.
+    """
+    axles: list[float] = []
+    loads: list[float] = []
+    centres: list[float] = []
+    bogie_idx: list[int] = []
+    front = 0.0  # coupling plane at the front of the current car, m from the train front
+    for length, centre_dist, wheelbase, axle_t in cars:
+        overhang = (length - centre_dist) / 2.0
+        for c in (front + overhang, front + overhang + centre_dist):
+            centres.append(c)
+            for a in (c - wheelbase / 2.0, c + wheelbase / 2.0):
+                axles.append(a)
+                loads.append(axle_t * TONNE_KN)
+                bogie_idx.append(len(centres) - 1)
+        front += length
+    first = axles[0]
+    return TrainLayout(
+        name=name,
+        axle_positions_m=np.asarray(axles) - first,
+        axle_loads_kn=np.asarray(loads),
+        bogie_centres_m=np.asarray(centres) - first,
+        train_type=train_type,
+        unsprung_mass_kg=unsprung_mass_kg,
+        bogie_of_axle=np.asarray(bogie_idx),
+    )
+
+
+def make_train(kind: str, cars: int | None = None) -> TrainLayout:
+    """Return one of the built-in train layouts, optionally with another number of cars.
+
+    Parameters
+    ----------
+    kind : {"X2", "X31", "freight", "freight_y25", "regional"}
+        ``"X2"``: X2000, power car + ``cars`` coaches (default 5) + driving trailer, 15.5 t
+        axles, 2.9 m wheelbase, 6.7 m between bogie centres of adjacent cars.
+        ``"X31"``: X31K (Øresundståg) EMU, ``cars`` cars (default 6 = two 3-car units), 13 t,
+        2.7 m wheelbase, 19.0 m bogie centres, 7.3 m between cars.
+        ``"freight"``: Rc4-type locomotive (19.5 t, 2.7 m) + ``cars`` bogie wagons (default 10,
+        22.5 t, 2.5 m wheelbase, 14.2 m bogie centres).
+        ``"freight_y25"``: same with Y25 wagon bogies (1.8 m wheelbase; outside 2.5-3.0 m, a
+        harder case for speed estimation, not in ``TRAINS``).
+        ``"regional"``: Regina X50/X52-type 2-car EMU units, ``cars`` cars (default 2),
+        16 t, 2.7 m wheelbase, 19.0 m bogie centres, 8.0 m between cars.
+    cars : int, optional
+        Number of coaches (X2) or cars/wagons (others).
+    """
+    if kind == "X2":
+        n = 5 if cars is None else cars
+        layout = [(17.3, 10.6, 2.9, 15.5)] + [(24.4, 17.7, 2.9, 15.5)] * n
+        layout += [(24.4, 17.7, 2.9, 15.5)]  # driving trailer (same bogie pattern as a coach)
+        return _build_train("X2" if cars is None else f"X2-{n}c", layout, train_type="X2")
+    if kind == "X31":
+        n = 6 if cars is None else cars
+        end = (26.55, 19.0, 2.7, 13.0)
+        mid = (25.8, 19.0, 2.7, 13.0)
+        layout = []
+        for i in range(n):
+            pos = i % 3
+            layout.append(mid if pos == 1 else end)
+        return _build_train("X31" if cars is None else f"X31-{n}c", layout, train_type="X31")
+    if kind in ("freight", "freight_y25"):
+        n = 10 if cars is None else cars
+        wb = 2.5 if kind == "freight" else 1.8
+        layout = [(15.5, 7.7, 2.7, 19.5)] + [(19.6, 14.2, wb, 22.5)] * n
+        name = kind if cars is None else f"{kind}-{n}w"
+        return _build_train(name, layout, train_type="freight", unsprung_mass_kg=900.0)
+    if kind == "regional":
+        n = 2 if cars is None else cars
+        layout = [(27.0, 19.0, 2.7, 16.0)] * n
+        return _build_train(
+            "regional" if cars is None else f"regional-{n}c", layout, train_type="regional"
+        )
+    raise ValueError(f"unknown train kind {kind!r}")
+
+
+TRAINS: dict[str, TrainLayout] = {k: make_train(k) for k in ("X2", "X31", "freight", "regional")}
+"""Built-in trains. X2 and X31 have similar layouts (identified together at similarity 0.80,
+separated at 0.95); freight and regional differ."""
+
+
+# ================================================================================================
+# Track
+# ================================================================================================
+
+
+@dataclass(frozen=True)
+class TrackParams:
+    """Crossing-panel track parameters (paper Tables 4 and 5).
+
+    Parameters
+    ----------
+    ballast_stiffness_mn_m2 : float
+        Ballast vertical stiffness per metre of sleeper length, MN/m/m (paper: 10-45, nominal 30).
+    pad : {"soft", "nominal", "stiff"}
+        Rail pad: 60 (EV-60E), 120 (nominal) or 1200 (UIC60 direct fixing) MN/m.
+    direction : {"facing", "trailing"}
+        Facing move: impact on the crossing nose; trailing: on the wing rail.
+    voided_sleepers : int
+        Number of consecutive voided sleepers centred on the sensor sleeper (0-5).
+    void_gap_mm : float
+        Gap between voided sleepers and ballast, mm; 0 means fully voided (no contact at all,
+        the paper's 100 mm case).
+    crossing_dip_mrad : float or None
+        Total kinematic dip angle of the wheel at the transition, mrad; None: nominal crossing
+        (4.0 facing, 4.6 trailing).
+    geometry_factor : float
+        Degradation factor multiplying the dip (1.0 nominal; ~1.8 gives a worn crossing).
+    pad_stiffness_mn_m : float or None
+        Overrides the stiffness implied by ``pad``.
+    rail_ei_mnm2 : float
+        Bending stiffness of one rail, MN m² (UIC60: 6.4).
+    """
+
+    ballast_stiffness_mn_m2: float = 30.0
+    pad: Literal["soft", "nominal", "stiff"] = "nominal"
+    direction: Literal["facing", "trailing"] = "facing"
+    voided_sleepers: int = 0
+    void_gap_mm: float = 0.0
+    crossing_dip_mrad: float | None = None
+    geometry_factor: float = 1.0
+    pad_stiffness_mn_m: float | None = None
+    rail_ei_mnm2: float = 6.4
+
+    @property
+    def pad_stiffness(self) -> float:
+        """Pad stiffness used, MN/m."""
+        if self.pad_stiffness_mn_m is not None:
+            return float(self.pad_stiffness_mn_m)
+        return PAD_STIFFNESS_MN_M[self.pad]
+
+    @property
+    def dip_mrad(self) -> float:
+        """Effective dip angle, mrad (nominal for the direction x geometry factor)."""
+        base = self.crossing_dip_mrad
+        if base is None:
+            base = _NOMINAL_DIP_MRAD[self.direction]
+        return float(base) * float(self.geometry_factor)
+
+
+@dataclass(frozen=True)
+class _TrackModel:
+    """Static discrete-support track model, reduced to influence coefficients."""
+
+    node_x_m: np.ndarray  # rail node positions relative to the sensor sleeper, m
+    # per active set of voided sleepers in ballast contact: (outputs, dofs) rows of K^-1 and the
+    # displacement caused by the gap pre-load, m
+    sets: list[tuple[tuple[int, ...], np.ndarray, np.ndarray]]
+    voided_idx: tuple[int, ...]  # output index (1..) of each voided sleeper
+    gap_m: float
+    point_stiffness_n_m: float  # rail point stiffness at the sensor, per rail, N/m
+
+
+def _track_model(track: TrackParams) -> _TrackModel:
+    """Assemble the rail-pad-sleeper-ballast model and the influence rows for every contact set.
+
+    One rail with half of every sleeper (the track is symmetric; each rail carries half an axle
+    load). Rail: Euler-Bernoulli Hermite elements of 0.3 m; DOFs per rail node (w, theta); one
+    vertical DOF per (rigid) sleeper; pad spring between the rail node above the sleeper and the
+    sleeper; ballast spring to ground.
+    """
+    ns = _MODEL_SLEEPERS
+    half = ns // 2
+    per_bay = round(_SLEEPER_SPACING_M / _NODE_SPACING_M)
+    h = _SLEEPER_SPACING_M / per_bay
+    n_nodes = (ns - 1) * per_bay + 1
+    node_x = (np.arange(n_nodes) - half * per_bay) * h
+    n_rail = 2 * n_nodes
+    ndof = n_rail + ns
+    K = np.zeros((ndof, ndof))
+    ei0 = track.rail_ei_mnm2 * 1e6
+    ke = np.array(
+        [
+            [12.0, 6 * h, -12.0, 6 * h],
+            [6 * h, 4 * h * h, -6 * h, 2 * h * h],
+            [-12.0, -6 * h, 12.0, -6 * h],
+            [6 * h, 2 * h * h, -6 * h, 4 * h * h],
+        ]
+    )
+    for e in range(n_nodes - 1):
+        xm = 0.5 * (node_x[e] + node_x[e + 1])
+        ei = ei0 * (_CROSSING_EI_FACTOR if abs(xm) <= _CROSSING_HALF_LENGTH_M else 1.0)
+        idx = np.arange(2 * e, 2 * e + 4)
+        K[np.ix_(idx, idx)] += ei / h**3 * ke
+    kp = track.pad_stiffness * 1e6
+    kb = track.ballast_stiffness_mn_m2 * 1e6 * _SLEEPER_LENGTH_EFF_M / 2.0  # per rail
+    n_void = int(track.voided_sleepers)
+    if n_void < 0 or n_void > 9:
+        raise ValueError("voided_sleepers must be between 0 and 9")
+    # voided sleepers: centred on the sensor; an even count extends in the direction of travel
+    void_sleepers = [half + j - (n_void - 1) // 2 for j in range(n_void)]
+    for s in range(ns):
+        wi = 2 * (s * per_bay)
+        zi = n_rail + s
+        K[wi, wi] += kp
+        K[zi, zi] += kp
+        K[wi, zi] -= kp
+        K[zi, wi] -= kp
+        if s not in void_sleepers:
+            K[zi, zi] += kb
+    gap_m = track.void_gap_mm * 1e-3 if track.void_gap_mm > 0 else math.inf
+    out_dofs = [n_rail + half] + [n_rail + s for s in void_sleepers]
+    sets: list[tuple[tuple[int, ...], np.ndarray, np.ndarray]] = []
+    subsets: list[tuple[int, ...]] = [()]
+    if math.isfinite(gap_m):
+        subsets = [c for r in range(n_void + 1) for c in combinations(range(n_void), r)]
+    for active in subsets:
+        Ks = K.copy()
+        f_gap = np.zeros(ndof)
+        for j in active:
+            zi = n_rail + void_sleepers[j]
+            Ks[zi, zi] += kb
+            f_gap[zi] += kb * gap_m  # contact force kb (z - gap): constant part on the RHS
+        E = np.zeros((ndof, len(out_dofs)))
+        E[out_dofs, np.arange(len(out_dofs))] = 1.0
+        rows = np.linalg.solve(Ks, E).T  # (outputs, ndof): symmetric K, so rows of K^-1
+        gap_disp = rows @ f_gap if active else np.zeros(len(out_dofs))
+        sets.append((active, rows[:, :n_rail].copy(), gap_disp))
+    # rail point stiffness at the sensor (all sleepers in contact) for the P2 frequency
+    K_lin = K.copy()
+    for s in void_sleepers:
+        K_lin[n_rail + s, n_rail + s] += kb
+    e_w = np.zeros(ndof)
+    e_w[2 * half * per_bay] = 1.0
+    point_stiffness = 1.0 / float(np.linalg.solve(K_lin, e_w)[2 * half * per_bay])
+    return _TrackModel(
+        node_x_m=node_x,
+        sets=sets,
+        voided_idx=tuple(range(1, n_void + 1)),
+        gap_m=gap_m,
+        point_stiffness_n_m=point_stiffness,
+    )
+
+
+def _influence(model: _TrackModel, rows: np.ndarray, x_m: np.ndarray) -> np.ndarray:
+    """Displacement of the model outputs (m) for a unit load (1 N) at rail positions ``x_m``.
+
+    Exact for the beam model: Hermite consistent loads give exact nodal displacements, so the
+    influence is ``rows`` contracted with the shape functions of the loaded element.
+
+    Returns array (outputs, len(x_m)).
+    """
+    x0 = model.node_x_m[0]
+    h = model.node_x_m[1] - model.node_x_m[0]
+    n_el = model.node_x_m.size - 1
+    s = (x_m - x0) / h
+    e = np.clip(np.floor(s).astype(np.int64), 0, n_el - 1)
+    xi = s - e
+    xi2 = xi * xi
+    xi3 = xi2 * xi
+    n1 = 1 - 3 * xi2 + 2 * xi3
+    n2 = h * (xi - 2 * xi2 + xi3)
+    n3 = 3 * xi2 - 2 * xi3
+    n4 = h * (-xi2 + xi3)
+    d = 2 * e
+    out = rows[:, d] * n1 + rows[:, d + 1] * n2 + rows[:, d + 2] * n3 + rows[:, d + 3] * n4
+    # smooth taper to exactly zero: the sleeper is "at rest" before and after the train
+    a, b = _INFLUENCE_TAPER_M
+    r = np.clip((np.abs(x_m) - a) / (b - a), 0.0, 1.0)
+    taper = 1.0 - r**3 * (10 - 15 * r + 6 * r * r)  # C2 smoothstep
+    return out * taper
+
+
+# ================================================================================================
+# Noise
+# ================================================================================================
+
+
+@dataclass(frozen=True)
+class NoiseParams:
+    """Measurement corruption added to the clean acceleration (paper section 4.3 + sensor).
+
+    Parameters
+    ----------
+    noise_rms_ratio : float
+        RMS of the total noise (white + sine, after pulsation) over the RMS of the clean
+        acceleration (paper: 0.2). 0 disables the paper noise.
+    sine_ratio : float
+        Amplitude of the low-frequency sine (f = 1/(2T), T = signal duration) relative to the
+        peak magnitude of the white noise (paper: 0.05).
+    pulsation : float
+        Noise scaling reached over the axle regions (paper: up to 1.2); 1 disables it.
+    white_band_hz : float
+        Upper band edge of the white noise, Hz (paper: 0-5000).
+    bias_g : float
+        Constant sensor offset, g.
+    wakeup : bool
+        Add a non-physical decaying burst at the start (sensor wake-up).
+    wakeup_duration_s, wakeup_amplitude_g : float or None
+        Length and peak of the wake-up burst; None draws 0.15-0.6 s and 2-15 g.
+    clip_g : float or None
+        Sensor range; samples beyond +-clip_g saturate (e.g. 50).
+    quantise_bits : int or None
+        ADC resolution over +-``quantise_range_g`` (e.g. 16).
+    quantise_range_g : float
+        Full-scale range for quantisation, g.
+    """
+
+    noise_rms_ratio: float = 0.2
+    sine_ratio: float = 0.05
+    pulsation: float = 1.2
+    white_band_hz: float = 5000.0
+    bias_g: float = 0.0
+    wakeup: bool = False
+    wakeup_duration_s: float | None = None
+    wakeup_amplitude_g: float | None = None
+    clip_g: float | None = None
+    quantise_bits: int | None = None
+    quantise_range_g: float = 50.0
+
+
+def paper_noise() -> NoiseParams:
+    """The paper's section 4.3 noise model alone (the default of :class:`NoiseParams`)."""
+    return NoiseParams()
+
+
+def sensor_noise() -> NoiseParams:
+    """Paper noise plus a field sensor: wake-up transient, 50 g range, 16-bit quantisation."""
+    return NoiseParams(wakeup=True, clip_g=50.0, quantise_bits=16)
+
+
+# ================================================================================================
+# Passage
+# ================================================================================================
+
+
+@dataclass(frozen=True)
+class SyntheticPassage:
+    """One simulated passage.
+
+    Attributes
+    ----------
+    acc_g : np.ndarray
+        Recorded vertical sleeper acceleration (with the corruption of ``noise``), g, positive
+        down, float64, shape (n,).
+    disp_mm : np.ndarray
+        True sleeper displacement, mm, positive down, shape (n,); zero at rest.
+    acc_clean_g : np.ndarray
+        Acceleration before noise: the exact spectral second derivative of ``disp_mm``, g.
+    fs_hz, speed_mps : float
+        Sample rate, Hz; train speed, m/s.
+    train : str
+        Train type label (``TrainLayout.label``).
+    layout : TrainLayout
+        The full layout (including any bogies missing from the recording).
+    axle_times_s : np.ndarray
+        Time each recorded axle passes the sensor sleeper, s from the first sample.
+    bogie_times_s : np.ndarray
+        Time each recorded bogie centre passes the sensor sleeper, s.
+    true_axle_max_disp_mm : np.ndarray
+        Per recorded axle: max of ``disp_mm`` over the window ``axle time +- w``, with ``w`` half
+        the distance to the nearest other axle of the train divided by the speed (capped at
+        1.25 m of travel). The reconstruction validation compares ``mean_axle_max_disp_mm``
+        against the mean of these.
+    track : TrackParams
+    noise : NoiseParams or None
+    seed : int
+    wakeup_end_s : float or None
+        End of the wake-up burst, s (None without one).
+    disp_quasi_static_mm : np.ndarray
+        The quasi-static part of ``disp_mm``, mm (diagnostics).
+    """
+
+    acc_g: np.ndarray
+    disp_mm: np.ndarray
+    acc_clean_g: np.ndarray
+    fs_hz: float
+    speed_mps: float
+    train: str
+    layout: TrainLayout
+    axle_times_s: np.ndarray
+    bogie_times_s: np.ndarray
+    true_axle_max_disp_mm: np.ndarray
+    track: TrackParams
+    noise: NoiseParams | None
+    seed: int
+    first_bogies_missing: int = 0
+    wakeup_end_s: float | None = None
+    disp_quasi_static_mm: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
+
+    @property
+    def n_samples(self) -> int:
+        return int(self.acc_g.size)
+
+    @property
+    def duration_s(self) -> float:
+        return self.acc_g.size / self.fs_hz
+
+    @property
+    def t_s(self) -> np.ndarray:
+        """Sample times, s from the first sample."""
+        return np.arange(self.acc_g.size) / self.fs_hz
+
+    @property
+    def mean_true_axle_max_disp_mm(self) -> float:
+        """Mean of ``true_axle_max_disp_mm``, mm."""
+        return float(np.mean(self.true_axle_max_disp_mm))
+
+    @property
+    def n_axles(self) -> int:
+        return int(self.axle_times_s.size)
+
+
+def _oscillator_spectrum(
+    f_hz: np.ndarray, fn_hz: float, zeta: float, pulse_sigma_s: float
+) -> np.ndarray:
+    """Displacement spectrum of a damped oscillator given a unit initial velocity (1 m/s) at t=0,
+    smoothed by a Gaussian contact pulse of standard deviation ``pulse_sigma_s``.
+
+    Time domain (before smoothing): ``exp(-zeta w t) sin(wd t) / wd`` for t >= 0, in m.
+    """
+    w = 2 * np.pi * f_hz
+    wn = 2 * np.pi * fn_hz
+    h = 1.0 / (wn * wn - w * w + 2j * zeta * wn * w)
+    return h * np.exp(-0.5 * (w * pulse_sigma_s) ** 2)
+
+
+def _impact_sum(f_hz: np.ndarray, times_s: np.ndarray, amps: np.ndarray) -> np.ndarray:
+    """Spectrum of a train of delta impulses at exact (off-grid) ``times_s``."""
+    out = np.zeros(f_hz.size, dtype=complex)
+    w = -2j * np.pi * f_hz
+    for t, a in zip(times_s, amps, strict=True):
+        out += a * np.exp(w * t)
+    return out
+
+
+def simulate_passage(
+    train: str | TrainLayout,
+    speed_mps: float,
+    *,
+    track: TrackParams | None = None,
+    noise: NoiseParams | None = None,
+    fs_hz: float = 20000.0,
+    seed: int = 0,
+    lead_in_s: float | None = None,
+    lead_out_s: float | None = None,
+    first_bogies_missing: int = 0,
+    cars: int | None = None,
+) -> SyntheticPassage:
+    """Simulate one train passage over the crossing: true displacement and acceleration.
+
+    Parameters
+    ----------
+    train : str or TrainLayout
+        Key of :data:`TRAINS` (or another :func:`make_train` kind) or a layout.
+    speed_mps : float
+        Train speed, m/s (> 0).
+    track : TrackParams, optional
+        Track and crossing parameters (default :class:`TrackParams`).
+    noise : NoiseParams or None
+        Corruption of the acceleration; None gives the clean acceleration.
+    fs_hz : float
+        Sample rate, Hz.
+    seed : int
+        Seed of ``np.random.default_rng``; the result is deterministic for a seed.
+    lead_in_s, lead_out_s : float, optional
+        Time before the first axle / after the last axle passes the sensor, s
+        (default 0.3 s + 12 m of travel: at rest at both ends).
+    first_bogies_missing : int
+        Bogies already past when the recording starts: the record begins halfway between the
+        last missing and the first recorded axle, and only recorded axles are reported.
+    cars : int, optional
+        Number of cars for a train given by name (see :func:`make_train`).
+
+    Returns
+    -------
+    SyntheticPassage
+    """
+    if track is None:
+        track = TrackParams()
+    if speed_mps <= 0:
+        raise ValueError("speed_mps must be positive")
+    layout = train if isinstance(train, TrainLayout) else make_train(train, cars)
+    if not isinstance(train, TrainLayout) and cars is None and train in TRAINS:
+        layout = TRAINS[train]
+    rng = np.random.default_rng(seed)
+    v = float(speed_mps)
+    axle_x = np.asarray(layout.axle_positions_m, dtype=float)
+    axle_q_n = np.asarray(layout.axle_loads_kn, dtype=float) * 1e3
+    n_bogies_total = len(layout.bogie_centres_m)
+    if not 0 <= first_bogies_missing < n_bogies_total:
+        raise ValueError("first_bogies_missing must leave at least one bogie")
+    lead_in = 0.3 + 12.0 / v if lead_in_s is None else float(lead_in_s)
+    lead_out = 0.3 + 12.0 / v if lead_out_s is None else float(lead_out_s)
+    t_axle = lead_in + axle_x / v  # full-train timeline
+    n_full = math.ceil((lead_in + axle_x[-1] / v + lead_out) * fs_hz)
+    t = np.arange(n_full) / fs_hz
+
+    # ---- quasi-static sleeper displacement (m) -------------------------------------------------
+    model = _track_model(track)
+    reach = _INFLUENCE_TAPER_M[1]
+    n_out = 1 + len(model.voided_idx)
+    per_set = np.zeros((len(model.sets), n_out, n_full))
+    for k in range(axle_x.size):
+        i0 = max(0, math.floor((t_axle[k] - reach / v) * fs_hz))
+        i1 = min(n_full, math.ceil((t_axle[k] + reach / v) * fs_hz) + 1)
+        xk = v * (t[i0:i1] - t_axle[k])  # axle position past the sensor, m
+        for s_i, (_, rows, _) in enumerate(model.sets):
+            per_set[s_i, :, i0:i1] += (axle_q_n[k] / 2.0) * _influence(model, rows, xk)
+    for s_i, (_, _, gap_disp) in enumerate(model.sets):
+        per_set[s_i] += gap_disp[:, None]
+    if len(model.sets) == 1:
+        qs_m = per_set[0, 0]
+    else:
+        # active set: each voided sleeper is in contact exactly where its displacement >= gap
+        viol = np.zeros((len(model.sets), n_full))
+        for s_i, (active, _, _) in enumerate(model.sets):
+            for j in range(len(model.voided_idx)):
+                z = per_set[s_i, 1 + j] - model.gap_m
+                viol[s_i] += np.maximum(-z, 0.0) if j in active else np.maximum(z, 0.0)
+        best = np.argmin(viol, axis=0)
+        qs_m = per_set[best, 0, np.arange(n_full)]
+
+    # ---- dynamic impact responses ---------------------------------------------------------------
+    n_fft = sfft.next_fast_len(n_full + int(0.2 * fs_hz), real=True)
+    f = sfft.rfftfreq(n_fft, 1.0 / fs_hz)
+    offset = _IMPACT_OFFSET_M[track.direction]
+    t_imp = t_axle + offset / v
+    dip = track.dip_mrad * 1e-3
+    mu = layout.unsprung_mass_kg
+    m_tot = mu + _TRACK_MASS_KG
+    kt = model.point_stiffness_n_m
+    f2 = math.sqrt(kt / m_tot) / (2 * math.pi)
+    # P2: the wheel's vertical velocity changes by 2 alpha v at the dip (Jenkins); the coupled
+    # wheel + track mass oscillates on the track stiffness; force = kt * z
+    v_imp = 2 * dip * v * math.sqrt(mu / m_tot)
+    # receptance of the sensor sleeper to a force at the impact point: with all sleepers in
+    # contact when the voids have a finite gap (the dynamic load closes them), else voided
+    lin_rows = model.sets[-1][1]
+    receptance = float(_influence(model, lin_rows[:1], np.array([offset]))[0, 0])  # m/N
+    p2_wheel = rng.lognormal(0.0, 0.1, axle_x.size)
+    amp2 = _P2_TRANSMISSION * receptance * kt * v_imp * p2_wheel
+    spec2 = _oscillator_spectrum(f, f2, _P2_DAMPING, 0.1 / v)
+    # irfft of a sampled continuous spectrum needs the factor fs (df = fs / n_fft)
+    disp_dyn_spec = fs_hz * spec2 * _impact_sum(f, t_imp, amp2)
+    # P1: high-frequency contact response transmitted through the pad to the sleeper
+    kp = track.pad_stiffness
+    f1 = 450.0 * (kp / 120.0) ** 0.2
+    spec1 = _oscillator_spectrum(f, f1, _P1_DAMPING, 2e-4)
+    unit1 = fs_hz * sfft.irfft(-((2 * np.pi * f) ** 2) * spec1, n_fft)
+    unit1_peak = float(np.max(np.abs(unit1)))  # m/s^2 per unit amplitude
+    pad_factor = (kp / (kp + _P1_PAD_REF_MN_M)) ** _P1_PAD_EXPONENT
+    trailing_factor = 1.1 if track.direction == "trailing" else 1.0
+    p1_peak_g = (
+        _P1_PEAK_G_REF
+        * pad_factor
+        * trailing_factor
+        * (dip / (_NOMINAL_DIP_MRAD["facing"] * 1e-3))
+        * (v / _REF_SPEED_MPS)
+        * rng.lognormal(0.0, 0.15)  # passage: wheel/rail condition, temperature
+        * rng.lognormal(0.0, 0.3, axle_x.size)  # wheel by wheel
+    )
+    amp1 = p1_peak_g * G_MPS2 / unit1_peak
+    disp_dyn_spec = disp_dyn_spec + fs_hz * spec1 * _impact_sum(f, t_imp, amp1)
+    disp_dyn_m = sfft.irfft(disp_dyn_spec, n_fft)[:n_full]
+
+    disp_m = qs_m + disp_dyn_m
+    # the exact second derivative of the displacement (spectral, same grid)
+    pad = np.zeros(n_fft)
+    pad[:n_full] = disp_m
+    acc_full = sfft.irfft(-((2 * np.pi * f) ** 2) * sfft.rfft(pad), n_fft)[:n_full] / G_MPS2
+
+    # ---- the recorded window -------------------------------------------------------------------
+    bogie_of_axle = (
+        np.asarray(layout.bogie_of_axle)
+        if layout.bogie_of_axle is not None
+        else _assign_bogies(axle_x, np.asarray(layout.bogie_centres_m))
+    )
+    keep = bogie_of_axle >= first_bogies_missing
+    i_start = 0
+    if first_bogies_missing > 0:
+        first_kept = int(np.argmax(keep))
+        t_cut = 0.5 * (t_axle[first_kept - 1] + t_axle[first_kept])
+        i_start = round(t_cut * fs_hz)
+    t0 = i_start / fs_hz
+    disp_mm = disp_m[i_start:] * 1e3
+    acc_clean = acc_full[i_start:]
+    qs_mm = qs_m[i_start:] * 1e3
+    axle_times = t_axle[keep] - t0
+    bogie_times = lead_in + np.asarray(layout.bogie_centres_m)[first_bogies_missing:] / v - t0
+
+    # true per-axle maxima: window +- half the distance to the nearest other axle
+    gaps = np.diff(axle_x)
+    near = np.minimum(np.r_[np.inf, gaps], np.r_[gaps, np.inf])
+    half_w = np.minimum(0.5 * near, 1.25) / v
+    axle_max = []
+    for tk, wk in zip(t_axle[keep] - t0, half_w[keep], strict=True):
+        a = max(0, math.ceil((tk - wk) * fs_hz))
+        b = min(disp_mm.size, math.floor((tk + wk) * fs_hz) + 1)
+        axle_max.append(float(np.max(disp_mm[a:b])) if b > a else float("nan"))
+
+    acc, wakeup_end = _corrupt(acc_clean, axle_times, v, fs_hz, noise, rng)
+    return SyntheticPassage(
+        acc_g=acc,
+        disp_mm=disp_mm,
+        acc_clean_g=acc_clean,
+        fs_hz=float(fs_hz),
+        speed_mps=v,
+        train=layout.label,
+        layout=layout,
+        axle_times_s=axle_times,
+        bogie_times_s=bogie_times,
+        true_axle_max_disp_mm=np.asarray(axle_max),
+        track=track,
+        noise=noise,
+        seed=seed,
+        first_bogies_missing=first_bogies_missing,
+        wakeup_end_s=wakeup_end,
+        disp_quasi_static_mm=qs_mm,
+    )
+
+
+def _assign_bogies(axle_x: np.ndarray, centres: np.ndarray) -> np.ndarray:
+    return np.argmin(np.abs(axle_x[:, None] - centres[None, :]), axis=1)
+
+
+def _corrupt(
+    acc_clean: np.ndarray,
+    axle_times_s: np.ndarray,
+    speed_mps: float,
+    fs_hz: float,
+    noise: NoiseParams | None,
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, float | None]:
+    """Add the paper's noise, bias, wake-up, clipping and quantisation (in that order)."""
+    acc = acc_clean.copy()
+    if noise is None:
+        return acc, None
+    n = acc.size
+    t = np.arange(n) / fs_hz
+    if noise.noise_rms_ratio > 0:
+        # (1) white noise, band 0 - white_band_hz (brick wall in the frequency domain)
+        white = rng.standard_normal(n)
+        band = min(noise.white_band_hz, fs_hz / 2)
+        if band < fs_hz / 2:
+            spec = sfft.rfft(white)
+            spec[sfft.rfftfreq(n, 1 / fs_hz) > band] = 0.0
+            white = sfft.irfft(spec, n)
+        # (2) sine at 1/(2T), amplitude = sine_ratio x peak magnitude of the white noise
+        T = n / fs_hz
+        sine = noise.sine_ratio * float(np.max(np.abs(white))) * np.sin(2 * np.pi * t / (2 * T))
+        # (3) pulsation: smooth bumps up to `pulsation` over +-1 m of travel around each axle
+        pulse = np.ones(n)
+        if noise.pulsation != 1.0 and axle_times_s.size:
+            half = 1.0 / speed_mps
+            bump = np.zeros(n)
+            for tk in axle_times_s:
+                a = max(0, int((tk - half) * fs_hz))
+                b = min(n, int((tk + half) * fs_hz) + 1)
+                if b > a:
+                    u = (t[a:b] - tk) / half
+                    bump[a:b] = np.maximum(bump[a:b], 0.5 * (1 + np.cos(np.pi * np.clip(u, -1, 1))))
+            pulse = 1.0 + (noise.pulsation - 1.0) * bump
+        total = (white + sine) * pulse
+        rms_sig = float(np.sqrt(np.mean(acc_clean**2)))
+        rms_noise = float(np.sqrt(np.mean(total**2)))
+        if rms_noise > 0:
+            acc += total * (noise.noise_rms_ratio * rms_sig / rms_noise)
+    acc += noise.bias_g
+    wakeup_end: float | None = None
+    if noise.wakeup:
+        dur = (
+            noise.wakeup_duration_s
+            if noise.wakeup_duration_s is not None
+            else float(rng.uniform(0.15, 0.6))
+        )
+        amp = (
+            noise.wakeup_amplitude_g
+            if noise.wakeup_amplitude_g is not None
+            else float(rng.uniform(2.0, 15.0))
+        )
+        m = min(n, int(dur * fs_hz))
+        tw = t[:m]
+        # non-physical: a ringing burst plus a decaying offset (what ruins a double integration),
+        # ending smoothly at `dur`
+        f_ring = float(rng.uniform(20.0, 200.0))
+        ring = np.sin(2 * np.pi * f_ring * tw + rng.uniform(0, 2 * np.pi))
+        hiss = rng.standard_normal(m)
+        offset = rng.uniform(-0.4, 0.4)
+        env = np.exp(-4.0 * tw / dur) * 0.5 * (1 + np.cos(np.pi * tw / dur))
+        burst = amp * env * (0.6 * ring + 0.3 * hiss + offset)
+        peak = float(np.max(np.abs(burst))) if m else 0.0
+        if peak > 0:
+            burst *= amp / peak
+        acc[:m] += burst
+        wakeup_end = m / fs_hz
+    if noise.clip_g is not None:
+        acc = np.clip(acc, -noise.clip_g, noise.clip_g)
+    if noise.quantise_bits is not None:
+        fs_range = noise.quantise_range_g
+        step = 2 * fs_range / 2**noise.quantise_bits
+        acc = np.clip(np.round(acc / step) * step, -fs_range, fs_range - step)
+    return acc, wakeup_end
+
+
+# ================================================================================================
+# Validation sets
+# ================================================================================================
+
+
+def validation_specs(n: int, seed: int) -> list[dict]:
+    """Draw ``n`` passage specifications (keyword arguments of :func:`simulate_passage`).
+
+    Train types uniformly from :data:`TRAINS`, speed 20-60 m/s, pad soft/nominal/stiff, ballast
+    10-45 MN/m/m, facing/trailing, geometry factor 0.8-1.8, voided sleepers in ~20 % of passages
+    (1-3 sleepers, full void or a 1-2 mm gap). The specification seeds are drawn too, so two
+    different ``seed`` values give independent sets.
+    """
+    rng = np.random.default_rng(seed)
+    names = sorted(TRAINS)
+    specs = []
+    for _ in range(n):
+        voids = int(rng.integers(1, 4)) if rng.random() < 0.2 else 0
+        gap = float(rng.choice([0.0, 1.0, 2.0])) if voids else 0.0
+        track = TrackParams(
+            ballast_stiffness_mn_m2=float(rng.uniform(10.0, 45.0)),
+            pad=str(rng.choice(["soft", "nominal", "stiff"])),  # type: ignore[arg-type]
+            direction=str(rng.choice(["facing", "trailing"])),  # type: ignore[arg-type]
+            voided_sleepers=voids,
+            void_gap_mm=gap,
+            geometry_factor=float(rng.uniform(0.8, 1.8)),
+        )
+        specs.append(
+            {
+                "train": str(rng.choice(names)),
+                "speed_mps": float(rng.uniform(20.0, 60.0)),
+                "track": track,
+                "seed": int(rng.integers(0, 2**31 - 1)),
+            }
+        )
+    return specs
+
+
+def iter_validation_set(n: int, seed: int, noise: bool | NoiseParams = True):
+    """Yield the passages of :func:`validation_set` one by one (saves memory)."""
+    noise_p = NoiseParams() if noise is True else (noise or None)
+    for spec in validation_specs(n, seed):
+        yield simulate_passage(noise=noise_p, **spec)
+
+
+def validation_set(n: int, seed: int, noise: bool | NoiseParams = True) -> list[SyntheticPassage]:
+    """A wide validation set of ``n`` passages (see :func:`validation_specs`).
+
+    Parameters
+    ----------
+    n : int
+        Number of passages.
+    seed : int
+        Use different seeds for tuning and held-out sets.
+    noise : bool or NoiseParams
+        True: the paper's section 4.3 noise; False: clean acceleration; or explicit params.
+    """
+    return list(iter_validation_set(n, seed, noise))
+
+
+# ================================================================================================
+# Files
+# ================================================================================================
+
+
+def labelled_metadata(passage: SyntheticPassage) -> dict[str, str]:
+    """Metadata for a labelled reference file: ``train_type`` and ``speed_mps``."""
+    return {"train_type": passage.train, "speed_mps": f"{passage.speed_mps:.3f}"}
+
+
+def passage_file_bytes(
+    passage: SyntheticPassage,
+    fmt: Literal["csv", "tsv", "npy", "npz"] = "csv",
+    gz: bool = False,
+    metadata: dict[str, str] | None = None,
+    unit: Literal["g", "mps2"] = "g",
+    time_column: bool = False,
+) -> bytes:
+    """Serialise the recorded acceleration in one of the passage file formats (docs/CONTRACTS.md).
+
+    CSV/TSV: ``# key: value`` metadata lines (always ``fs_hz`` and ``unit``), then a header row
+    (``acc_g`` / ``acc_mps2``, or ``t_s`` plus that), then one sample per row. NPY: the 1-D array
+    only (the sample rate must be given separately). NPZ: ``acc_g`` or ``acc_mps2`` plus ``fs_hz``
+    (and the metadata as string scalars). ``gz`` gzip-compresses (deterministic, mtime 0).
+    """
+    if unit not in ("g", "mps2"):
+        raise ValueError("unit must be 'g' or 'mps2'")
+    values = passage.acc_g if unit == "g" else passage.acc_g * G_MPS2
+    col = "acc_g" if unit == "g" else "acc_mps2"
+    meta = {"fs_hz": f"{passage.fs_hz:g}", "unit": unit}
+    meta.update({str(k).lower(): str(val) for k, val in (metadata or {}).items()})
+    if fmt in ("csv", "tsv"):
+        sep = "," if fmt == "csv" else "\t"
+        lines = [f"# {k}: {val}" for k, val in meta.items()]
+        buf = io.StringIO()
+        buf.write("\n".join(lines) + "\n")
+        if time_column:
+            buf.write(f"t_s{sep}{col}\n")
+            arr = np.column_stack([np.arange(values.size) / passage.fs_hz, values])
+            np.savetxt(buf, arr, fmt=["%.8f", "%.9g"], delimiter=sep)
+        else:
+            buf.write(f"{col}\n")
+            np.savetxt(buf, values, fmt="%.9g")
+        data = buf.getvalue().encode("ascii")
+    elif fmt == "npy":
+        b = io.BytesIO()
+        np.save(b, np.asarray(values, dtype=np.float64))
+        data = b.getvalue()
+    elif fmt == "npz":
+        b = io.BytesIO()
+        arrays: dict[str, np.ndarray] = {
+            col: np.asarray(values, dtype=np.float64),
+            "fs_hz": np.asarray(passage.fs_hz),
+        }
+        for k, val in meta.items():
+            if k not in ("fs_hz",) and k not in arrays:
+                arrays[k] = np.asarray(val)
+        np.savez(b, **arrays)
+        data = b.getvalue()
+    else:
+        raise ValueError(f"unknown format {fmt!r}")
+    return gzip.compress(data, mtime=0) if gz else data
+
+
+def truth_csv_bytes(passage: SyntheticPassage) -> bytes:
+    """The true displacement as CSV ``t_s,disp_mm`` (with ``# fs_hz`` metadata)."""
+    buf = io.StringIO()
+    buf.write(f"# fs_hz: {passage.fs_hz:g}\n# unit: mm\nt_s,disp_mm\n")
+    np.savetxt(
+        buf, np.column_stack([passage.t_s, passage.disp_mm]), fmt=["%.8f", "%.9g"], delimiter=","
+    )
+    return buf.getvalue().encode("ascii")
+
+
+__all__ = [
+    "PAD_STIFFNESS_MN_M",
+    "TRAINS",
+    "NoiseParams",
+    "SyntheticPassage",
+    "TrackParams",
+    "TrainLayout",
+    "iter_validation_set",
+    "labelled_metadata",
+    "make_train",
+    "paper_noise",
+    "passage_file_bytes",
+    "sensor_noise",
+    "simulate_passage",
+    "truth_csv_bytes",
+    "validation_set",
+    "validation_specs",
+]

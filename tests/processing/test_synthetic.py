@@ -1,0 +1,109 @@
+"""Tests of the synthetic passage generator (app/processing/synthetic.py)."""
+
+from __future__ import annotations
+
+import gzip
+import io
+import itertools
+
+import numpy as np
+import pytest
+from scipy import fft as sfft
+
+from app.processing import synthetic as syn
+from app.processing.synthetic import NoiseParams, TrackParams, simulate_passage
+
+
+@pytest.fixture(scope="module")
+def x2() -> syn.SyntheticPassage:
+    return simulate_passage("X2", 44.0, seed=3)
+
+
+def _spectral_second_derivative(x_mm: np.ndarray, fs_hz: float) -> np.ndarray:
+    n = sfft.next_fast_len(2 * x_mm.size, real=True)
+    f = sfft.rfftfreq(n, 1 / fs_hz)
+    return sfft.irfft(-((2 * np.pi * f) ** 2) * sfft.rfft(x_mm, n), n)[: x_mm.size] / 1e3 / 9.80665
+
+
+def test_acceleration_is_second_derivative_of_displacement(x2: syn.SyntheticPassage) -> None:
+    # independent check with finite differences (not the generator's own FFT path)
+    dt = 1 / x2.fs_hz
+    fd = np.diff(x2.disp_mm, 2) / dt**2 / 1e3 / 9.80665
+    mid = x2.acc_clean_g[1:-1]
+    # central difference is accurate for the band-limited content (< 2 kHz at 20 kHz)
+    err = np.sqrt(np.mean((fd - mid) ** 2)) / np.sqrt(np.mean(mid**2))
+    assert err < 0.02
+    spec = _spectral_second_derivative(x2.disp_mm, x2.fs_hz)
+    err2 = np.sqrt(np.mean((spec - x2.acc_clean_g) ** 2)) / np.sqrt(np.mean(x2.acc_clean_g**2))
+    assert err2 < 1e-3
+
+
+def test_at_rest_before_and_after(x2: syn.SyntheticPassage) -> None:
+    n_rest = int(0.2 * x2.fs_hz)
+    assert np.max(np.abs(x2.disp_mm[:n_rest])) < 1e-4
+    assert np.max(np.abs(x2.disp_mm[-n_rest:])) < 1e-4
+    assert x2.disp_mm.size == x2.acc_g.size == x2.acc_clean_g.size
+    assert x2.acc_g.dtype == np.float64
+
+
+def test_axles_and_bogies(x2: syn.SyntheticPassage) -> None:
+    layout = syn.TRAINS["X2"]
+    assert x2.n_axles == layout.n_axles == 28
+    assert x2.bogie_times_s.size == 14
+    np.testing.assert_allclose(np.diff(x2.axle_times_s), np.diff(layout.axle_positions_m) / 44.0)
+    # the displacement has a local maximum close to every axle
+    for tk in x2.axle_times_s:
+        i = round(tk * x2.fs_hz)
+        w = int(0.3 / 44.0 * x2.fs_hz)
+        assert x2.disp_mm[i - w : i + w].max() > 0.5 * x2.disp_mm.max()
+    # adjacent cars: neighbouring bogie centres ~6.7 m apart, wheelbase 2.9 m
+    gaps = np.diff(layout.bogie_centres_m)
+    assert np.isclose(gaps.min(), 6.7)
+    assert np.allclose(np.diff(layout.axle_positions_m)[::2], 2.9)
+
+
+def test_ballast_calibration_paper_section_6_2() -> None:
+    maxima = []
+    for kb in (10.0, 20.0, 30.0, 45.0):
+        p = simulate_passage("X2", 44.44, track=TrackParams(ballast_stiffness_mn_m2=kb), seed=1)
+        maxima.append(p.disp_mm.max())
+    assert all(a > b for a, b in itertools.pairwise(maxima))
+    # paper: 30 -> 10 MN/m/m gives 0.71 -> 1.65 mm (facing); allow 10 %
+    assert 0.64 < maxima[2] < 0.78
+    assert 1.49 < maxima[0] < 1.82
+
+
+def test_voided_sleepers_raise_displacement() -> None:
+    base = simulate_passage("X2", 44.44, seed=1).disp_mm.max()
+    three = simulate_passage("X2", 44.44, track=TrackParams(voided_sleepers=3), seed=1)
+    assert three.disp_mm.max() > 2.5 * base
+    assert 2.6 < three.disp_mm.max() < 3.4  # paper: ~3.0 mm for three fully voided sleepers
+
+
+def test_seed_determinism() -> None:
+    a = simulate_passage("X31", 30.0, noise=NoiseParams(wakeup=True), seed=7)
+    b = simulate_passage("X31", 30.0, noise=NoiseParams(wakeup=True), seed=7)
+    c = simulate_passage("X31", 30.0, noise=NoiseParams(wakeup=True), seed=8)
+    np.testing.assert_array_equal(a.acc_g, b.acc_g)
+    assert not np.array_equal(a.acc_g, c.acc_g)
+
+
+def test_noise_ratio_as_specified() -> None:
+    p = simulate_passage("regional", 35.0, noise=NoiseParams(), seed=2)
+    noise = p.acc_g - p.acc_clean_g
+    ratio = np.sqrt(np.mean(noise**2)) / np.sqrt(np.mean(p.acc_clean_g**2))
+    assert abs(ratio - 0.2) < 1e-9
+
+
+def test_csv_and_npz_formats(x2: syn.SyntheticPassage) -> None:
+    data = syn.passage_file_bytes(x2, "csv", metadata=syn.labelled_metadata(x2))
+    text = data.decode()
+    assert text.startswith("# fs_hz: 20000\n")
+    assert "# train_type: X2\n" in text
+    assert "\nacc_g\n" in text
+    rows = [ln for ln in text.splitlines() if not ln.startswith("#")]
+    assert rows[0] == "acc_g"
+    np.testing.assert_allclose(np.array(rows[1:], dtype=float), x2.acc_g, rtol=1e-8, atol=1e-12)
+    z = np.load(io.BytesIO(gzip.decompress(syn.passage_file_bytes(x2, "npz", gz=True))))
+    np.testing.assert_array_equal(z["acc_g"], x2.acc_g)
+    assert float(z["fs_hz"]) == 20000.0
