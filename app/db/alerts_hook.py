@@ -1,0 +1,167 @@
+"""Alert evaluation, called by the worker after a passage's result is stored.
+
+``on_result_stored(session, passage_id)`` runs inside the job's transaction (it flushes, the
+worker commits once), so the alert state and the result it was computed from land together:
+the dashboard shows exactly the state the rules saw.
+
+Per call it evaluates the passage's crossing (displacement, band RMS and silent rules, see
+:mod:`app.monitoring.alerts`) and re-checks the *silent* rule of the other crossings, writing
+only when their level changes. Silence is measured on the network clock: the newest
+``recorded_at`` of any uploaded passage, not the wall clock, so a back-fill of old data (or the
+demo filling 110 days) does not mark every sensor silent; a sensor is silent when it has been
+quiet for ``silent_after_h`` while the rest of the network kept reporting. The wall-clock age
+of the last passage is shown on the overview independently.
+
+A failure here is logged and rolled back to a savepoint; it never fails the passage's job
+(a bug in alerting must not stop ingestion).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as dt
+import logging
+
+import numpy as np
+import pandas as pd
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session
+
+from app.db import monitoring as q
+from app.db.models import Crossing, Passage
+from app.monitoring import alerts as rules
+from app.monitoring.forecast import project_limit
+
+log = logging.getLogger(__name__)
+
+BASELINE_MIN_PASSAGES = 50
+DEFAULT_CONFIG = rules.AlertConfig()
+
+
+def config_for(crossing: Crossing, base: rules.AlertConfig = DEFAULT_CONFIG) -> rules.AlertConfig:
+    """The base thresholds with the crossing's own displacement limit."""
+    limit = crossing.disp_limit_mm or base.limit_mm
+    return dataclasses.replace(base, limit_mm=float(limit))
+
+
+def _last_seen(session: Session, crossing_id: int) -> dt.datetime | None:
+    v = session.scalar(
+        select(func.max(Passage.recorded_at)).where(Passage.crossing_id == crossing_id)
+    )
+    if isinstance(v, str):
+        return pd.Timestamp(v, tz="UTC").to_pydatetime()
+    return v
+
+
+def displacement_projection(
+    session: Session, crossing_id: int, cfg: rules.AlertConfig, now: dt.datetime
+) -> object | None:
+    """Theil-Sen projection over the rule's trend window ending at ``now`` (data time)."""
+    start = now - dt.timedelta(days=cfg.trend_window_days)
+    rows = q.trend_rows(
+        session, crossing_id, start, now + dt.timedelta(seconds=1), indicators=("max_disp_mm",)
+    )
+    if rows.empty:
+        return None
+    return project_limit(
+        rows["recorded_at"],
+        rows["max_disp_mm"].to_numpy(float),
+        cfg.limit_mm,
+        now=pd.Timestamp(now),
+        window_days=cfg.trend_window_days,
+    )
+
+
+def evaluate_crossing(
+    session: Session,
+    crossing: Crossing,
+    *,
+    network_now: dt.datetime,
+    base: rules.AlertConfig = DEFAULT_CONFIG,
+    wall_now: dt.datetime | None = None,
+) -> list[rules.Action]:
+    """Evaluate every rule of one crossing and persist the outcome."""
+    cfg = config_for(crossing, base)
+    states = {s.kind: s for s in q.rule_states(session, crossing.id)}
+    prev = {k: s.level for k, s in states.items()}
+    last_seen = _last_seen(session, crossing.id)
+    data_now = last_seen or network_now
+
+    disp = q.last_valid_values(session, crossing.id, "max_disp_mm", cfg.window_passages)
+    r_disp = rules.displacement_rule(disp, prev.get("displacement", "ok"), cfg)  # type: ignore[arg-type]
+    if r_disp.level != "ok":
+        proj = displacement_projection(session, crossing.id, cfg, data_now)
+        r_disp = rules.displacement_rule(
+            disp,
+            prev.get("displacement", "ok"),
+            cfg,
+            projection=proj,  # type: ignore[arg-type]
+        )
+
+    base_state = states.get("band_rms")
+    baseline = base_state.baseline if base_state is not None else None
+    fixed = base_state is not None and (base_state.details or {}).get("baseline_fixed")
+    if not fixed:
+        first = q.first_valid_values(
+            session, crossing.id, "band_rms_mm", cfg.band_baseline_passages
+        )
+        b = rules.band_baseline(first, cfg.band_baseline_passages, BASELINE_MIN_PASSAGES)
+        baseline = None if not np.isfinite(b) else b
+        fixed = first.size >= cfg.band_baseline_passages
+    band = q.last_valid_values(session, crossing.id, "band_rms_mm", cfg.window_passages)
+    r_band = rules.band_rms_rule(band, baseline, prev.get("band_rms", "ok"), cfg)  # type: ignore[arg-type]
+    r_band = dataclasses.replace(r_band, details={**r_band.details, "baseline_fixed": bool(fixed)})
+
+    r_silent = rules.silent_rule(
+        pd.Timestamp(last_seen) if last_seen else None,
+        pd.Timestamp(network_now),
+        prev.get("silent", "ok"),
+        cfg,  # type: ignore[arg-type]
+    )
+    return q.apply_evaluation(
+        session,
+        crossing.id,
+        [r_disp, r_band, r_silent],
+        data_time=data_now,
+        baseline={"band_rms": baseline},
+        now=wall_now,
+    )
+
+
+def check_silence(
+    session: Session,
+    *,
+    network_now: dt.datetime,
+    skip: int | None = None,
+    base: rules.AlertConfig = DEFAULT_CONFIG,
+) -> None:
+    """Re-check the silent rule of every crossing but ``skip``; write only on a level change."""
+    states = {s.crossing_id: s for s in q.rule_states(session) if s.kind == "silent"}
+    for crossing in q.list_crossings(session):
+        if crossing.id == skip:
+            continue
+        cfg = config_for(crossing, base)
+        last = _last_seen(session, crossing.id)
+        prev = states[crossing.id].level if crossing.id in states else "ok"
+        r = rules.silent_rule(
+            pd.Timestamp(last) if last else None, pd.Timestamp(network_now), prev, cfg
+        )  # type: ignore[arg-type]
+        if r.level != prev:
+            q.apply_evaluation(session, crossing.id, [r], data_time=network_now)
+
+
+def on_result_stored(session: Session, passage_id: int) -> None:
+    """Worker seam: evaluate alerts after the result of ``passage_id`` was stored (flushes)."""
+    try:
+        with session.begin_nested():
+            passage = session.get(Passage, passage_id)
+            if passage is None:
+                return
+            crossing = session.get(Crossing, passage.crossing_id)
+            if crossing is None:
+                return
+            network_now = q.network_max_recorded_at(session) or passage.recorded_at
+            evaluate_crossing(session, crossing, network_now=network_now)
+            check_silence(session, network_now=network_now, skip=crossing.id)
+    except Exception:  # alerting must never fail the passage's job
+        log.exception("alert evaluation failed for passage %s", passage_id)
