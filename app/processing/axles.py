@@ -7,7 +7,8 @@ impacts in the acceleration, which mark every wheel crossing the transition:
 
 1. merge impacts closer than ``merge_m`` of travel into one wheel event (multiple impacts of
    one wheel at a worn crossing);
-2. drop events under which the sleeper is not loaded (noise impacts in the at-rest gaps);
+2. keep events that pair with a neighbour at a plausible wheelbase; drop lone events under
+   which the sleeper is not loaded (noise impacts in the at-rest gaps);
 3. estimate the constant lag between a wheel's impact and its displacement maximum (the sensor
    sleeper is not exactly at the transition) as the median over all wheels, then locate every
    axle as the displacement maximum in a short window around its lagged impact time;
@@ -78,14 +79,15 @@ def axle_maxima(
     speed_mps: float,
     axle_times_s: np.ndarray,
     *,
-    window_m: float = 0.5,
-    spacing_fraction: float = 0.3,
+    window_m: float = 1.25,
+    spacing_fraction: float = 0.5,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Displacement maximum under each axle, searched in a short window around its time.
 
     The half-window is ``window_m`` of travel, but never more than ``spacing_fraction`` of the
-    distance to the nearest other axle, so a neighbour's basin is not taken. Use the same
-    function on the true displacement when validating, so both sides use one definition.
+    distance to the nearest other axle, so a neighbour's basin is not taken. The defaults are
+    the definition of ``SyntheticPassage.true_axle_max_disp_mm`` (half the distance to the
+    nearest axle, capped at 1.25 m), so reconstructed and true per-axle maxima compare 1:1.
 
     Parameters
     ----------
@@ -268,7 +270,7 @@ def find_axles_and_bogies(
     wheelbase_range_m: tuple[float, float] = DEFAULT_WHEELBASE_RANGE_M,
     merge_m: float = 1.0,
     min_load_fraction: float = 0.15,
-    axle_window_m: float = 0.5,
+    axle_window_m: float = 1.25,
     lag_search_m: float = 0.8,
 ) -> AxleDetection:
     """Find every axle (time and displacement maximum), the bogies and the last bogie.
@@ -290,8 +292,9 @@ def find_axles_and_bogies(
     merge_m : float
         Impacts within this travel distance are one wheel, m.
     min_load_fraction : float
-        A wheel event counts only if the displacement under it reaches this fraction of the
-        90th percentile of all events (rejects impacts in the unloaded gaps).
+        A wheel event without a partner at a plausible wheelbase counts only if the
+        displacement under it reaches this fraction of the 90th percentile of the paired
+        events (rejects impacts in the unloaded gaps).
     axle_window_m : float
         Half-window in which an axle's displacement maximum is searched, m.
     lag_search_m : float
@@ -313,12 +316,18 @@ def find_axles_and_bogies(
     if events.size:
         method = "impacts"
         events = merge_impacts(events, speed_mps, merge_m)
-        # Which impacts carry load: the displacement maximum near each must be substantial.
+        # Impacts in pairs at a plausible wheelbase are wheels of a bogie. A lone impact (noise
+        # in an unloaded gap, or an axle whose partner is outside the recording) counts only
+        # if the sleeper is loaded under it.
+        in_pair = np.zeros(events.size, dtype=bool)
+        for g in pair_bogies(events, speed_mps, wheelbase_range_m):
+            in_pair[list(g)] = True
         _, wide_d = axle_maxima(
             disp_mm, fs_hz, speed_mps, events, window_m=lag_search_m, spacing_fraction=0.45
         )
-        ref = float(np.percentile(wide_d, 90)) if wide_d.size else 0.0
-        loaded = wide_d >= min_load_fraction * ref if ref > 0 else np.zeros(events.size, bool)
+        ref_d = wide_d[in_pair] if np.any(in_pair) else wide_d
+        ref = float(np.percentile(ref_d, 90)) if ref_d.size else 0.0
+        loaded = in_pair | (wide_d >= min_load_fraction * ref) if ref > 0 else in_pair
         if np.any(~loaded):
             flags.append("impacts_without_load")
         events = events[loaded]
@@ -342,17 +351,12 @@ def find_axles_and_bogies(
 
     groups = pair_bogies(axle_t, speed_mps, wheelbase_range_m)
     bogie_t = np.array([float(np.mean(axle_t[list(g)])) for g in groups])
-    half = int(axle_window_m / speed_mps * fs_hz)
+    # Bogie maximum: its axles' maxima and everything between its first and last axle.
     bogie_d = np.array(
         [
-            float(
-                np.max(
-                    disp_mm[
-                        max(int(axle_t[g[0]] * fs_hz) - half, 0) : min(
-                            int(axle_t[g[-1]] * fs_hz) + half + 1, n
-                        )
-                    ]
-                )
+            max(
+                float(np.max(axle_d[list(g)])),
+                float(np.max(disp_mm[int(axle_t[g[0]] * fs_hz) : int(axle_t[g[-1]] * fs_hz) + 1])),
             )
             for g in groups
         ]
