@@ -143,3 +143,36 @@ def test_merge_impacts_by_distance(speed_mps: float) -> None:
     t = np.array([1.0, 1.0 + 0.3 / speed_mps, 1.0 + 2.5 / speed_mps, 1.0 + 2.7 / speed_mps])
     merged = merge_impacts(t[::-1], speed_mps, merge_m=1.0)
     np.testing.assert_allclose(merged, [t[0], t[2]])
+
+
+@pytest.mark.parametrize(
+    ("train", "cars", "speed_mps", "missing"),
+    [
+        ("X2", None, 55.0, 0),
+        ("X31", 3, 22.0, 0),
+        ("freight", 4, 30.0, 1),
+        ("regional", None, 40.0, 0),
+        ("freight_y25", 3, 25.0, 0),
+    ],
+)
+def test_synthetic_trains_every_axle_and_bogie(
+    train: str, cars: int | None, speed_mps: float, missing: int
+) -> None:
+    from app.processing.synthetic import simulate_passage
+
+    p = simulate_passage(
+        train, speed_mps, noise=None, cars=cars, first_bogies_missing=missing, seed=3
+    )
+    # Impacts 0.4 m before the sensor sleeper, every third wheel twice; the lag is estimated.
+    # Located to 0.1 m of travel (a sixth of the sleeper spacing).
+    imp = p.axle_times_s - 0.4 / speed_mps
+    imp = np.sort(np.concatenate([imp, imp[::3] + 0.1 / speed_mps]))
+    det = find_axles_and_bogies(p.disp_mm, p.fs_hz, speed_mps, impact_times_s=imp)
+    assert det.n_axles == p.n_axles
+    np.testing.assert_allclose(det.axle_times_s, p.axle_times_s, atol=0.1 / speed_mps)
+    assert len(det.bogie_axles) == p.bogie_times_s.size
+    np.testing.assert_allclose(det.bogie_times_s, p.bogie_times_s, atol=0.1 / speed_mps)
+    last = det.bogie_times_s[det.last_bogie]
+    assert last == pytest.approx(p.bogie_times_s[-1], abs=0.1 / speed_mps)
+    # Same per-axle maximum definition as the synthetic truth.
+    np.testing.assert_allclose(det.axle_disp_mm, p.true_axle_max_disp_mm, rtol=0.01)
