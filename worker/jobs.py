@@ -1,0 +1,137 @@
+"""Job handlers: compute outside any transaction, return what to store inside the fenced one.
+
+A handler is ``handler(ctx: JobContext) -> store | None`` where ``store(session)`` runs in the
+transaction that also marks the job done (see :mod:`worker.loop`). Raising fails the attempt
+(retried with backoff); :class:`PermanentJobError` sends the job straight to ``dead``.
+
+The after-result seam for alerts: after the result is stored, :func:`after_result` calls
+``app.db.alerts_hook.after_result(session, passage, result_row)`` if that module exists, and
+every hook registered with :func:`app.db.results.register_after_result`. They run in a
+SAVEPOINT of the job's transaction: a failing hook is logged and rolled back alone, the
+result is still stored (alerts can be re-evaluated later, a lost result cannot).
+"""
+
+from __future__ import annotations
+
+import importlib
+import logging
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from app.db.models import Crossing, Passage
+from app.db.models import PassageResult as ResultRow
+from app.db.results import run_after_result_hooks, store_result
+
+if TYPE_CHECKING:
+    from worker.loop import JobContext, StoreFn
+
+log = logging.getLogger("crossmon.worker")
+
+
+class PermanentJobError(RuntimeError):
+    """Retrying cannot help (e.g. the raw file is missing): the job goes dead at once."""
+
+
+def _settings(ctx: JobContext) -> Any:
+    from app.config import Settings, get_settings
+
+    if "settings" not in ctx.resources:
+        settings = get_settings()
+        if ctx.config.store_dir:
+            settings = Settings(
+                **{**settings.model_dump(), "store_dir": Path(ctx.config.store_dir)}
+            )
+        ctx.resources["settings"] = settings
+    return ctx.resources["settings"]
+
+
+def _store(ctx: JobContext) -> Any:
+    if "store" not in ctx.resources:
+        from app.storage import get_store
+
+        ctx.resources["store"] = get_store(_settings(ctx))
+    return ctx.resources["store"]
+
+
+def _references(ctx: JobContext, crossing_code: str) -> Any:
+    """Reference set for a crossing: ``<data_dir>/references/<code>/`` or ``.../references/``.
+
+    Loaded once per worker process; None (speed estimated, no train type) when absent.
+    """
+    cache: dict[str, Any] = ctx.resources.setdefault("references", {})
+    if crossing_code in cache:
+        return cache[crossing_code]
+    root = Path(_settings(ctx).data_dir) / "references"
+    refs = None
+    for candidate in (root / crossing_code, root):
+        if candidate.is_dir() and any(f.is_file() for f in candidate.iterdir()):
+            try:
+                from app.processing.identification import load_reference_dir
+
+                refs = load_reference_dir(candidate)
+                break
+            except Exception as exc:  # a bad reference dir must not stop processing
+                log.warning("references in %s unusable: %s", candidate, exc)
+    cache[crossing_code] = refs
+    return refs
+
+
+def after_result(session: Session, passage_id: int, row: ResultRow) -> None:
+    """Run the alert seam (see module docstring) in a savepoint; log and continue on error."""
+    try:
+        alerts_hook = importlib.import_module("app.db.alerts_hook")
+    except ModuleNotFoundError:
+        alerts_hook = None
+    try:
+        with session.begin_nested():
+            if alerts_hook is not None and hasattr(alerts_hook, "after_result"):
+                passage = session.get(Passage, passage_id)
+                alerts_hook.after_result(session, passage, row)
+            run_after_result_hooks(session, passage_id, row)
+    except Exception:
+        log.exception("after-result hook failed for passage %s (result kept)", passage_id)
+
+
+def analyse(ctx: JobContext) -> StoreFn:
+    """The ``analyse`` job: raw file -> ``read_passage`` -> ``analyse_passage`` -> results."""
+    from app.processing.passage_file import PassageFileError, read_passage
+    from app.processing.pipeline import analyse_passage
+
+    job = ctx.job
+    with ctx.session_factory() as session:
+        row = session.execute(
+            select(Passage.storage_key, Passage.fs_hz, Passage.file_metadata, Crossing.code)
+            .join(Crossing, Crossing.id == Passage.crossing_id)
+            .where(Passage.id == job.passage_id)
+        ).first()
+    if row is None:
+        raise PermanentJobError(f"passage {job.passage_id} does not exist")
+    try:
+        data = _store(ctx).get(row.storage_key)
+    except KeyError as exc:
+        raise PermanentJobError(f"raw file {row.storage_key} missing from the store") from exc
+    settings = _settings(ctx)
+    try:
+        recording = read_passage(data, fs_hz=row.fs_hz, max_duration_s=settings.max_duration_s)
+    except PassageFileError as exc:  # it was accepted at upload: a parser change, not bad luck
+        raise PermanentJobError(f"{exc.code}: {exc}") from exc
+    speed_mps = _given_speed(recording.metadata)
+    result = analyse_passage(recording, speed_mps=speed_mps, references=_references(ctx, row.code))
+
+    def store(session: Session) -> None:
+        stored = store_result(session, job.passage_id, result, job_id=job.id)
+        after_result(session, job.passage_id, stored)
+
+    return store
+
+
+def _given_speed(metadata: dict[str, str]) -> float | None:
+    """A speed measured by the gateway (``speed_mps`` in the file's metadata), if valid."""
+    try:
+        value = float(metadata.get("speed_mps", ""))
+    except ValueError:
+        return None
+    return value if 0.0 < value < 200.0 else None

@@ -1,0 +1,411 @@
+"""The job loop: claim, run the handler, store fenced, retry, dead-letter, graceful stop.
+
+One :class:`Worker` is one process running jobs one at a time (the pipeline is CPU-bound, so
+parallelism is processes: :func:`run_pool` starts N of them and restarts any that crash).
+
+Per job:
+
+1. :func:`app.db.queue.claim` takes a lease (attempt counted).
+2. A heartbeat thread renews the lease every ``heartbeat_s`` while the handler runs.
+3. The handler (default :func:`worker.jobs.analyse`) computes outside any transaction and
+   returns a ``store(session)`` callable.
+4. One transaction: fenced :func:`app.db.queue.complete`, then ``store(session)`` (results and
+   the after-result hooks). A worker whose lease was lost writes nothing.
+5. A handler exception is recorded with :func:`app.db.queue.fail` (backoff, or dead after
+   ``max_attempts``); :class:`worker.jobs.PermanentJobError` goes straight to dead.
+
+Every job ends with one JSON log line (``event="job"``: job id, passage id, status, attempt,
+seconds, worker). Database outages are survived: every database call is retried with capped
+exponential backoff; a completion that cannot reach the database before the lease runs out
+is abandoned (the job will be reclaimed and re-run, never lost).
+
+Signals: the first SIGTERM/SIGINT finishes the current job and exits; a second one releases
+the current job (attempt not counted) and exits at once.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import logging
+import multiprocessing as mp
+import os
+import random
+import signal
+import socket
+import sys
+import threading
+import time
+import traceback
+import uuid
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+from sqlalchemy import Engine
+from sqlalchemy.exc import DBAPIError, IntegrityError
+from sqlalchemy.orm import Session, sessionmaker
+
+from app.db import queue
+from app.db.session import make_engine, make_session_factory
+
+log = logging.getLogger("crossmon.worker")
+
+StoreFn = Callable[[Session], None]
+Handler = Callable[["JobContext"], StoreFn | None]
+
+
+@dataclass
+class WorkerConfig:
+    """How a worker runs. Times in seconds."""
+
+    database_url: str
+    store_dir: str | None = None  # raw file store (None: from settings)
+    handler: str = "worker.jobs:analyse"  # "module:function" returning a store callable
+    lease_s: float = 60.0
+    heartbeat_s: float | None = None  # default lease_s / 3
+    poll_s: float = 0.5  # idle wait between claims (jittered)
+    retry_base_s: float = 2.0  # job retry backoff (see app.db.queue.backoff_s)
+    retry_cap_s: float = 600.0
+    db_retry_max_s: float = 5.0  # cap of the wait between attempts to reach the database
+    exit_when_idle: bool = False  # exit once no job is runnable (batch runs, tests, bench)
+    max_jobs: int | None = None  # exit after this many jobs
+    worker_id: str | None = None
+    extra: dict[str, Any] = field(default_factory=dict)  # free-form, passed to handlers
+
+    @property
+    def heartbeat_interval_s(self) -> float:
+        return self.heartbeat_s if self.heartbeat_s is not None else self.lease_s / 3.0
+
+
+@dataclass
+class JobContext:
+    """What a handler gets: the claimed job and the worker's resources."""
+
+    job: queue.ClaimedJob
+    engine: Engine
+    session_factory: sessionmaker[Session]
+    config: WorkerConfig
+    worker_id: str
+    resources: dict[str, Any]  # per-worker cache (file store, reference sets, ...)
+
+
+class _StopNow(BaseException):
+    """Raised in the main thread by a second stop signal."""
+
+
+def _log(event: str, **fields: Any) -> None:
+    log.info(json.dumps({"event": event, **fields}, default=str, separators=(",", ":")))
+
+
+def configure_logging(level: int = logging.INFO) -> None:
+    """One JSON object per line on stderr (idempotent)."""
+    if any(getattr(h, "_crossmon", False) for h in log.handlers):
+        return
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("%(message)s"))
+    handler._crossmon = True  # type: ignore[attr-defined]
+    log.addHandler(handler)
+    log.setLevel(level)
+    log.propagate = False
+
+
+def load_handler(spec: str) -> Handler:
+    """Import ``"module:function"``."""
+    module, _, name = spec.partition(":")
+    if not name:
+        raise ValueError(f"handler must be 'module:function', got {spec!r}")
+    return getattr(importlib.import_module(module), name)
+
+
+class _Heartbeat(threading.Thread):
+    """Renews the lease until stopped; sets ``lost`` when the database refuses."""
+
+    def __init__(self, worker: Worker, job: queue.ClaimedJob) -> None:
+        super().__init__(name=f"heartbeat-{job.id}", daemon=True)
+        self.worker, self.job = worker, job
+        self.halt = threading.Event()
+        self.lost = threading.Event()
+        # Our own conservative view of when the lease ends (local monotonic clock).
+        self.valid_until = time.monotonic() + worker.config.lease_s
+
+    def run(self) -> None:
+        cfg = self.worker.config
+        while not self.halt.wait(cfg.heartbeat_interval_s):
+            started = time.monotonic()
+            try:
+                ok = queue.heartbeat(self.worker.engine, self.job, cfg.lease_s)
+            except DBAPIError as exc:
+                _log("heartbeat_error", job_id=self.job.id, error=_short(exc))
+                continue
+            if not ok:
+                self.lost.set()
+                _log("lease_lost", job_id=self.job.id, worker=self.worker.worker_id)
+                return
+            self.valid_until = started + cfg.lease_s
+
+    def stop(self) -> None:
+        self.halt.set()
+        if self.is_alive() and self is not threading.current_thread():
+            self.join(timeout=5)
+
+
+def _short(exc: BaseException) -> str:
+    return f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"[:500]
+
+
+class Worker:
+    """One worker process's loop (see the module docstring)."""
+
+    def __init__(self, config: WorkerConfig, *, handler: Handler | None = None) -> None:
+        self.config = config
+        self.worker_id = config.worker_id or (
+            f"{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:6]}"
+        )
+        self.engine = make_engine(config.database_url)
+        self.session_factory = make_session_factory(self.engine)
+        self.handler = handler or load_handler(config.handler)
+        self.resources: dict[str, Any] = {}
+        self.stopping = threading.Event()
+        self._signals = 0
+        self._in_job = False
+        self._db_down_since: float | None = None
+        self.jobs_run = 0
+
+    # ------------------------------------------------------------------ signals and waits
+    def _on_signal(self, signum: int, _frame: Any) -> None:
+        self._signals += 1
+        self.stopping.set()
+        if self._signals == 1:
+            _log("stopping", worker=self.worker_id, signal=signum, in_job=self._in_job)
+        elif self._in_job:
+            raise _StopNow()
+
+    def install_signal_handlers(self, *, sigint: bool = True) -> None:
+        """SIGTERM (and SIGINT unless ``sigint=False``: pool children, whose parent forwards
+        Ctrl-C as one SIGTERM) stop the loop gracefully; a second signal releases the job."""
+        if threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGTERM, self._on_signal)
+            signal.signal(signal.SIGINT, self._on_signal if sigint else signal.SIG_IGN)
+
+    def stop(self) -> None:
+        """Ask the loop to exit after the current job (thread-safe)."""
+        self.stopping.set()
+
+    def _sleep(self, seconds: float) -> None:
+        self.stopping.wait(seconds)
+
+    # ------------------------------------------------------------- database with retries
+    def _db(
+        self, what: str, fn: Callable[[], Any], *, deadline: Callable[[], float] | None = None
+    ) -> Any:
+        """Run ``fn`` until it does not raise a connection-level error; return its value.
+
+        Gives up (re-raises) once ``time.monotonic()`` passes ``deadline()`` (the end of our
+        lease: after it the fence refuses us anyway) or, without a deadline, when stopping.
+        Integrity errors are not retried (they are bugs or conflicts, not outages).
+        """
+        delay = 0.1
+        while True:
+            try:
+                value = fn()
+            except IntegrityError:
+                raise
+            except DBAPIError as exc:
+                now = time.monotonic()
+                if self._db_down_since is None:
+                    self._db_down_since = now
+                    _log("db_unavailable", worker=self.worker_id, during=what, error=_short(exc))
+                if deadline is not None and now + delay > deadline():
+                    raise
+                if deadline is None and self.stopping.is_set():
+                    raise
+                self._sleep(delay * random.uniform(0.5, 1.0))
+                delay = min(self.config.db_retry_max_s, delay * 2)
+                continue
+            if self._db_down_since is not None:
+                _log(
+                    "db_recovered",
+                    worker=self.worker_id,
+                    down_s=round(time.monotonic() - self._db_down_since, 2),
+                )
+                self._db_down_since = None
+            return value
+
+    # --------------------------------------------------------------------------- the loop
+    def run(self) -> int:
+        """Claim and run jobs until stopped (or idle / max_jobs, if configured)."""
+        cfg = self.config
+        _log("worker_started", worker=self.worker_id, handler=cfg.handler, lease_s=cfg.lease_s)
+        try:
+            while not self.stopping.is_set():
+                try:
+                    job = self._db(
+                        "claim", lambda: queue.claim(self.engine, self.worker_id, cfg.lease_s)
+                    )
+                except DBAPIError:
+                    break  # stopping while the database is away
+                if job is None:
+                    if cfg.exit_when_idle:
+                        break
+                    self._sleep(cfg.poll_s * random.uniform(0.5, 1.5))
+                    continue
+                if not self._process(job):
+                    break
+                self.jobs_run += 1
+                if cfg.max_jobs is not None and self.jobs_run >= cfg.max_jobs:
+                    break
+        finally:
+            _log("worker_stopped", worker=self.worker_id, jobs=self.jobs_run)
+            self.engine.dispose()
+        return 0
+
+    def _process(self, job: queue.ClaimedJob) -> bool:
+        """Run one job; False when the worker must exit now (second stop signal)."""
+        t0 = time.monotonic()
+        beat = _Heartbeat(self, job)
+        self._in_job = True
+        fields: dict[str, Any] = {
+            "job_id": job.id,
+            "passage_id": job.passage_id,
+            "kind": job.kind,
+            "attempt": job.attempt,
+            "worker": self.worker_id,
+        }
+        try:
+            beat.start()
+            try:
+                ctx = JobContext(
+                    job,
+                    self.engine,
+                    self.session_factory,
+                    self.config,
+                    self.worker_id,
+                    self.resources,
+                )
+                store = self.handler(ctx)
+            except _StopNow:
+                raise
+            except Exception as exc:
+                fields.update(self._record_failure(job, exc, beat))
+            else:
+                fields.update(self._complete(job, store, beat))
+        except _StopNow:
+            beat.stop()
+            try:
+                released = queue.release(self.engine, job)
+            except DBAPIError:
+                released = False  # the lease will expire and the job be reclaimed
+            fields.update(status="released" if released else "abandoned")
+            _log("job", seconds=round(time.monotonic() - t0, 3), **fields)
+            return False
+        finally:
+            self._in_job = False
+            beat.stop()
+        _log("job", seconds=round(time.monotonic() - t0, 3), **fields)
+        return True
+
+    def _complete(self, job: queue.ClaimedJob, store: StoreFn | None, beat: _Heartbeat) -> dict:
+        def txn() -> None:
+            with self.session_factory() as session, session.begin():
+                queue.complete(session, job)  # fenced; takes the row lock first
+                if store is not None:
+                    store(session)
+
+        try:
+            self._db("complete", txn, deadline=lambda: beat.valid_until)
+        except queue.LeaseLostError:
+            return {"status": "lease_lost"}
+        except IntegrityError as exc:
+            return self._record_failure(job, exc, beat)
+        except DBAPIError as exc:
+            return {"status": "abandoned", "error": _short(exc)}
+        except Exception as exc:  # store() raised: a failed attempt like any other
+            return self._record_failure(job, exc, beat)
+        return {"status": "done"}
+
+    def _record_failure(self, job: queue.ClaimedJob, exc: BaseException, beat: _Heartbeat) -> dict:
+        from worker.jobs import PermanentJobError
+
+        permanent = isinstance(exc, PermanentJobError)
+        error = "".join(traceback.format_exception(exc)).strip()
+        beat.stop()  # no renewals while we give the job back
+        try:
+            status = self._db(
+                "fail",
+                lambda: queue.fail(
+                    self.engine,
+                    job,
+                    error,
+                    permanent=permanent,
+                    retry_base_s=self.config.retry_base_s,
+                    retry_cap_s=self.config.retry_cap_s,
+                ),
+                deadline=lambda: beat.valid_until,
+            )
+        except queue.LeaseLostError:
+            return {"status": "lease_lost", "error": _short(exc)}
+        except DBAPIError:
+            return {"status": "abandoned", "error": _short(exc)}
+        return {"status": "retry" if status == "queued" else "dead", "error": _short(exc)}
+
+
+def run_worker(config: WorkerConfig, *, sigint: bool = True) -> int:
+    """Entry point of one worker process."""
+    configure_logging()
+    worker = Worker(config)
+    worker.install_signal_handlers(sigint=sigint)
+    return worker.run()
+
+
+def _child_main(config_dict: dict[str, Any]) -> None:
+    sys.exit(run_worker(WorkerConfig(**config_dict), sigint=False))
+
+
+def run_pool(config: WorkerConfig, concurrency: int, *, restart_delay_s: float = 1.0) -> int:
+    """Run ``concurrency`` worker processes; restart any that crash; forward stop signals.
+
+    A child that exits with status 0 (idle exit, max_jobs, graceful stop) is not replaced.
+    Returns 0 when every child ended cleanly, 1 otherwise.
+    """
+    configure_logging()
+    if concurrency <= 1:
+        return run_worker(config)
+    ctx = mp.get_context("spawn")  # fresh interpreters: no inherited connections or locks
+    stopping = threading.Event()
+    signals = [0]
+
+    def on_signal(signum: int, _frame: Any) -> None:
+        signals[0] += 1
+        stopping.set()
+        for p in procs:
+            if p.is_alive() and p.pid:
+                os.kill(p.pid, signal.SIGTERM)
+
+    cfg = asdict(config)
+    procs: list[Any] = []
+
+    def spawn() -> Any:
+        p = ctx.Process(target=_child_main, args=(cfg,), daemon=False)
+        p.start()
+        return p
+
+    procs = [spawn() for _ in range(concurrency)]
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    _log("pool_started", concurrency=concurrency, pids=[p.pid for p in procs])
+    failed = False
+    while procs:
+        time.sleep(0.2)
+        for p in list(procs):
+            if p.is_alive():
+                continue
+            procs.remove(p)
+            if p.exitcode not in (0, None):
+                failed = True
+                _log("worker_crashed", pid=p.pid, exitcode=p.exitcode)
+                if not stopping.is_set():
+                    time.sleep(restart_delay_s)
+                    procs.append(spawn())
+    _log("pool_stopped")
+    return 1 if failed and not stopping.is_set() else 0
