@@ -1,0 +1,114 @@
+"""``crossmon serve``: the API (uvicorn) plus N in-process worker processes, one command.
+
+Applies the migrations, then starts the worker pool (:func:`worker.loop.run_pool`) in a child
+process and uvicorn in this one. Stopping the server (Ctrl-C / SIGTERM) stops the workers
+gracefully (each finishes its current job). Embedded default: SQLite and the raw file store
+under ``./crossmon-data``; ``CROSSMON_DATABASE_URL=postgresql+psycopg://...`` switches to
+PostgreSQL, and then more workers can run anywhere with ``crossmon worker``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import sys
+import threading
+import time
+from typing import Any
+
+from app.commands._service import add_data_dir, settings_from_args
+
+NAME = "serve"
+HELP = "Run the API and background workers (SQLite under ./crossmon-data by default)."
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1)")
+    parser.add_argument("--port", type=int, default=8000, help="port (default 8000)")
+    add_data_dir(parser)
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        metavar="N",
+        help="worker processes running the analysis (default 1; 0 = API only)",
+    )
+    parser.add_argument("--log-level", default="info", help="uvicorn log level (default info)")
+    parser.add_argument(
+        "--access-log",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="log every request (default on)",
+    )
+
+
+def _pool_main(config: dict[str, Any], concurrency: int, parent_pid: int) -> None:
+    """Child process: the worker pool, stopped when the server process goes away."""
+    from worker.loop import WorkerConfig, run_pool
+
+    def watch_parent() -> None:
+        # kill -9 of the server must not leave orphan workers behind.
+        while os.getppid() == parent_pid:
+            time.sleep(1.0)
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    threading.Thread(target=watch_parent, daemon=True).start()
+    sys.exit(run_pool(WorkerConfig(**config), concurrency))
+
+
+def start_workers(settings: Any, concurrency: int) -> Any:
+    """Start the worker pool process for ``settings``; returns it (or None for 0)."""
+    if concurrency <= 0:
+        return None
+    import multiprocessing as mp
+
+    config = {
+        "database_url": settings.effective_database_url,
+        "store_dir": str(settings.effective_store_dir.resolve()),
+        "lease_s": settings.job_lease_s,
+    }
+    proc = mp.get_context("spawn").Process(
+        target=_pool_main, args=(config, concurrency, os.getpid()), name="crossmon-workers"
+    )
+    proc.start()
+    return proc
+
+
+def stop_workers(proc: Any, timeout_s: float = 30.0) -> None:
+    if proc is None or not proc.is_alive():
+        return
+    os.kill(proc.pid, signal.SIGTERM)
+    proc.join(timeout_s)
+    if proc.is_alive():
+        proc.kill()
+        proc.join(5)
+
+
+def run(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    from app.main import create_app
+
+    settings = settings_from_args(args)  # migrations applied here
+    os.environ.setdefault("CROSSMON_DATA_DIR", str(settings.data_dir))
+    app = create_app(settings)
+    workers = start_workers(settings, args.workers)
+    print(
+        f"crossmon: API on http://{args.host}:{args.port} (docs /docs), {args.workers} worker(s),"
+        f" data in {settings.data_dir.resolve()}",
+        file=sys.stderr,
+        flush=True,
+    )
+    try:
+        uvicorn.run(
+            app,
+            host=args.host,
+            port=args.port,
+            log_level=args.log_level,
+            access_log=args.access_log,
+            timeout_graceful_shutdown=10,
+        )
+    finally:
+        stop_workers(workers)
+    return 0
