@@ -33,6 +33,8 @@ from typing import Literal
 
 import numpy as np
 from scipy import fft as sfft
+from scipy.sparse import csc_matrix
+from scipy.sparse.linalg import splu
 
 G_MPS2 = 9.80665
 TONNE_KN = G_MPS2  # 1 t of axle load is 9.80665 kN
@@ -337,7 +339,7 @@ def _track_model(track: TrackParams) -> _TrackModel:
             f_gap[zi] += kb * gap_m  # contact force kb (z - gap): constant part on the RHS
         E = np.zeros((ndof, len(out_dofs)))
         E[out_dofs, np.arange(len(out_dofs))] = 1.0
-        rows = np.linalg.solve(Ks, E).T  # (outputs, ndof): symmetric K, so rows of K^-1
+        rows = _solve(Ks, E).T  # (outputs, ndof): symmetric K, so rows of K^-1
         gap_disp = rows @ f_gap if active else np.zeros(len(out_dofs))
         sets.append((active, rows[:, :n_rail].copy(), gap_disp))
     # rail point stiffness at the sensor (all sleepers in contact) for the P2 frequency
@@ -346,7 +348,7 @@ def _track_model(track: TrackParams) -> _TrackModel:
         K_lin[n_rail + s, n_rail + s] += kb
     e_w = np.zeros(ndof)
     e_w[2 * half * per_bay] = 1.0
-    point_stiffness = 1.0 / float(np.linalg.solve(K_lin, e_w)[2 * half * per_bay])
+    point_stiffness = 1.0 / float(_solve(K_lin, e_w[:, None])[2 * half * per_bay, 0])
     return _TrackModel(
         node_x_m=node_x,
         sets=sets,
@@ -354,6 +356,11 @@ def _track_model(track: TrackParams) -> _TrackModel:
         gap_m=gap_m,
         point_stiffness_n_m=point_stiffness,
     )
+
+
+def _solve(K: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """Solve the sparse (banded) track system; a dense LAPACK solve is slower here."""
+    return np.asarray(splu(csc_matrix(K)).solve(rhs))
 
 
 def _influence(model: _TrackModel, rows: np.ndarray, x_m: np.ndarray) -> np.ndarray:
@@ -483,6 +490,9 @@ class SyntheticPassage:
         End of the wake-up burst, s (None without one).
     disp_quasi_static_mm : np.ndarray
         The quasi-static part of ``disp_mm``, mm (diagnostics).
+    p2_frequency_hz, p1_frequency_hz : float
+        Natural frequencies of the P2 (wheel + track on the track stiffness) and P1 (contact,
+        through the pad) responses, Hz.
     """
 
     acc_g: np.ndarray
@@ -501,6 +511,8 @@ class SyntheticPassage:
     first_bogies_missing: int = 0
     wakeup_end_s: float | None = None
     disp_quasi_static_mm: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
+    p2_frequency_hz: float = float("nan")
+    p1_frequency_hz: float = float("nan")
 
     @property
     def n_samples(self) -> int:
@@ -539,13 +551,69 @@ def _oscillator_spectrum(
     return h * np.exp(-0.5 * (w * pulse_sigma_s) ** 2)
 
 
-def _impact_sum(f_hz: np.ndarray, times_s: np.ndarray, amps: np.ndarray) -> np.ndarray:
-    """Spectrum of a train of delta impulses at exact (off-grid) ``times_s``."""
-    out = np.zeros(f_hz.size, dtype=complex)
+def _impact_sums(f_hz: np.ndarray, times_s: np.ndarray, amps: np.ndarray) -> np.ndarray:
+    """Spectra of trains of delta impulses at exact (off-grid) ``times_s``.
+
+    ``amps`` has shape (n_trains, n_times); returns (n_trains, n_freq): for each train
+    ``sum_k amps[j, k] exp(-2 pi i f t_k)``.
+    """
+    out = np.zeros((amps.shape[0], f_hz.size), dtype=complex)
     w = -2j * np.pi * f_hz
-    for t, a in zip(times_s, amps, strict=True):
-        out += a * np.exp(w * t)
+    for k, t in enumerate(times_s):
+        e = np.exp(w * t)
+        for j in range(amps.shape[0]):
+            out[j] += amps[j, k] * e
     return out
+
+
+def _impact_parameters(
+    track: TrackParams,
+    layout: TrainLayout,
+    model: _TrackModel,
+    v: float,
+    f: np.ndarray,
+    fs_hz: float,
+    receptance_m_n: float,
+    p2_wheel: np.ndarray,
+    p1_passage: float,
+    p1_wheel: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, tuple[float, float], np.ndarray, np.ndarray]:
+    """Per-wheel amplitudes (unit initial velocity, m/s) and oscillator spectra of P2 and P1.
+
+    Returns ``(amp2, amp1, (f2_hz, f1_hz), spec2, spec1)``.
+    """
+    dip = track.dip_mrad * 1e-3
+    mu = layout.unsprung_mass_kg
+    m_tot = mu + _TRACK_MASS_KG
+    kt = model.point_stiffness_n_m
+    f2 = math.sqrt(kt / m_tot) / (2 * math.pi)
+    # P2 (Jenkins): the wheel's vertical velocity changes by 2 alpha v at the dip; the coupled
+    # wheel + track mass oscillates on the track stiffness, force = kt z. Only a share of that
+    # force reaches the sensor sleeper as displacement (_P2_TRANSMISSION, from paper 6.2:
+    # +64 kN contact force gave only +0.09 mm).
+    v_imp = 2 * dip * v * math.sqrt(mu / m_tot)
+    amp2 = _P2_TRANSMISSION * receptance_m_n * kt * v_imp * p2_wheel
+    spec2 = _oscillator_spectrum(f, f2, _P2_DAMPING, 0.1 / v)
+    # P1: high-frequency wheel-rail contact response, transmitted through the pad to the
+    # sleeper; soft pads isolate it. Scaled to a target peak sleeper acceleration per wheel.
+    kp = track.pad_stiffness
+    f1 = 450.0 * (kp / 120.0) ** 0.2
+    spec1 = _oscillator_spectrum(f, f1, _P1_DAMPING, 2e-4)
+    unit1 = fs_hz * sfft.irfft(-((2 * np.pi * f) ** 2) * spec1)
+    unit1_peak = float(np.max(np.abs(unit1)))  # m/s^2 per unit amplitude
+    pad_factor = (kp / (kp + _P1_PAD_REF_MN_M)) ** _P1_PAD_EXPONENT
+    trailing_factor = 1.1 if track.direction == "trailing" else 1.0
+    p1_peak_g = (
+        _P1_PEAK_G_REF
+        * pad_factor
+        * trailing_factor
+        * (dip / (_NOMINAL_DIP_MRAD["facing"] * 1e-3))
+        * (v / _REF_SPEED_MPS)
+        * p1_passage
+        * p1_wheel
+    )
+    amp1 = p1_peak_g * G_MPS2 / unit1_peak
+    return amp2, amp1, (f2, f1), spec2, spec1
 
 
 def simulate_passage(
@@ -608,81 +676,68 @@ def simulate_passage(
     lead_out = 0.3 + 12.0 / v if lead_out_s is None else float(lead_out_s)
     t_axle = lead_in + axle_x / v  # full-train timeline
     n_full = math.ceil((lead_in + axle_x[-1] / v + lead_out) * fs_hz)
-    t = np.arange(n_full) / fs_hz
 
     # ---- quasi-static sleeper displacement (m) -------------------------------------------------
+    # Superposition over axles is a convolution of the (time-scaled) influence line with a train
+    # of impulses at the exact, off-grid axle times: done in the frequency domain, which is also a
+    # band-limited (alias-free) sampling of the exact influence line.
     model = _track_model(track)
     reach = _INFLUENCE_TAPER_M[1]
+    m_half = math.ceil(reach / v * fs_hz) + 1
+    n_fft = sfft.next_fast_len(n_full + 2 * m_half + int(0.2 * fs_hz), real=True)
+    f = sfft.rfftfreq(n_fft, 1.0 / fs_hz)
+    offset = _IMPACT_OFFSET_M[track.direction]
+    rows_all = np.concatenate([rows for _, rows, _ in model.sets], axis=0)  # (R, rail dofs)
+    t_rel = np.arange(-m_half, m_half + 1) / fs_hz
+    infl = _influence(model, rows_all, v * t_rel)  # (R, 2 m_half + 1), m/N
+    buf = np.zeros((rows_all.shape[0], n_fft))
+    buf[:, : m_half + 1] = infl[:, m_half:]
+    buf[:, -m_half:] = infl[:, :m_half]  # negative times wrap around (circular convolution)
+    infl_spec = sfft.rfft(buf, axis=1)
+    del buf
+    # dynamic amplitudes are drawn here so that the random stream does not depend on voids
+    p2_wheel = rng.lognormal(0.0, 0.1, axle_x.size)
+    p1_passage = rng.lognormal(0.0, 0.15)  # wheel/rail condition, temperature of the day
+    p1_wheel = rng.lognormal(0.0, 0.3, axle_x.size)  # wheel by wheel
+    # the impacts use the same exponentials: t_imp = t_axle + offset / v (a phase shift)
+    lin_rows = model.sets[-1][1]
+    receptance = float(_influence(model, lin_rows[:1], np.array([offset]))[0, 0])  # m/N
+    amp2, amp1, (f2, f1), spec2, spec1 = _impact_parameters(
+        track, layout, model, v, f, fs_hz, receptance, p2_wheel, p1_passage, p1_wheel
+    )
+    sums = _impact_sums(f, t_axle, np.vstack([axle_q_n / 2.0, amp2, amp1]))
+    load_sum = sums[0]  # each rail carries half the axle load
+    shift = np.exp(-2j * np.pi * f * (offset / v))
+    # keep the whole circular buffer: parts of the passage before t = 0 (a short lead-in) wrap
+    # to its end, and the derivative below must see them
+    per_out = sfft.irfft(infl_spec * load_sum, n_fft, axis=1)
     n_out = 1 + len(model.voided_idx)
-    per_set = np.zeros((len(model.sets), n_out, n_full))
-    for k in range(axle_x.size):
-        i0 = max(0, math.floor((t_axle[k] - reach / v) * fs_hz))
-        i1 = min(n_full, math.ceil((t_axle[k] + reach / v) * fs_hz) + 1)
-        xk = v * (t[i0:i1] - t_axle[k])  # axle position past the sensor, m
-        for s_i, (_, rows, _) in enumerate(model.sets):
-            per_set[s_i, :, i0:i1] += (axle_q_n[k] / 2.0) * _influence(model, rows, xk)
+    per_set = per_out.reshape(len(model.sets), n_out, n_fft)
     for s_i, (_, _, gap_disp) in enumerate(model.sets):
         per_set[s_i] += gap_disp[:, None]
     if len(model.sets) == 1:
-        qs_m = per_set[0, 0]
+        qs_m = per_set[0, 0].copy()
     else:
         # active set: each voided sleeper is in contact exactly where its displacement >= gap
-        viol = np.zeros((len(model.sets), n_full))
+        viol = np.zeros((len(model.sets), n_fft))
         for s_i, (active, _, _) in enumerate(model.sets):
             for j in range(len(model.voided_idx)):
                 z = per_set[s_i, 1 + j] - model.gap_m
                 viol[s_i] += np.maximum(-z, 0.0) if j in active else np.maximum(z, 0.0)
         best = np.argmin(viol, axis=0)
-        qs_m = per_set[best, 0, np.arange(n_full)]
+        qs_m = per_set[best, 0, np.arange(n_fft)]
+    del per_out, per_set
 
     # ---- dynamic impact responses ---------------------------------------------------------------
-    n_fft = sfft.next_fast_len(n_full + int(0.2 * fs_hz), real=True)
-    f = sfft.rfftfreq(n_fft, 1.0 / fs_hz)
-    offset = _IMPACT_OFFSET_M[track.direction]
-    t_imp = t_axle + offset / v
-    dip = track.dip_mrad * 1e-3
-    mu = layout.unsprung_mass_kg
-    m_tot = mu + _TRACK_MASS_KG
-    kt = model.point_stiffness_n_m
-    f2 = math.sqrt(kt / m_tot) / (2 * math.pi)
-    # P2: the wheel's vertical velocity changes by 2 alpha v at the dip (Jenkins); the coupled
-    # wheel + track mass oscillates on the track stiffness; force = kt * z
-    v_imp = 2 * dip * v * math.sqrt(mu / m_tot)
-    # receptance of the sensor sleeper to a force at the impact point: with all sleepers in
-    # contact when the voids have a finite gap (the dynamic load closes them), else voided
-    lin_rows = model.sets[-1][1]
-    receptance = float(_influence(model, lin_rows[:1], np.array([offset]))[0, 0])  # m/N
-    p2_wheel = rng.lognormal(0.0, 0.1, axle_x.size)
-    amp2 = _P2_TRANSMISSION * receptance * kt * v_imp * p2_wheel
-    spec2 = _oscillator_spectrum(f, f2, _P2_DAMPING, 0.1 / v)
     # irfft of a sampled continuous spectrum needs the factor fs (df = fs / n_fft)
-    disp_dyn_spec = fs_hz * spec2 * _impact_sum(f, t_imp, amp2)
-    # P1: high-frequency contact response transmitted through the pad to the sleeper
-    kp = track.pad_stiffness
-    f1 = 450.0 * (kp / 120.0) ** 0.2
-    spec1 = _oscillator_spectrum(f, f1, _P1_DAMPING, 2e-4)
-    unit1 = fs_hz * sfft.irfft(-((2 * np.pi * f) ** 2) * spec1, n_fft)
-    unit1_peak = float(np.max(np.abs(unit1)))  # m/s^2 per unit amplitude
-    pad_factor = (kp / (kp + _P1_PAD_REF_MN_M)) ** _P1_PAD_EXPONENT
-    trailing_factor = 1.1 if track.direction == "trailing" else 1.0
-    p1_peak_g = (
-        _P1_PEAK_G_REF
-        * pad_factor
-        * trailing_factor
-        * (dip / (_NOMINAL_DIP_MRAD["facing"] * 1e-3))
-        * (v / _REF_SPEED_MPS)
-        * rng.lognormal(0.0, 0.15)  # passage: wheel/rail condition, temperature
-        * rng.lognormal(0.0, 0.3, axle_x.size)  # wheel by wheel
-    )
-    amp1 = p1_peak_g * G_MPS2 / unit1_peak
-    disp_dyn_spec = disp_dyn_spec + fs_hz * spec1 * _impact_sum(f, t_imp, amp1)
-    disp_dyn_m = sfft.irfft(disp_dyn_spec, n_fft)[:n_full]
+    disp_dyn_spec = fs_hz * shift * (spec2 * sums[1] + spec1 * sums[2])
+    disp_dyn_m = sfft.irfft(disp_dyn_spec, n_fft)
 
-    disp_m = qs_m + disp_dyn_m
-    # the exact second derivative of the displacement (spectral, same grid)
-    pad = np.zeros(n_fft)
-    pad[:n_full] = disp_m
-    acc_full = sfft.irfft(-((2 * np.pi * f) ** 2) * sfft.rfft(pad), n_fft)[:n_full] / G_MPS2
+    disp_circ = qs_m + disp_dyn_m
+    # the exact second derivative of the displacement (spectral, same periodic grid)
+    acc_full = sfft.irfft(-((2 * np.pi * f) ** 2) * sfft.rfft(disp_circ), n_fft)[:n_full] / G_MPS2
+    disp_m = disp_circ[:n_full]
+    qs_m = qs_m[:n_full]
 
     # ---- the recorded window -------------------------------------------------------------------
     bogie_of_axle = (
@@ -731,6 +786,8 @@ def simulate_passage(
         first_bogies_missing=first_bogies_missing,
         wakeup_end_s=wakeup_end,
         disp_quasi_static_mm=qs_mm,
+        p2_frequency_hz=f2,
+        p1_frequency_hz=f1,
     )
 
 
