@@ -956,11 +956,14 @@ def passage_file_bytes(
 
     CSV/TSV: ``# key: value`` metadata lines (always ``fs_hz`` and ``unit``), then a header row
     (``acc_g`` / ``acc_mps2``, or ``t_s`` plus that), then one sample per row. NPY: the 1-D array
-    only (the sample rate must be given separately). NPZ: ``acc_g`` or ``acc_mps2`` plus ``fs_hz``
-    (and the metadata as string scalars). ``gz`` gzip-compresses (deterministic, mtime 0).
+    in g only (the sample rate must be given separately; ``unit="mps2"`` is refused). NPZ:
+    ``acc_g`` or ``acc_mps2`` plus ``fs_hz`` (and the metadata as string scalars). ``gz``
+    gzip-compresses (deterministic, mtime 0).
     """
     if unit not in ("g", "mps2"):
         raise ValueError("unit must be 'g' or 'mps2'")
+    if fmt == "npy" and unit != "g":
+        raise ValueError("a .npy passage is in g by definition (docs/CONTRACTS.md)")
     values = passage.acc_g if unit == "g" else passage.acc_g * G_MPS2
     col = "acc_g" if unit == "g" else "acc_mps2"
     meta = {"fs_hz": f"{passage.fs_hz:g}", "unit": unit}

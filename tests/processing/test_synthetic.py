@@ -107,3 +107,101 @@ def test_csv_and_npz_formats(x2: syn.SyntheticPassage) -> None:
     z = np.load(io.BytesIO(gzip.decompress(syn.passage_file_bytes(x2, "npz", gz=True))))
     np.testing.assert_array_equal(z["acc_g"], x2.acc_g)
     assert float(z["fs_hz"]) == 20000.0
+
+
+@pytest.mark.parametrize("fmt", ["csv", "tsv", "npy", "npz"])
+@pytest.mark.parametrize("gz", [False, True])
+@pytest.mark.parametrize("unit", ["g", "mps2"])
+def test_round_trip_through_read_passage(fmt: str, gz: bool, unit: str) -> None:
+    from app.processing.passage_file import read_passage
+
+    p = simulate_passage("regional", 50.0, noise=NoiseParams(quantise_bits=16, clip_g=50.0))
+    if fmt == "npy" and unit == "mps2":
+        with pytest.raises(ValueError, match="in g"):
+            syn.passage_file_bytes(p, fmt, unit=unit)
+        return
+    meta = syn.labelled_metadata(p) | {"crossing": "HOR-22A"}
+    data = syn.passage_file_bytes(p, fmt, gz=gz, metadata=meta, unit=unit)
+    rec = read_passage(data, fs_hz=p.fs_hz if fmt == "npy" else None)
+    assert rec.fs_hz == p.fs_hz
+    np.testing.assert_allclose(rec.acc_g, p.acc_g, rtol=1e-8, atol=1e-9)
+    if fmt != "npy":
+        assert rec.metadata["train_type"] == "regional"
+        assert float(rec.metadata["speed_mps"]) == pytest.approx(50.0)
+        assert rec.metadata["crossing"] == "HOR-22A"
+
+
+def test_time_column_round_trip() -> None:
+    from app.processing.passage_file import read_passage
+
+    p = simulate_passage("X31", 40.0, fs_hz=10000.0)
+    data = syn.passage_file_bytes(p, "csv", time_column=True)
+    text = data.decode()
+    assert "\nt_s,acc_g\n" in text
+    rec = read_passage(data.replace(b"# fs_hz: 10000\n", b""))  # rate from the time column
+    assert rec.fs_hz == pytest.approx(10000.0)
+    np.testing.assert_allclose(rec.acc_g, p.acc_g, rtol=1e-8, atol=1e-12)
+
+
+def test_cli_simulate_writes_labelled_files_and_truth(tmp_path) -> None:
+    from app.cli import main
+    from app.processing.passage_file import read_passage
+
+    rc = main(
+        [
+            "simulate",
+            "--train",
+            "mix",
+            "--count",
+            "3",
+            "--out-dir",
+            str(tmp_path),
+            "--labelled",
+            "--truth",
+            "--gzip",
+            "--seed",
+            "5",
+            "--pad",
+            "soft",
+            "--wakeup",
+        ]
+    )
+    assert rc == 0
+    files = sorted(tmp_path.glob("*.csv.gz"))
+    truths = sorted(tmp_path.glob("*.truth.csv"))
+    assert len(files) == 3 and len(truths) == 3
+    for f, t in zip(files, truths, strict=True):
+        rec = read_passage(f.read_bytes())
+        assert rec.metadata["train_type"] in {"X2", "X31", "freight", "regional"}
+        assert 20.0 <= float(rec.metadata["speed_mps"]) <= 60.0
+        assert rec.metadata["train_type"] in f.name
+        truth = np.loadtxt(t, delimiter=",", comments="#", skiprows=1)
+        assert truth.shape == (rec.acc_g.size, 2)
+        assert truth[:, 1].max() > 0.3  # a train passed: the true displacement is there
+
+
+def test_cli_simulate_single_file(tmp_path) -> None:
+    from app.cli import main
+    from app.processing.passage_file import read_passage
+
+    out = tmp_path / "p.npz"
+    assert (
+        main(
+            [
+                "simulate",
+                "--train",
+                "X2",
+                "--speed-mps",
+                "44",
+                "--format",
+                "npz",
+                "--no-noise",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
+    rec = read_passage(out.read_bytes())
+    ref = simulate_passage("X2", 44.0, seed=0)
+    np.testing.assert_array_equal(rec.acc_g, ref.acc_g)
