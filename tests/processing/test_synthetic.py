@@ -175,7 +175,9 @@ def test_cli_simulate_writes_labelled_files_and_truth(tmp_path) -> None:
         assert rec.metadata["train_type"] in {"X2", "X31", "freight", "regional"}
         assert 20.0 <= float(rec.metadata["speed_mps"]) <= 60.0
         assert rec.metadata["train_type"] in f.name
-        truth = np.loadtxt(t, delimiter=",", comments="#", skiprows=1)
+        lines = [ln for ln in t.read_text().splitlines() if not ln.startswith("#")]
+        assert lines[0] == "t_s,disp_mm"
+        truth = np.array([ln.split(",") for ln in lines[1:]], dtype=float)
         assert truth.shape == (rec.acc_g.size, 2)
         assert truth[:, 1].max() > 0.3  # a train passed: the true displacement is there
 
