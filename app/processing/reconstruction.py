@@ -1,0 +1,591 @@
+"""Sleeper displacement from sleeper acceleration (paper section 4.2, and our robust default).
+
+Both methods share the same machinery:
+
+1. quadratic detrend of the acceleration, zero-padding to a power of two N with a frequency
+   resolution of at most 0.04 Hz (N = 2^19 at 20 kHz),
+2. frequency-domain double integration (FDI): real FFT, multiply by -1/omega^2 (0 at DC),
+   brick-wall high-pass zeroing every bin with f <= f_p, inverse FFT, first T samples,
+3. a linear baseline operator fitted to the at-rest samples and subtracted,
+4. f_p chosen in (0, fmax] by a criterion.
+
+``method="paper"`` is the literal reference: 2 m envelope mask (Eq. 1-3), piecewise-linear
+baseline through the at-rest samples smoothed by a 10 m low-pass (Eq. 10), Eq. 11 objective.
+``method="robust"`` (default): mask from the wheel impacts (every axle, a basin half-length
+around it), a smoothing-spline baseline (the optimal interpolant of doubly integrated noise
+across an unpinned gap), and a held-out criterion: part of the at-rest samples is left out of the
+baseline fit and f_p minimises the baseline's prediction error there.
+
+The cut-off search works on a coarse grid (every q-th sample, ~500 Hz). Every candidate's
+coarse samples are the full-band result minus a few low-frequency sinusoids (the high-pass only
+removes bins 1..p), so all candidates in (0, fmax] are built from ONE inverse FFT and scored in
+one batch (``cutoff_search="exhaustive"``). ``"two_stage"`` is the paper's scan (0.2 Hz steps,
+then every bin within 0.2 Hz of the best), one full inverse FFT per visited candidate, scored on
+exactly the same coarse samples with the same operator, so the two are directly comparable.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+from scipy import fft as sfft
+from scipy import linalg, signal
+
+from app.processing.at_rest import (
+    axle_at_rest_mask,
+    paper_at_rest_mask,
+    quadratic_detrend,
+    segments,
+)
+
+G0_MPS2 = 9.80665  # standard gravity, m/s^2 per g
+
+Method = Literal["robust", "paper"]
+Search = Literal["exhaustive", "two_stage"]
+
+
+@dataclass(frozen=True)
+class Reconstruction:
+    """Result of :func:`reconstruct_displacement`.
+
+    Attributes
+    ----------
+    disp_mm : ndarray, shape (T,)
+        Sleeper displacement relative to the at-rest position, mm, positive down.
+    at_rest : ndarray of bool, shape (T,)
+        Samples treated as at rest (baseline pinned there).
+    cutoff_hz : float
+        Chosen brick-wall high-pass frequency f_p, Hz.
+    objective : float
+        Criterion value at the chosen f_p (Eq. 11 for "paper", held-out mean square in mm^2 for
+        "robust").
+    method : str
+        "robust" or "paper".
+    params : dict
+        Everything needed to reproduce the result (n_fft, search, masks, criteria, ...).
+    """
+
+    disp_mm: np.ndarray
+    at_rest: np.ndarray
+    cutoff_hz: float
+    objective: float
+    method: str
+    params: dict[str, Any] = field(default_factory=dict)
+
+
+# --------------------------------------------------------------------------------------------
+# FDI
+# --------------------------------------------------------------------------------------------
+
+
+def fft_length(n_samples: int, fs_hz: float, max_resolution_hz: float = 0.04) -> int:
+    """Zero-padded FFT length: a power of two, >= n_samples, resolution <= max_resolution_hz.
+
+    Parameters
+    ----------
+    n_samples : int
+        Recording length, samples.
+    fs_hz : float
+        Sampling rate, Hz.
+    max_resolution_hz : float
+        Largest acceptable bin spacing fs/N, Hz (paper: about 0.04 Hz).
+
+    Returns
+    -------
+    int
+        N (2^19 for up to 26 s at 20 kHz).
+    """
+    need = max(int(n_samples), int(np.ceil(fs_hz / max_resolution_hz)), 2)
+    return 1 << int(np.ceil(np.log2(need)))
+
+
+def displacement_spectrum(acc_g: np.ndarray, fs_hz: float, n_fft: int) -> np.ndarray:
+    """Real-FFT spectrum of the doubly integrated, quadratically detrended acceleration.
+
+    Parameters
+    ----------
+    acc_g : ndarray, shape (T,)
+        Acceleration, g, positive down.
+    fs_hz : float
+        Sampling rate, Hz.
+    n_fft : int
+        Zero-padded length N.
+
+    Returns
+    -------
+    ndarray of complex128, shape (N//2 + 1,)
+        Displacement spectrum in mm (``irfft(..., n_fft)[:T]`` is the displacement); the DC bin
+        is zero (H[0] = 0 in Eq. 7).
+    """
+    a_mm = quadratic_detrend(acc_g) * (G0_MPS2 * 1000.0)
+    spec = sfft.rfft(a_mm, n=n_fft, workers=1)
+    omega = 2.0 * np.pi * fs_hz / n_fft * np.arange(1, spec.size)
+    spec[0] = 0.0
+    spec[1:] *= -1.0 / (omega * omega)
+    return spec
+
+
+def integrate_acceleration(
+    acc_g: np.ndarray, fs_hz: float, cutoff_hz: float, *, n_fft: int | None = None
+) -> np.ndarray:
+    """FDI with a brick-wall high-pass at ``cutoff_hz`` and no baseline correction.
+
+    Parameters
+    ----------
+    acc_g : ndarray, shape (T,)
+        Acceleration, g, positive down.
+    fs_hz : float
+        Sampling rate, Hz.
+    cutoff_hz : float
+        Bins with f <= cutoff_hz are zeroed (Eq. 8), Hz.
+    n_fft : int, optional
+        Zero-padded length; default :func:`fft_length`.
+
+    Returns
+    -------
+    ndarray, shape (T,)
+        Displacement, mm, positive down, zero phase.
+    """
+    acc_g = np.asarray(acc_g, dtype=np.float64)
+    n = acc_g.size
+    n_fft = n_fft or fft_length(n, fs_hz)
+    spec = displacement_spectrum(acc_g, fs_hz, n_fft)
+    p = int(np.floor(cutoff_hz * n_fft / fs_hz + 1e-9))
+    spec[: p + 1] = 0.0
+    return sfft.irfft(spec, n=n_fft, workers=1)[:n]
+
+
+# --------------------------------------------------------------------------------------------
+# Linear baseline operators on the coarse grid (rows of M are candidate signals)
+# --------------------------------------------------------------------------------------------
+
+
+def _pli_index(rest: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Left/right at-rest neighbours and weights: pli = w*M[:, left] + (1-w)*M[:, right]."""
+    idx = np.flatnonzero(rest)
+    n = rest.size
+    pos = np.arange(n)
+    j = np.searchsorted(idx, pos, side="right") - 1  # last rest index <= pos
+    left = idx[np.clip(j, 0, idx.size - 1)]
+    right = idx[np.clip(j + 1, 0, idx.size - 1)]
+    # Constant extrapolation before the first / after the last rest sample (np.interp rule).
+    left = np.where(j < 0, idx[0], left)
+    right = np.where(j < 0, idx[0], right)
+    span = (right - left).astype(np.float64)
+    w = np.where(span > 0, (right - pos) / np.where(span > 0, span, 1.0), 1.0)
+    w = np.where(rest, 1.0, w)
+    right = np.where(rest, pos, right)
+    left = np.where(rest, pos, left)
+    return left, right, w
+
+
+class PaperBaseline:
+    """Eq. 10: piecewise-linear through the at-rest samples, then a 10 m low-pass.
+
+    Parameters
+    ----------
+    rest : ndarray of bool, shape (Tc,)
+        At-rest samples of the coarse grid.
+    fs_hz : float
+        Coarse-grid rate, Hz.
+    cutoff_hz : float
+        Low-pass cut-off (speed / 10 m), Hz; zero-phase 4th-order Butterworth (sosfiltfilt).
+    """
+
+    def __init__(self, rest: np.ndarray, fs_hz: float, cutoff_hz: float) -> None:
+        self.rest = np.asarray(rest, dtype=bool)
+        self.has_rest = bool(self.rest.any())
+        if self.has_rest:
+            self.left, self.right, self.w = _pli_index(self.rest)
+        wn = min(cutoff_hz / (fs_hz / 2.0), 0.99)
+        self.sos = signal.butter(4, wn, output="sos")
+
+    def apply(self, m: np.ndarray) -> np.ndarray:
+        """Baseline of every row of ``m`` (shape (K, Tc) or (Tc,)), same shape."""
+        if not self.has_rest:
+            return np.zeros_like(m)
+        pli = self.w * m[..., self.left] + (1.0 - self.w) * m[..., self.right]
+        if pli.shape[-1] <= 3 * (2 * len(self.sos) + 1):
+            return pli
+        return signal.sosfiltfilt(self.sos, pli, axis=-1)
+
+
+class SplineBaseline:
+    """Smoothing spline through the at-rest samples (discrete, second-difference penalty).
+
+    Minimises sum_rest (m - b)^2 + lam * sum (b[i-1] - 2 b[i] + b[i+1])^2. Across an unpinned gap
+    the solution is a cubic spline, the posterior mean of doubly integrated white noise given its
+    values and slopes at the gap edges, i.e. the best linear predictor of the integration wander.
+    Inside at-rest segments it follows the data with a low-pass of cut-off ``cutoff_hz``.
+
+    Parameters
+    ----------
+    rest : ndarray of bool, shape (Tc,)
+        At-rest samples of the coarse grid.
+    fs_hz : float
+        Coarse-grid rate, Hz.
+    cutoff_hz : float
+        Smoothing cut-off inside at-rest segments, Hz (lam = (fs / (2 pi fc))^4).
+    """
+
+    def __init__(self, rest: np.ndarray, fs_hz: float, cutoff_hz: float) -> None:
+        self.rest = np.asarray(rest, dtype=bool)
+        n = self.rest.size
+        self.has_rest = int(self.rest.sum()) >= 2 and n >= 3
+        if not self.has_rest:
+            return
+        lam = (fs_hz / (2.0 * np.pi * cutoff_hz)) ** 4
+        main = np.full(n, 6.0)
+        main[[0, -1]] = 1.0
+        main[[1, -2]] = 5.0
+        off1 = np.full(n - 1, -4.0)
+        off1[[0, -1]] = -2.0
+        ab = np.zeros((3, n))
+        ab[0, 2:] = lam
+        ab[1, 1:] = lam * off1
+        ab[2] = lam * main + self.rest
+        self.ab = ab
+        self.wf = self.rest.astype(np.float64)
+
+    def apply(self, m: np.ndarray) -> np.ndarray:
+        """Baseline of every row of ``m`` (shape (K, Tc) or (Tc,)), same shape."""
+        if not self.has_rest:
+            return np.zeros_like(m)
+        rhs = (m * self.wf).T
+        sol = linalg.solveh_banded(self.ab, rhs, lower=False, check_finite=False)
+        return sol.T
+
+
+# --------------------------------------------------------------------------------------------
+# Criteria (rows of d_bd are candidates on the coarse grid)
+# --------------------------------------------------------------------------------------------
+
+
+def eq11_objective(d_bd: np.ndarray, decimation: int) -> np.ndarray:
+    """Eq. 11: number of negative samples times the standard deviation of d_bd.
+
+    The count is taken on the coarse grid and scaled by the decimation factor so that it
+    estimates the full-rate count.
+    """
+    neg = np.count_nonzero(d_bd < 0.0, axis=-1) * float(decimation)
+    return neg * np.std(d_bd, axis=-1)
+
+
+def heldout_objective(d_bd: np.ndarray, held: np.ndarray) -> np.ndarray:
+    """Mean square of the baseline-corrected displacement on held-out at-rest samples, mm^2."""
+    if not held.any():
+        return np.zeros(d_bd.shape[:-1])
+    return np.mean(d_bd[..., held] ** 2, axis=-1)
+
+
+def heldout_mask(rest: np.ndarray, fs_hz: float, gap_s: float, pin_s: float) -> np.ndarray:
+    """Pieces of the at-rest segments left out of the baseline fit for the held-out criterion.
+
+    Inside every at-rest segment, pieces of length ``gap_s`` alternate with pins of length
+    ``pin_s`` (the segment starts and ends with a pin), so each piece is an artificial unpinned
+    gap of the length the real loaded gaps have, with true displacement ~0.
+    """
+    held = np.zeros(rest.size, dtype=bool)
+    g = max(2, round(gap_s * fs_hz))
+    pin = max(2, round(pin_s * fs_hz))
+    segs = segments(rest)
+    for a, b in segs:
+        pos = a + pin
+        while pos + g + pin <= b:
+            held[pos : pos + g] = True
+            pos += g + pin
+    if not held.any() and segs.size:
+        a, b = max(segs, key=lambda s: s[1] - s[0])
+        third = (b - a) // 3
+        if third >= 2:
+            held[a + third : b - third] = True
+    return held
+
+
+# --------------------------------------------------------------------------------------------
+# Cut-off search
+# --------------------------------------------------------------------------------------------
+
+
+class CutoffProblem:
+    """All cut-off candidates of one passage, on a shared coarse grid.
+
+    Parameters
+    ----------
+    spec : ndarray, complex
+        Displacement spectrum from :func:`displacement_spectrum` (length N//2+1).
+    n_fft : int
+        N.
+    n_samples : int
+        T.
+    fs_hz : float
+        Sampling rate, Hz.
+    decimation : int
+        q: the coarse grid is every q-th sample.
+    p_max : int
+        Largest candidate bin (f_p = p fs / N <= fmax).
+    baseline : PaperBaseline | SplineBaseline
+        Operator used inside the criterion.
+    score : callable
+        d_bd (K, Tc) -> criterion (K,), lower is better.
+    """
+
+    def __init__(
+        self,
+        spec: np.ndarray,
+        n_fft: int,
+        n_samples: int,
+        fs_hz: float,
+        decimation: int,
+        p_max: int,
+        baseline: Any,
+        score: Any,
+    ) -> None:
+        self.spec = spec
+        self.n_fft = n_fft
+        self.n = n_samples
+        self.fs = fs_hz
+        self.q = decimation
+        self.p_max = p_max
+        self.baseline = baseline
+        self.score = score
+        self.nc = np.arange(0, n_samples, decimation)
+        self.irffts = 0
+
+    # Full-band displacement, computed once and reused for the output.
+    def full_band(self) -> np.ndarray:
+        self.irffts += 1
+        return sfft.irfft(self.spec, n=self.n_fft, workers=1)[: self.n]
+
+    def _unit_phasors(self, idx: np.ndarray) -> np.ndarray:
+        """exp(2j pi k n / N) for k = 1..p_max (rows) at sample indices idx (columns)."""
+        z1 = np.exp(2j * np.pi / self.n_fft * idx)
+        return np.cumprod(np.broadcast_to(z1, (self.p_max, idx.size)), axis=0)
+
+    def low_sinusoids(self) -> np.ndarray:
+        """c_k on the coarse grid: the time-domain contribution of bin k = 1..p_max, mm."""
+        amp = (2.0 / self.n_fft) * self.spec[1 : self.p_max + 1]
+        return (amp[:, None] * self._unit_phasors(self.nc)).real
+
+    def exhaustive(self) -> tuple[np.ndarray, np.ndarray]:
+        """Score every bin 1..p_max from one inverse FFT.
+
+        Returns
+        -------
+        (scores, d_full)
+            scores[p-1] is the criterion for f_p = p fs / N; d_full the full-band displacement.
+        """
+        d_full = self.full_band()
+        cand = d_full[self.nc][None, :] - np.cumsum(self.low_sinusoids(), axis=0)
+        d_bd = cand - self.baseline.apply(cand)
+        return self.score(d_bd), d_full
+
+    def candidate(self, p: int) -> tuple[float, np.ndarray]:
+        """Brute force: one full inverse FFT for bin p, scored on the same coarse samples."""
+        s = self.spec.copy()
+        s[: p + 1] = 0.0
+        self.irffts += 1
+        d = sfft.irfft(s, n=self.n_fft, workers=1)[: self.n]
+        dc = d[self.nc]
+        return float(self.score((dc - self.baseline.apply(dc))[None, :])[0]), d
+
+    def two_stage(self, coarse_step_hz: float = 0.2) -> tuple[int, float, np.ndarray, dict]:
+        """Paper scan: every coarse_step_hz, then every bin within one step of the best."""
+        step = coarse_step_hz * self.n_fft / self.fs
+        coarse = sorted(
+            {
+                min(self.p_max, max(1, round(j * step)))
+                for j in range(1, 1 + int(np.floor(self.p_max / step + 1e-9)))
+            }
+            or {self.p_max}
+        )
+        seen: dict[int, float] = {}
+        best_d: np.ndarray | None = None
+        best_p = -1
+        for p in coarse:
+            seen[p], d = self.candidate(p)
+            if best_p < 0 or seen[p] < seen[best_p]:
+                best_p, best_d = p, d
+        lo = max(1, int(np.floor(best_p - step)))
+        hi = min(self.p_max, int(np.ceil(best_p + step)))
+        for p in range(lo, hi + 1):
+            if p in seen:
+                continue
+            seen[p], d = self.candidate(p)
+            if seen[p] < seen[best_p]:
+                best_p, best_d = p, d
+        assert best_d is not None
+        return best_p, seen[best_p], best_d, {"visited": len(seen)}
+
+    def sinusoid_sum(self, p: int) -> np.ndarray:
+        """sum_{k=1..p} c_k at full rate, exact, via a (Tc x p) @ (p x q) complex product."""
+        if p <= 0:
+            return np.zeros(self.n)
+        q = self.q
+        amp = (2.0 / self.n_fft) * self.spec[1 : p + 1]
+        outer = amp[:, None] * self._unit_phasors(self.nc)[:p]  # (p, Tc)
+        r = np.arange(q)
+        inner = np.cumprod(
+            np.broadcast_to(np.exp(2j * np.pi / self.n_fft * r), (p, q)), axis=0
+        )  # (p, q)
+        full = (outer.T @ inner).real.reshape(-1)
+        return full[: self.n]
+
+
+# --------------------------------------------------------------------------------------------
+# Public entry point
+# --------------------------------------------------------------------------------------------
+
+
+def _decimation(fs_hz: float, coarse_hz: float) -> int:
+    return max(1, round(fs_hz / coarse_hz))
+
+
+def reconstruct_displacement(
+    acc_g: np.ndarray,
+    fs_hz: float,
+    speed_mps: float,
+    *,
+    method: Method = "robust",
+    cutoff_search: Search = "exhaustive",
+    fmax_hz: float = 2.0,
+    axle_times_s: np.ndarray | None = None,
+    basin_half_length_m: float = 4.0,
+    baseline_wavelength_m: float = 10.0,
+    coarse_hz: float = 500.0,
+    max_resolution_hz: float = 0.04,
+    cutoff_hz: float | None = None,
+) -> Reconstruction:
+    """Reconstruct sleeper displacement from sleeper acceleration.
+
+    Parameters
+    ----------
+    acc_g : ndarray, shape (T,)
+        Sleeper acceleration, g, positive down (after screening / transient cut).
+    fs_hz : float
+        Sampling rate, Hz.
+    speed_mps : float
+        Train speed, m/s (mask lengths and the 10 m baseline low-pass).
+    method : {"robust", "paper"}
+        "robust" (default, see module docstring) or the literal paper reference.
+    cutoff_search : {"exhaustive", "two_stage"}
+        Every bin in (0, fmax] from one inverse FFT, or the paper's two-stage scan.
+    fmax_hz : float
+        Upper end of the cut-off search range, Hz (paper: f0 = 2 Hz).
+    axle_times_s : ndarray, optional
+        Axle times for the robust mask, s; default: :func:`find_wheel_impacts` on ``acc_g``.
+    basin_half_length_m : float
+        Robust mask: loaded within this distance of an axle, m.
+    baseline_wavelength_m : float
+        Baseline smoothing wavelength, m (cut-off speed / wavelength; paper: 10 m).
+    coarse_hz : float
+        Rate of the coarse grid on which baselines and criteria are evaluated, Hz.
+    max_resolution_hz : float
+        Largest bin spacing of the zero-padded FFT, Hz.
+    cutoff_hz : float, optional
+        Fix f_p instead of searching (the criterion is still reported).
+
+    Returns
+    -------
+    Reconstruction
+    """
+    acc_g = np.asarray(acc_g, dtype=np.float64)
+    if acc_g.ndim != 1 or acc_g.size < 8:
+        raise ValueError("acc_g must be a 1-D array of at least 8 samples")
+    if not (fs_hz > 0 and speed_mps > 0):
+        raise ValueError("fs_hz and speed_mps must be positive")
+    n = acc_g.size
+    n_fft = fft_length(n, fs_hz, max_resolution_hz)
+    q = _decimation(fs_hz, coarse_hz)
+    fs_c = fs_hz / q
+    p_max = max(1, int(np.floor(fmax_hz * n_fft / fs_hz + 1e-9)))
+    base_cut_hz = speed_mps / baseline_wavelength_m
+    spec = displacement_spectrum(acc_g, fs_hz, n_fft)
+    params: dict[str, Any] = {
+        "method": method,
+        "cutoff_search": cutoff_search,
+        "fmax_hz": fmax_hz,
+        "n_fft": n_fft,
+        "bin_hz": fs_hz / n_fft,
+        "decimation": q,
+        "baseline_cutoff_hz": base_cut_hz,
+    }
+
+    if method == "paper":
+        rest = paper_at_rest_mask(acc_g, fs_hz, speed_mps)
+        rest_c = rest[::q]
+        final_op = PaperBaseline(rest_c, fs_c, base_cut_hz)
+        crit_op = final_op
+        score = lambda d: eq11_objective(d, q)  # noqa: E731
+        params.update(mask="envelope_2m_2pct", baseline="pli_lowpass", criterion="eq11")
+    elif method == "robust":
+        if axle_times_s is None:
+            from app.processing.impacts import find_wheel_impacts
+
+            axle_times_s = find_wheel_impacts(acc_g, fs_hz)
+        axle_times_s = np.asarray(axle_times_s, dtype=np.float64)
+        if axle_times_s.size:
+            rest = axle_at_rest_mask(
+                n, fs_hz, speed_mps, axle_times_s, basin_half_length_m=basin_half_length_m
+            )
+            params["mask"] = "axles"
+        else:
+            rest = paper_at_rest_mask(acc_g, fs_hz, speed_mps)
+            params["mask"] = "envelope_2m_2pct (no impacts found)"
+        rest_c = rest[::q]
+        final_op = SplineBaseline(rest_c, fs_c, base_cut_hz)
+        loaded = segments(~rest_c)
+        gap_s = float(np.median(loaded[:, 1] - loaded[:, 0])) / fs_c if loaded.size else 0.3
+        gap_s = float(np.clip(gap_s, 0.05, 1.0))
+        held = heldout_mask(rest_c, fs_c, gap_s, pin_s=max(0.05, 0.5 * gap_s))
+        params.update(
+            baseline="smoothing_spline",
+            n_axles_mask=int(axle_times_s.size),
+            basin_half_length_m=basin_half_length_m,
+            heldout_gap_s=gap_s,
+            heldout_samples=int(held.sum()),
+        )
+        if held.any():
+            crit_op = SplineBaseline(rest_c & ~held, fs_c, base_cut_hz)
+            score = lambda d: heldout_objective(d, held)  # noqa: E731
+            params["criterion"] = "heldout_rest"
+        else:
+            crit_op = final_op
+            score = lambda d: eq11_objective(d, q)  # noqa: E731
+            params["criterion"] = "eq11 (no held-out rest)"
+    else:
+        raise ValueError(f"unknown method {method!r}")
+
+    prob = CutoffProblem(spec, n_fft, n, fs_hz, q, p_max, crit_op, score)
+    if cutoff_hz is not None:
+        p_opt = max(0, int(np.floor(cutoff_hz * n_fft / fs_hz + 1e-9)))
+        d_full = prob.full_band()
+        d_int = d_full - prob.sinusoid_sum(p_opt)
+        dc = d_int[prob.nc]
+        objective = float(score((dc - crit_op.apply(dc))[None, :])[0])
+    elif cutoff_search == "exhaustive":
+        scores, d_full = prob.exhaustive()
+        p_opt = int(np.argmin(scores)) + 1
+        objective = float(scores[p_opt - 1])
+        d_int = d_full - prob.sinusoid_sum(p_opt)
+    elif cutoff_search == "two_stage":
+        p_opt, objective, d_int, info = prob.two_stage()
+        params["visited"] = info["visited"]
+    else:
+        raise ValueError(f"unknown cutoff_search {cutoff_search!r}")
+
+    dc = d_int[prob.nc]
+    base_c = final_op.apply(dc)
+    base = np.interp(np.arange(n), prob.nc, base_c)
+    disp = d_int - base
+    params["inverse_ffts"] = prob.irffts
+    return Reconstruction(
+        disp_mm=disp,
+        at_rest=rest,
+        cutoff_hz=p_opt * fs_hz / n_fft,
+        objective=objective,
+        method=method,
+        params=params,
+    )

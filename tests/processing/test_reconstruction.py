@@ -1,0 +1,141 @@
+"""Reconstruction core: FDI exactness, sign, exhaustive search == brute force, masks."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from app.processing.at_rest import axle_at_rest_mask, paper_at_rest_mask, segments
+from app.processing.reconstruction import (
+    G0_MPS2,
+    CutoffProblem,
+    PaperBaseline,
+    SplineBaseline,
+    displacement_spectrum,
+    eq11_objective,
+    fft_length,
+    integrate_acceleration,
+    reconstruct_displacement,
+)
+
+FS = 2000.0
+
+
+def _gauss(t: np.ndarray, t0: float, s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Gaussian bump (mm) and its exact second derivative (mm/s^2)."""
+    u = (t - t0) / s
+    g = np.exp(-0.5 * u * u)
+    return g, g * (u * u - 1.0) / (s * s)
+
+
+def _bumps(t: np.ndarray, spec: list[tuple[float, float, float]]):
+    d = np.zeros_like(t)
+    a = np.zeros_like(t)
+    for amp, t0, s in spec:
+        g, g2 = _gauss(t, t0, s)
+        d += amp * g
+        a += amp * g2
+    return d, a / (G0_MPS2 * 1000.0)  # mm, g
+
+
+def test_fft_length_resolution() -> None:
+    assert fft_length(100_000, 20_000.0) == 2**19
+    assert fft_length(2_400_000, 20_000.0) == 2**22  # 120 s: next power of two
+    for fs in (1000.0, 5000.0, 48_000.0):
+        n = fft_length(1000, fs)
+        assert fs / n <= 0.04 and fs / (n // 2) > 0.04
+
+
+def test_fdi_exact_on_analytic_signal() -> None:
+    # Zero-area displacement: its acceleration has no quadratic trend and the circular
+    # double integral has no offset, so FDI must return it to rounding error.
+    t = np.arange(int(4.0 * FS)) / FS
+    d, a_g = _bumps(t, [(1.0, 1.3, 0.05), (-0.5, 2.4, 0.06), (-0.4, 3.0, 0.05)])
+    rec = integrate_acceleration(a_g, FS, cutoff_hz=0.0)
+    assert np.max(np.abs(rec - d)) < 1e-6
+
+
+def test_highpass_removes_exactly_the_low_bins() -> None:
+    t = np.arange(int(4.0 * FS)) / FS
+    _d, a_g = _bumps(t, [(1.0, 1.3, 0.05), (-1.0, 2.4, 0.05)])
+    n_fft = fft_length(t.size, FS)
+    spec = displacement_spectrum(a_g, FS, n_fft)
+    cut = 0.5
+    hp = integrate_acceleration(a_g, FS, cut)
+    # Inside the window, hp = full band minus the sinusoids of bins 1..p (Eq. 8-9).
+    diff = integrate_acceleration(a_g, FS, 0.0) - hp
+    p = int(np.floor(cut * n_fft / FS))
+    k = np.arange(1, p + 1)
+    n = np.arange(t.size)
+    sinus = (
+        (2.0 / n_fft) * spec[1 : p + 1][:, None] * np.exp(2j * np.pi * np.outer(k, n) / n_fft)
+    ).real.sum(axis=0)
+    assert np.max(np.abs(sinus)) > 1e-3  # the test is not vacuous
+    assert np.max(np.abs(diff - sinus)) < 1e-9
+
+
+def test_positive_down_sign() -> None:
+    # A downward (positive) basin has negative acceleration at its centre; the
+    # reconstruction must give a positive displacement there.
+    t = np.arange(int(4.0 * FS)) / FS
+    _d, a_g = _bumps(t, [(1.5, 1.5, 0.04), (1.5, 1.58, 0.04), (1.2, 2.6, 0.04), (1.2, 2.68, 0.04)])
+    assert a_g[int(1.5 * FS)] < 0
+    for method in ("robust", "paper"):
+        r = reconstruct_displacement(
+            a_g, FS, 40.0, method=method, axle_times_s=np.array([1.5, 1.58, 2.6, 2.68])
+        )
+        i = int(np.argmax(np.abs(r.disp_mm)))
+        assert r.disp_mm[i] > 0.5
+        assert abs(t[i] - 1.54) < 0.1 or abs(t[i] - 2.64) < 0.1
+
+
+@pytest.mark.parametrize("method", ["robust", "paper"])
+def test_exhaustive_equals_brute_force(method: str) -> None:
+    rng = np.random.default_rng(3)
+    t = np.arange(int(4.0 * FS)) / FS
+    axles = np.array([1.0, 1.07, 1.5, 1.57, 2.6, 2.67])
+    _d, a_g = _bumps(t, [(1.0, ta, 0.03) for ta in axles])
+    a_g = a_g + rng.normal(0, 0.02, t.size) + 0.01 * np.sin(np.pi * t / t[-1])
+    n_fft = fft_length(t.size, FS)
+    spec = displacement_spectrum(a_g, FS, n_fft)
+    q = 4
+    p_max = int(np.floor(2.0 * n_fft / FS))
+    rest = axle_at_rest_mask(t.size, FS, 40.0, axles, basin_half_length_m=4.0)[::q]
+    if method == "paper":
+        op = PaperBaseline(rest, FS / q, 4.0)
+        prob = CutoffProblem(spec, n_fft, t.size, FS, q, p_max, op, lambda x: eq11_objective(x, q))
+    else:
+        op = SplineBaseline(rest, FS / q, 4.0)
+        prob = CutoffProblem(
+            spec, n_fft, t.size, FS, q, p_max, op, lambda x: np.mean(x[..., rest] ** 2, axis=-1)
+        )
+    scores, d_full = prob.exhaustive()
+    brute = np.array([prob.candidate(p)[0] for p in range(1, p_max + 1)])
+    assert scores.shape == brute.shape == (p_max,)
+    np.testing.assert_allclose(scores, brute, rtol=1e-7, atol=1e-12)
+    assert int(np.argmin(scores)) == int(np.argmin(brute))
+    # The full-rate displacement of any candidate from the exhaustive path is exact too.
+    p = p_max // 2
+    _, d_brute = prob.candidate(p)
+    np.testing.assert_allclose(d_full - prob.sinusoid_sum(p), d_brute, atol=1e-10)
+    # Two-stage never beats exhaustive on the same criterion.
+    _, j_two, _, _ = prob.two_stage()
+    assert scores.min() <= j_two + 1e-15
+
+
+def test_masks() -> None:
+    n = int(4.0 * FS)
+    axles = np.array([1.0, 1.07, 2.0, 2.07])
+    rest = axle_at_rest_mask(n, FS, 40.0, axles, basin_half_length_m=4.0)
+    for ta in axles:
+        lo, hi = int((ta - 0.1) * FS), int((ta + 0.1) * FS)
+        assert not rest[lo:hi].any()  # 4 m at 40 m/s = 0.1 s each side
+    assert rest[: int(0.85 * FS)].all() and rest[int(1.2 * FS) : int(1.85 * FS)].all()
+    assert segments(rest).shape == (3, 2)
+    # Paper mask: quiet acceleration between two bursts is at rest.
+    t = np.arange(n) / FS
+    a = np.zeros(n)
+    for ta in axles:
+        a += 5.0 * np.exp(-(((t - ta) / 0.005) ** 2))
+    pm = paper_at_rest_mask(a, FS, 40.0)
+    assert pm[int(0.5 * FS)] and pm[int(1.5 * FS)] and not pm[int(1.0 * FS)]
