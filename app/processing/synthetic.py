@@ -163,7 +163,7 @@ def make_train(kind: str, cars: int | None = None) -> TrainLayout:
         ``"X31"``: X31K (Øresundståg) EMU, ``cars`` cars (default 6 = two 3-car units), 13 t,
         2.7 m wheelbase, 19.0 m bogie centres, 7.3 m between cars.
         ``"freight"``: Rc4-type locomotive (19.5 t, 2.7 m) + ``cars`` bogie wagons (default 10,
-        22.5 t, 2.5 m wheelbase, 14.2 m bogie centres).
+        22.5 t, 2.5 m wheelbase; a fixed mix of Sgns/Eanos/Habbins lengths and bogie centres).
         ``"freight_y25"``: same with Y25 wagon bogies (1.8 m wheelbase; outside 2.5-3.0 m, a
         harder case for speed estimation, not in ``TRAINS``).
         ``"regional"``: Regina X50/X52-type 2-car EMU units, ``cars`` cars (default 2),
@@ -188,7 +188,15 @@ def make_train(kind: str, cars: int | None = None) -> TrainLayout:
     if kind in ("freight", "freight_y25"):
         n = 10 if cars is None else cars
         wb = 2.5 if kind == "freight" else 1.8
-        layout = [(15.5, 7.7, 2.7, 19.5)] + [(19.6, 14.2, wb, 22.5)] * n
+        # a mixed consist (real freight trains are): Sgns container, Eanos open and Habbins
+        # covered bogie wagons, in a fixed pseudo-random order so the layout is deterministic
+        wagons = {
+            "Sgns": (19.64, 14.2, wb, 22.5),
+            "Eanos": (15.74, 10.0, wb, 22.5),
+            "Habbins": (23.24, 16.4, wb, 22.5),
+        }
+        order = ["Sgns", "Sgns", "Eanos", "Habbins", "Sgns", "Eanos", "Eanos", "Habbins"]
+        layout = [(15.5, 7.7, 2.7, 19.5)] + [wagons[order[i % len(order)]] for i in range(n)]
         name = kind if cars is None else f"{kind}-{n}w"
         return _build_train(name, layout, train_type="freight", unsprung_mass_kg=900.0)
     if kind == "regional":
