@@ -13,6 +13,7 @@ from app.api.problems import Problem, install_problem_handlers
 from app.config import Settings, get_settings
 from app.db.session import make_engine, make_session_factory
 from app.storage import get_store
+from app.web.routes import router as web_router
 
 API_PREFIX = "/api/v1"
 
@@ -60,6 +61,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(health.router)
     app.include_router(api)
     # Routers of other parts (dashboard pages, ...) are included below this line.
+    app.include_router(web_router)  # dashboard pages, figure data, CSV exports, static
 
     _register_problem_schema(app)
     return app

@@ -121,7 +121,7 @@ def project_limit(
     level_now = intercept + slope * now_x
 
     def to_ts(v: float | None) -> pd.Timestamp | None:
-        return None if v is None else pd.Timestamp(v * DAY_S, unit="s", tz="UTC")
+        return None if v is None else pd.Timestamp(v * DAY_S, unit="s", tz="UTC").round("s")
 
     at = _crossing(slope, 0.0, intercept, limit_mm, now_x, horizon_days)
     earliest = _crossing(hi, x0, y0, limit_mm, now_x, horizon_days)

@@ -1,0 +1,39 @@
+"""Re-analyse one stored passage for display (time series are not stored, indicators are)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from fastapi import HTTPException, Request
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from app.db.models import Passage, PassageResult
+
+
+def passage_analysis(request: Request, session: Session, passage_id: int) -> tuple[Any, np.ndarray]:
+    """(PassageResult with arrays, full acceleration in g) recomputed from the raw file.
+
+    The stored speed is reused so the recomputed curves match the stored indicators.
+    """
+    from app.processing.passage_file import read_passage
+    from app.processing.pipeline import analyse_passage
+
+    p = session.get(Passage, passage_id)
+    if p is None:
+        raise HTTPException(404, f"no passage {passage_id}")
+    stored = session.scalar(
+        select(PassageResult).where(
+            PassageResult.passage_id == p.id, PassageResult.is_current.is_(True)
+        )
+    )
+    speed = stored.speed_mps if stored is not None else None
+    key, fs = p.storage_key, p.fs_hz
+    session.rollback()  # the analysis takes a moment: hold no transaction meanwhile
+    try:
+        data = request.app.state.store.get(key)
+    except KeyError:
+        raise HTTPException(404, "the raw file of this passage is not in the store") from None
+    recording = read_passage(data, fs_hz=fs)
+    return analyse_passage(recording, speed_mps=speed), np.asarray(recording.acc_g, dtype=float)
