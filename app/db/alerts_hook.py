@@ -165,3 +165,9 @@ def on_result_stored(session: Session, passage_id: int) -> None:
             check_silence(session, network_now=network_now, skip=crossing.id)
     except Exception:  # alerting must never fail the passage's job
         log.exception("alert evaluation failed for passage %s", passage_id)
+
+
+def after_result(session: Session, passage: Passage, row: object) -> None:
+    """The worker's seam (``worker.jobs.after_result``): same as :func:`on_result_stored`."""
+    if passage is not None:
+        on_result_stored(session, passage.id)
