@@ -28,6 +28,7 @@ import gzip
 import io
 import math
 from dataclasses import dataclass, field
+from functools import lru_cache
 from itertools import combinations
 from typing import Literal
 
@@ -61,6 +62,10 @@ _P1_PAD_EXPONENT = 1.3
 _NOMINAL_DIP_MRAD = {"facing": 4.0, "trailing": 4.6}  # trailing: higher forces (paper 6.2)
 _IMPACT_OFFSET_M = {"facing": -0.2, "trailing": 0.5}  # impact point relative to sensor sleeper
 _REF_SPEED_MPS = 44.0
+_IRREGULARITY_RMS_MM = 0.05  # nominal design: smooth transition zone (tolerances only)
+_IRREGULARITY_HALF_M = 1.5
+_IRREGULARITY_BAND_M = (0.1, 1.0)
+_IRREGULARITY_SLOPE = 3.0  # amplitude spectrum ~ wavelength**slope (long waves dominate)
 
 
 # ================================================================================================
@@ -244,6 +249,13 @@ class TrackParams:
         Overrides the stiffness implied by ``pad``.
     rail_ei_mnm2 : float
         Bending stiffness of one rail, MN m² (UIC60: 6.4).
+    irregularity_rms_mm : float or None
+        RMS of the vertical wheel-trajectory irregularity over the transition zone (wavelengths
+        0.1-1.0 m, +-1.5 m around the impact point), mm, before ``geometry_factor``; None: the
+        calibrated nominal value.
+    crossing_seed : int
+        Seed of the irregularity shape: it belongs to the crossing, so every passage over the same
+        crossing (same seed) meets the same geometry, whatever the passage seed.
     """
 
     ballast_stiffness_mn_m2: float = 30.0
@@ -255,6 +267,8 @@ class TrackParams:
     geometry_factor: float = 1.0
     pad_stiffness_mn_m: float | None = None
     rail_ei_mnm2: float = 6.4
+    irregularity_rms_mm: float | None = None
+    crossing_seed: int = 0
 
     @property
     def pad_stiffness(self) -> float:
@@ -270,6 +284,22 @@ class TrackParams:
         if base is None:
             base = _NOMINAL_DIP_MRAD[self.direction]
         return float(base) * float(self.geometry_factor)
+
+
+CROSSING_GEOMETRIES: dict[str, dict[str, float]] = {
+    "nominal": {},
+    "A": {"irregularity_rms_mm": 0.2},
+    "B": {"irregularity_rms_mm": 0.2, "geometry_factor": 1.8},
+}
+"""Crossing geometries of paper section 6.2: the nominal design (smooth), crossing A (good
+condition, close to nominal) and crossing B (intermediate wear: band-passed RMS ~78 % above A)."""
+
+
+def crossing_track(geometry: str = "nominal", **kwargs: object) -> TrackParams:
+    """TrackParams for a named crossing geometry (:data:`CROSSING_GEOMETRIES`) plus overrides."""
+    params: dict[str, object] = dict(CROSSING_GEOMETRIES[geometry])
+    params.update(kwargs)
+    return TrackParams(**params)  # type: ignore[arg-type]
 
 
 @dataclass(frozen=True)
@@ -574,6 +604,31 @@ def _impact_sums(f_hz: np.ndarray, times_s: np.ndarray, amps: np.ndarray) -> np.
     return out
 
 
+@lru_cache(maxsize=64)
+def _irregularity_profile(crossing_seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Unit-RMS vertical irregularity of the wheel trajectory over the transition zone.
+
+    Gaussian random profile with wavelengths 0.1-1.0 m and amplitude spectrum proportional to
+    the wavelength (longer waves larger, as in measured rail geometry), Hann-windowed over
+    +-1.5 m around the impact point. Returns ``(x_m, r)``, r normalised to RMS 1 over the window.
+    """
+    dx = 0.005
+    x = np.arange(-2.5, 2.5 + dx / 2, dx)
+    rng = np.random.default_rng(np.random.SeedSequence([20231, crossing_seed]))
+    spec = sfft.rfft(rng.standard_normal(x.size))
+    k = sfft.rfftfreq(x.size, dx)  # 1/m
+    lo, hi = _IRREGULARITY_BAND_M
+    in_band = (k >= 1 / hi) & (k <= 1 / lo)
+    amp = np.where(in_band, np.maximum(k, 1e-9) ** -_IRREGULARITY_SLOPE, 0.0)
+    r = sfft.irfft(spec * amp, x.size)
+    half = _IRREGULARITY_HALF_M
+    win = np.where(np.abs(x) < half, 0.5 * (1 + np.cos(np.pi * x / half)), 0.0)
+    r = r * win
+    inside = np.abs(x) < half
+    r /= np.sqrt(np.mean(r[inside] ** 2))
+    return x, r
+
+
 def _impact_parameters(
     track: TrackParams,
     layout: TrainLayout,
@@ -713,7 +768,7 @@ def simulate_passage(
     amp2, amp1, (f2, f1), spec2, spec1 = _impact_parameters(
         track, layout, model, v, f, fs_hz, receptance, p2_wheel, p1_passage, p1_wheel
     )
-    sums = _impact_sums(f, t_axle, np.vstack([axle_q_n / 2.0, amp2, amp1]))
+    sums = _impact_sums(f, t_axle, np.vstack([axle_q_n / 2.0, amp2, amp1, p2_wheel]))
     load_sum = sums[0]  # each rail carries half the axle load
     shift = np.exp(-2j * np.pi * f * (offset / v))
     # keep the whole circular buffer: parts of the passage before t = 0 (a short lead-in) wrap
@@ -739,6 +794,33 @@ def simulate_passage(
     # ---- dynamic impact responses ---------------------------------------------------------------
     # irfft of a sampled continuous spectrum needs the factor fs (df = fs / n_fft)
     disp_dyn_spec = fs_hz * shift * (spec2 * sums[1] + spec1 * sums[2])
+    # every wheel rolls over the same transition-zone irregularity r(x): the coupled wheel + track
+    # mass is driven by -mu r'' (wheel forced along the trajectory), the same P2 oscillator
+    rms_irr = (
+        (_IRREGULARITY_RMS_MM if track.irregularity_rms_mm is None else track.irregularity_rms_mm)
+        * 1e-3
+        * track.geometry_factor
+    )
+    if rms_irr > 0:
+        x_prof, r_prof = _irregularity_profile(track.crossing_seed)
+        m_r = math.ceil(x_prof[-1] / v * fs_hz)
+        tau = np.arange(-m_r, m_r + 1) / fs_hz
+        r_t = np.interp(v * tau, x_prof, r_prof) * rms_irr  # m, wheel at the impact point at 0
+        rbuf = np.zeros(n_fft)
+        rbuf[: m_r + 1] = r_t[m_r:]
+        rbuf[-m_r:] = r_t[:m_r]
+        w2 = (2 * np.pi * f) ** 2
+        h2 = _oscillator_spectrum(f, f2, _P2_DAMPING, 0.0)  # the profile is band-limited itself
+        gain = (
+            _P2_TRANSMISSION
+            * receptance
+            * model.point_stiffness_n_m
+            * (layout.unsprung_mass_kg / (layout.unsprung_mass_kg + _TRACK_MASS_KG))
+        )
+        r_spec = sfft.rfft(rbuf)
+        # the profile holds no wavelength below 0.1 m; drop what linear interpolation adds there
+        r_spec[f > v / (0.8 * _IRREGULARITY_BAND_M[0])] = 0.0
+        disp_dyn_spec = disp_dyn_spec + gain * w2 * h2 * r_spec * shift * sums[3]
     disp_dyn_m = sfft.irfft(disp_dyn_spec, n_fft)
 
     disp_circ = qs_m + disp_dyn_m
@@ -891,9 +973,10 @@ def validation_specs(n: int, seed: int) -> list[dict]:
     """Draw ``n`` passage specifications (keyword arguments of :func:`simulate_passage`).
 
     Train types uniformly from :data:`TRAINS`, speed 20-60 m/s, pad soft/nominal/stiff, ballast
-    10-45 MN/m/m, facing/trailing, geometry factor 0.8-1.8, voided sleepers in ~20 % of passages
-    (1-3 sleepers, full void or a 1-2 mm gap). The specification seeds are drawn too, so two
-    different ``seed`` values give independent sets.
+    10-45 MN/m/m, facing/trailing, geometry factor 0.8-1.8, transition-zone irregularity
+    0-0.3 mm RMS (smooth nominal design to worse than crossing A), voided sleepers in ~20 % of
+    passages (1-3 sleepers, full void or a 1-2 mm gap). The specification seeds are drawn too,
+    so two different ``seed`` values give independent sets.
     """
     rng = np.random.default_rng(seed)
     names = sorted(TRAINS)
@@ -908,6 +991,8 @@ def validation_specs(n: int, seed: int) -> list[dict]:
             voided_sleepers=voids,
             void_gap_mm=gap,
             geometry_factor=float(rng.uniform(0.8, 1.8)),
+            irregularity_rms_mm=float(rng.uniform(0.0, 0.3)),
+            crossing_seed=int(rng.integers(0, 1000)),
         )
         specs.append(
             {
@@ -1020,12 +1105,14 @@ def truth_csv_bytes(passage: SyntheticPassage) -> bytes:
 
 
 __all__ = [
+    "CROSSING_GEOMETRIES",
     "PAD_STIFFNESS_MN_M",
     "TRAINS",
     "NoiseParams",
     "SyntheticPassage",
     "TrackParams",
     "TrainLayout",
+    "crossing_track",
     "iter_validation_set",
     "labelled_metadata",
     "make_train",
