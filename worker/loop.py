@@ -71,11 +71,20 @@ class WorkerConfig:
     exit_when_idle: bool = False  # exit once no job is runnable (batch runs, tests, bench)
     max_jobs: int | None = None  # exit after this many jobs
     worker_id: str | None = None
+    parent_pid: int | None = None  # pool children stop when their parent is gone
     extra: dict[str, Any] = field(default_factory=dict)  # free-form, passed to handlers
 
     @property
     def heartbeat_interval_s(self) -> float:
         return self.heartbeat_s if self.heartbeat_s is not None else self.lease_s / 3.0
+
+    @property
+    def sweep_interval_s(self) -> float:
+        """How often a busy worker looks for expired leases (an idle one does at every poll).
+
+        A lost worker's job is thus re-run at most ``lease_s + sweep_interval_s`` after its
+        last heartbeat."""
+        return min(5.0, self.lease_s / 4.0)
 
 
 @dataclass
@@ -237,17 +246,31 @@ class Worker:
         """Claim and run jobs until stopped (or idle / max_jobs, if configured)."""
         cfg = self.config
         _log("worker_started", worker=self.worker_id, handler=cfg.handler, lease_s=cfg.lease_s)
+        last_sweep = -1e9
+        idle = True
         try:
             while not self.stopping.is_set():
+                if cfg.parent_pid is not None and os.getppid() != cfg.parent_pid:
+                    _log("parent_gone", worker=self.worker_id)
+                    break
+                sweep = idle or time.monotonic() - last_sweep >= cfg.sweep_interval_s
+                if sweep:
+                    last_sweep = time.monotonic()
                 try:
                     job = self._db(
-                        "claim", lambda: queue.claim(self.engine, self.worker_id, cfg.lease_s)
+                        "claim",
+                        lambda sweep=sweep: queue.claim(
+                            self.engine, self.worker_id, cfg.lease_s, reclaim=sweep
+                        ),
                     )
                 except DBAPIError:
                     break  # stopping while the database is away
+                idle = job is None
                 if job is None:
-                    if cfg.exit_when_idle:
+                    if cfg.exit_when_idle and sweep:
                         break
+                    if not sweep:
+                        continue  # nothing queued: sweep for expired leases right away
                     self._sleep(cfg.poll_s * random.uniform(0.5, 1.5))
                     continue
                 if not self._process(job):
@@ -383,6 +406,7 @@ def run_pool(config: WorkerConfig, concurrency: int, *, restart_delay_s: float =
                 os.kill(p.pid, signal.SIGTERM)
 
     cfg = asdict(config)
+    cfg["parent_pid"] = os.getpid()
     procs: list[Any] = []
 
     def spawn() -> Any:
@@ -404,8 +428,8 @@ def run_pool(config: WorkerConfig, concurrency: int, *, restart_delay_s: float =
             if p.exitcode not in (0, None):
                 failed = True
                 _log("worker_crashed", pid=p.pid, exitcode=p.exitcode)
-                if not stopping.is_set():
-                    time.sleep(restart_delay_s)
+                # Re-check after the delay: a stop may have arrived meanwhile.
+                if not stopping.wait(restart_delay_s):
                     procs.append(spawn())
     _log("pool_stopped")
     return 1 if failed and not stopping.is_set() else 0

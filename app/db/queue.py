@@ -250,16 +250,28 @@ def _claim_one(
     )
 
 
-def claim(engine: Engine, worker_id: str, lease_s: float = DEFAULT_LEASE_S) -> ClaimedJob | None:
+def claim(
+    engine: Engine,
+    worker_id: str,
+    lease_s: float = DEFAULT_LEASE_S,
+    *,
+    reclaim: bool | None = None,
+) -> ClaimedJob | None:
     """Take the next runnable job and a lease of ``lease_s`` seconds on it, or None.
 
     Runnable: queued with ``run_after <= now``, or running with an expired lease (its worker
-    is gone). Jobs whose lease expired on their last attempt are buried (``dead``) first.
-    The attempt counter is incremented here. One short transaction.
+    is gone). The attempt counter is incremented here. One short transaction.
+
+    ``reclaim`` controls the expired-lease sweep (bury jobs that expired on their last
+    attempt, then take over one expired lease before any queued job): True always, False
+    never, None (default) on every call. Busy workers pass True only every few seconds, which
+    saves two statements per job; an idle claim should always sweep.
     """
     with engine.begin() as conn:
-        _bury_expired(conn)
-        job = _claim_one(conn, worker_id, lease_s, expired=True)
+        job = None
+        if reclaim is None or reclaim:
+            _bury_expired(conn)
+            job = _claim_one(conn, worker_id, lease_s, expired=True)
         if job is None:
             job = _claim_one(conn, worker_id, lease_s, expired=False)
         return job

@@ -1,9 +1,9 @@
 """Storing a :class:`app.processing.result.PassageResult`, versioned and idempotent.
 
-One row per (passage, algorithm version): re-running the same version replaces that row in
-place (``INSERT ... ON CONFLICT DO UPDATE`` on both backends, so two writers cannot create two
-rows), a new version adds a row. The new row becomes the passage's current result in the same
-transaction, so readers see either the old result or the new one, never none.
+One row per (passage, algorithm version), guaranteed by a unique constraint: re-running the
+same version replaces that row in place, a new version adds a row. The new row becomes the
+passage's current result in the same transaction, so readers see either the old result or
+the new one, never none.
 
 Call :func:`store_result` in the transaction that also ran the fenced
 :func:`app.db.queue.complete`, so a worker that lost its lease stores nothing.
@@ -15,8 +15,7 @@ import math
 from collections.abc import Callable
 from typing import Any
 
-from sqlalchemy import select, update
-from sqlalchemy.dialects import postgresql, sqlite
+from sqlalchemy import insert, select, update
 from sqlalchemy.orm import Session
 
 from app.db.models import Passage, utcnow
@@ -106,31 +105,38 @@ def store_result(
         algorithm_version=result.algorithm_version,
         job_id=job_id,
         created_at=utcnow(),
-        is_current=False,
     )
-    dialect = session.get_bind().dialect.name
-    ins = (postgresql if dialect == "postgresql" else sqlite).insert(ResultRow).values(**values)
-    replace = {k: ins.excluded[k] for k in values if k not in ("passage_id", "algorithm_version")}
-    # Keep the row's current flag as it is until the swap below.
-    replace.pop("is_current")
-    stmt = ins.on_conflict_do_update(
-        index_elements=["passage_id", "algorithm_version"], set_=replace
-    ).returning(ResultRow.id)
-    row_id = session.execute(stmt).scalar_one()
-
-    # Swap the current pointer: clear the others first (partial unique index), then set ours.
+    # Clear the other versions' current flag first (the partial unique index allows one),
+    # then upsert ours as current: a new version inserts, the same version replaces in place.
     session.execute(
         update(ResultRow)
-        .where(ResultRow.passage_id == passage_id, ResultRow.id != row_id, ResultRow.is_current)
+        .where(
+            ResultRow.passage_id == passage_id,
+            ResultRow.algorithm_version != result.algorithm_version,
+            ResultRow.is_current,
+        )
         .values(is_current=False)
         .execution_options(synchronize_session=False)
     )
-    session.execute(
+    # Same version again: replace that row in place; else insert. Both statements are
+    # cacheable (ON CONFLICT DO UPDATE is not, in SQLAlchemy 2.0, and recompiling it per job
+    # cost more than the extra round trip). Two writers racing on the same (passage, version)
+    # can only come from two jobs of one passage; the loser gets an IntegrityError from the
+    # unique constraint, its attempt fails and its retry takes the UPDATE path.
+    values["is_current"] = True
+    replace = {k: v for k, v in values.items() if k not in ("passage_id", "algorithm_version")}
+    row = session.scalars(
         update(ResultRow)
-        .where(ResultRow.id == row_id)
-        .values(is_current=True)
-        .execution_options(synchronize_session=False)
-    )
+        .where(
+            ResultRow.passage_id == passage_id,
+            ResultRow.algorithm_version == result.algorithm_version,
+        )
+        .values(**replace)
+        .returning(ResultRow)
+        .execution_options(populate_existing=True, synchronize_session=False)
+    ).one_or_none()
+    if row is None:
+        row = session.scalars(insert(ResultRow).values(**values).returning(ResultRow)).one()
     session.execute(
         update(Passage)
         .where(Passage.id == passage_id)
@@ -144,8 +150,6 @@ def store_result(
         )
         .execution_options(synchronize_session=False)
     )
-    row = session.get(ResultRow, row_id, populate_existing=True)
-    assert row is not None
     return row
 
 

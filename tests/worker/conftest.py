@@ -64,10 +64,13 @@ class WorkerProc:
             self.proc.send_signal(signal.SIGCONT)
             self.proc.terminate()
         try:
-            return self.proc.wait(timeout)
+            code = self.proc.wait(timeout)
         except subprocess.TimeoutExpired:
-            self.proc.kill()
-            return self.proc.wait()
+            code = None
+        # Whatever happened, nothing of this worker (pool children included) may outlive it.
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(self.proc.pid, signal.SIGKILL)
+        return code if code is not None else self.proc.wait()
 
 
 @pytest.fixture
@@ -107,7 +110,12 @@ def spawn_worker(tmp_path: Path) -> Iterator[Callable[..., WorkerProc]]:
         )
         with log_path.open("wb") as log:
             proc = subprocess.Popen(
-                cmd, cwd=REPO, env=full_env, stdout=log, stderr=subprocess.STDOUT
+                cmd,
+                cwd=REPO,
+                env=full_env,
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,  # its own process group: teardown kills pool children
             )
         wp = WorkerProc(proc, log_path)
         procs.append(wp)
