@@ -78,6 +78,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--count", type=int, default=1, help="number of passages")
     parser.add_argument("--out", type=Path, default=None, help="output file (one passage)")
     parser.add_argument("--out-dir", type=Path, default=None, help="output directory")
+    parser.add_argument(
+        "--calibration",
+        action="store_true",
+        help="print the measured calibration figures (JSON) instead of writing files",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -86,6 +91,11 @@ def run(args: argparse.Namespace) -> int:
 
     from app.processing import synthetic as syn
 
+    if args.calibration:
+        import json
+
+        print(json.dumps(syn.calibration_figures(), indent=2))
+        return 0
     if args.count < 1:
         print("crossmon simulate: --count must be >= 1", file=sys.stderr)
         return 2

@@ -446,7 +446,10 @@ class NoiseParams:
         acceleration (paper: 0.2). 0 disables the paper noise.
     sine_ratio : float
         Amplitude of the low-frequency sine (f = 1/(2T), T = signal duration) relative to the
-        peak magnitude of the white noise (paper: 0.05).
+        "initial magnitude" of the white noise (paper: 0.05); 0 disables it.
+    sine_reference : {"peak", "rms"}
+        Reading of the paper's "magnitude" of the white noise: its peak |value| (default, the
+        harder case: ~4.5x the RMS for 10^5 samples) or its RMS.
     pulsation : float
         Noise scaling reached over the axle regions (paper: up to 1.2); 1 disables it.
     white_band_hz : float
@@ -469,6 +472,7 @@ class NoiseParams:
     sine_ratio: float = 0.05
     pulsation: float = 1.2
     white_band_hz: float = 5000.0
+    sine_reference: Literal["peak", "rms"] = "peak"
     bias_g: float = 0.0
     wakeup: bool = False
     wakeup_duration_s: float | None = None
@@ -909,7 +913,12 @@ def _corrupt(
             white = sfft.irfft(spec, n)
         # (2) sine at 1/(2T), amplitude = sine_ratio x peak magnitude of the white noise
         T = n / fs_hz
-        sine = noise.sine_ratio * float(np.max(np.abs(white))) * np.sin(2 * np.pi * t / (2 * T))
+        ref = (
+            float(np.max(np.abs(white)))
+            if noise.sine_reference == "peak"
+            else float(np.sqrt(np.mean(white**2)))
+        )
+        sine = noise.sine_ratio * ref * np.sin(2 * np.pi * t / (2 * T))
         # (3) pulsation: smooth bumps up to `pulsation` over +-1 m of travel around each axle
         pulse = np.ones(n)
         if noise.pulsation != 1.0 and axle_times_s.size:
@@ -1028,6 +1037,144 @@ def validation_set(n: int, seed: int, noise: bool | NoiseParams = True) -> list[
 
 
 # ================================================================================================
+# Calibration report
+# ================================================================================================
+
+
+def band_rms_mm(
+    passage: SyntheticPassage,
+    band_m: tuple[float, float] = (0.1, 1.0),
+    half_window_m: float = 4.0,
+    bogie: int = -1,
+) -> float:
+    """RMS of the true displacement band-passed to wavelengths ``band_m`` (paper 6.1/6.2), mm,
+    over +-``half_window_m`` around one bogie centre (default the last). 4th-order Butterworth,
+    zero phase, band edges converted with the speed (f = v / wavelength)."""
+    from scipy import signal
+
+    v, fs = passage.speed_mps, passage.fs_hz
+    lo, hi = v / band_m[1], min(v / band_m[0], 0.45 * fs)
+    sos = signal.butter(4, [lo, hi], btype="band", fs=fs, output="sos")
+    b = signal.sosfiltfilt(sos, passage.disp_mm)
+    tc = passage.bogie_times_s[bogie]
+    i0 = max(0, int((tc - half_window_m / v) * fs))
+    i1 = min(b.size, int((tc + half_window_m / v) * fs))
+    return float(np.sqrt(np.mean(b[i0:i1] ** 2)))
+
+
+def literal_mask_share(passage: SyntheticPassage, loaded_fraction: float = 0.1) -> float:
+    """Share of the truly loaded samples (true displacement above ``loaded_fraction`` of its
+    maximum) that the paper's literal step-1 mask (quadratic detrend, squared acceleration,
+    2 m moving average, < 2 % of its maximum) calls "at rest". A diagnostic of the data, not a
+    method: 0 means the literal mask is right, 0.3 means it pins a third of the loaded samples."""
+    acc = passage.acc_clean_g
+    n = acc.size
+    x = np.arange(n, dtype=float)
+    a = acc - np.polyval(np.polyfit(x, acc, 2), x)
+    m = max(1, round(2.0 / passage.speed_mps * passage.fs_hz))
+    env = np.convolve(a * a, np.ones(m) / m, mode="same")
+    mask = env < 0.02 * env.max()
+    loaded = passage.disp_mm > loaded_fraction * passage.disp_mm.max()
+    return float(np.sum(mask & loaded) / max(1, np.sum(loaded)))
+
+
+def calibration_figures(n_seeds: int = 3) -> dict[str, object]:
+    """Measure the figures the generator is calibrated against (docs/synthetic.md).
+
+    X2 at 44.44 m/s (160 km/h, paper 6.2), means over ``n_seeds`` passage seeds. Returns a
+    JSON-able dict; ``crossmon simulate --calibration`` prints it.
+    """
+    import time
+
+    seeds = range(n_seeds)
+    v = 44.44
+
+    def mean_max(track: TrackParams) -> float:
+        return round(
+            float(
+                np.mean(
+                    [simulate_passage("X2", v, track=track, seed=s).disp_mm.max() for s in seeds]
+                )
+            ),
+            3,
+        )
+
+    out: dict[str, object] = {}
+    out["max_disp_mm_by_ballast"] = {
+        d: {
+            str(kb): mean_max(TrackParams(ballast_stiffness_mn_m2=kb, direction=d))
+            for kb in (10.0, 20.0, 30.0, 45.0)
+        }
+        for d in ("facing", "trailing")
+    }
+    out["paper_6_2_max_disp_mm"] = {
+        "facing": {"10": 1.65, "30": 0.71},
+        "trailing": {"10": 1.58, "30": 0.65},
+        "3_voided": 3.0,
+    }
+    out["max_disp_mm_voids"] = {
+        f"{nv}x{'full' if g == 0 else f'{g:g}mm'}": mean_max(
+            TrackParams(voided_sleepers=nv, void_gap_mm=g)
+        )
+        for nv, g in ((1, 0.0), (3, 0.0), (3, 1.0), (3, 2.0))
+    }
+    geo: dict[str, object] = {}
+    for pad in ("soft", "nominal", "stiff"):
+        row: dict[str, object] = {}
+        for name in CROSSING_GEOMETRIES:
+            ps = [
+                simulate_passage("X2", v, track=crossing_track(name, pad=pad), seed=s)
+                for s in seeds
+            ]
+            row[name] = {
+                "band_rms_mm": round(float(np.mean([band_rms_mm(p) for p in ps])), 4),
+                "max_disp_mm": round(float(np.mean([p.disp_mm.max() for p in ps])), 3),
+                "peak_acc_g": round(float(np.mean([np.abs(p.acc_clean_g).max() for p in ps])), 1),
+                "literal_mask_loaded_share": round(
+                    float(np.mean([literal_mask_share(p) for p in ps])), 3
+                ),
+            }
+        geo[pad] = row
+    out["crossing_geometries_44mps"] = geo
+    out["paper_6_2_band_rms_mm"] = {
+        "A": {"soft": 0.025, "nominal": 0.028, "stiff": 0.029},
+        "B": {"soft": 0.045, "nominal": 0.051, "stiff": 0.048},
+    }
+    rng = np.random.default_rng(12345)
+    peaks: dict[str, object] = {}
+    for pad in ("soft", "nominal", "stiff"):
+        pk = []
+        for i in range(8 * n_seeds):
+            track = TrackParams(
+                pad=pad,  # type: ignore[arg-type]
+                ballast_stiffness_mn_m2=float(rng.uniform(10, 45)),
+                direction=str(rng.choice(["facing", "trailing"])),  # type: ignore[arg-type]
+                irregularity_rms_mm=float(rng.uniform(0.0, 0.3)),
+            )
+            p = simulate_passage(
+                str(rng.choice(sorted(TRAINS))),
+                float(rng.uniform(20, 60)),
+                track=track,
+                seed=i,
+                fs_hz=10000.0,
+            )
+            pk.append(float(np.abs(p.acc_clean_g).max()))
+        arr = np.asarray(pk)
+        peaks[pad] = {
+            "p5_p50_p95_g": [round(float(x), 1) for x in np.percentile(arr, [5, 50, 95])],
+            "share_above_50g": round(float(np.mean(arr > 50.0)), 3),
+        }
+    out["peak_acc_random_mix_20_60mps"] = peaks
+    t0 = time.perf_counter()
+    p = simulate_passage("X2", v, noise=NoiseParams(), seed=0)
+    out["time_s_per_passage"] = {
+        "duration_s": round(p.duration_s, 2),
+        "simulate_s": round(time.perf_counter() - t0, 3),
+    }
+    return out
+
+
+# ================================================================================================
 # Files
 # ================================================================================================
 
@@ -1112,9 +1259,12 @@ __all__ = [
     "SyntheticPassage",
     "TrackParams",
     "TrainLayout",
+    "band_rms_mm",
+    "calibration_figures",
     "crossing_track",
     "iter_validation_set",
     "labelled_metadata",
+    "literal_mask_share",
     "make_train",
     "paper_noise",
     "passage_file_bytes",

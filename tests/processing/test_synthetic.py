@@ -164,6 +164,8 @@ def test_cli_simulate_writes_labelled_files_and_truth(tmp_path) -> None:
             "--pad",
             "soft",
             "--wakeup",
+            "--fs-hz",
+            "4000",
         ]
     )
     assert rc == 0
