@@ -40,8 +40,23 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--geometry-factor",
         type=float,
-        default=1.0,
-        help="crossing dip degradation factor (1 nominal, ~1.8 worn)",
+        default=None,
+        help="dip and irregularity degradation factor (default 1, or the --geometry value)",
+    )
+    parser.add_argument(
+        "--geometry",
+        choices=["nominal", "A", "B"],
+        default="nominal",
+        help="crossing geometry of paper 6.2 (A good, B worn)",
+    )
+    parser.add_argument(
+        "--irregularity-mm",
+        type=float,
+        default=None,
+        help="transition-zone irregularity RMS, mm (overrides --geometry)",
+    )
+    parser.add_argument(
+        "--crossing-seed", type=int, default=0, help="shape of the crossing irregularity"
     )
     parser.add_argument(
         "--noise",
@@ -119,13 +134,20 @@ def run(args: argparse.Namespace) -> int:
             clip_g=args.clip_g,
             quantise_bits=args.quantise_bits,
         )
-    track = syn.TrackParams(
+    geometry = dict(syn.CROSSING_GEOMETRIES[args.geometry])
+    if args.geometry_factor is not None:
+        geometry["geometry_factor"] = args.geometry_factor
+    if args.irregularity_mm is not None:
+        geometry["irregularity_rms_mm"] = args.irregularity_mm
+    track = syn.crossing_track(
+        "nominal",
         ballast_stiffness_mn_m2=args.ballast,
         pad=args.pad,
         direction=args.direction,
         voided_sleepers=args.voided_sleepers,
         void_gap_mm=args.void_gap_mm,
-        geometry_factor=args.geometry_factor,
+        crossing_seed=args.crossing_seed,
+        **geometry,
     )
     if args.out_dir is not None:
         args.out_dir.mkdir(parents=True, exist_ok=True)
