@@ -53,11 +53,12 @@ def test_trend_signatures_and_summary(session_factory):
 
 
 def test_hook_opens_escalates_and_auto_resolves(session_factory):
-    # rises from 2.0 to 3.3 mm over 130 passages, then drops to 1 mm
+    # rises from 2.0 to 3.76 mm over 45 passages (median of the last 25 reaches 3.28 mm),
+    # then drops to 1 mm for 30 passages
     def disp(i):
-        return 2.0 + 0.01 * i if i < 130 else 1.0
+        return 2.0 + 0.04 * i if i < 45 else 1.0
 
-    add_results(session_factory, "HOR-22A", 170, disp_fn=disp, hook=on_result_stored)
+    add_results(session_factory, "HOR-22A", 75, disp_fn=disp, hook=on_result_stored)
     with session_factory() as s:
         alerts = list(s.scalars(select(Alert).order_by(Alert.id)))
         disp_alerts = [a for a in alerts if a.kind == "displacement"]
