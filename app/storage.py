@@ -109,7 +109,7 @@ class FilesystemStore:
             with os.fdopen(fd, "wb") as fh:
                 fh.write(data)
                 fh.flush()
-                os.fsync(fh.fileno())
+                os.fdatasync(fh.fileno())  # data and size; the mtime is not worth a write
             # os.replace is atomic on one file system; a concurrent writer of the same
             # content replaces identical bytes, so the race is harmless.
             os.replace(tmp_name, final)

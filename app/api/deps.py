@@ -12,12 +12,14 @@ and commit once.
 
 from __future__ import annotations
 
+import datetime as dt
 import hmac
 from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Annotated
 
 from fastapi import Depends, Path, Request
+from fastapi.concurrency import run_in_threadpool
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy.orm import Session
 
@@ -32,7 +34,8 @@ _bearer = HTTPBearer(auto_error=False, description="Gateway key or admin token")
 _WWW_AUTH = {"WWW-Authenticate": "Bearer"}
 
 
-def get_app_settings(request: Request) -> Settings:
+# Trivial dependencies are ``async`` so that FastAPI calls them inline, not in the threadpool.
+async def get_app_settings(request: Request) -> Settings:
     return request.app.state.settings
 
 
@@ -48,7 +51,7 @@ def get_read_session(request: Request) -> Iterator[Session]:
         yield session
 
 
-def get_store(request: Request) -> FileStore:
+async def get_store(request: Request) -> FileStore:
     return request.app.state.store
 
 
@@ -103,33 +106,41 @@ class GatewayContext:
 
     key_id: int
     key_name: str
+    key_last_used_at: dt.datetime | None
     crossing_id: int
     crossing_code: str
 
 
-def require_gateway_for_crossing(
+def _authorise_upload(request: Request, code: str, token: str) -> GatewayContext:
+    with request.app.state.read_session_factory() as session:
+        key: GatewayKey | None = keys_repo.authenticate(session, token)
+        if key is None:
+            raise ProblemError(
+                401, "invalid_credentials", "unknown or revoked gateway key", headers=_WWW_AUTH
+            )
+        crossing: Crossing | None = crossings_repo.get_by_code(session, code)
+        if crossing is None:
+            raise ProblemError(404, "unknown_crossing", f"no crossing with code {code!r}")
+        if not keys_repo.is_scoped_to(key, crossing):
+            raise ProblemError(
+                403, "key_not_scoped", f"this gateway key may not upload to crossing {code!r}"
+            )
+        # The session ends here: the body is read and parsed before any write.
+        return GatewayContext(key.id, key.name, key.last_used_at, crossing.id, crossing.code)
+
+
+async def require_gateway_for_crossing(
+    request: Request,
     code: Annotated[str, Path(description="Crossing code, e.g. HOR-22A", max_length=32)],
-    session: ReadSessionDep,
     credentials: BearerDep,
 ) -> GatewayContext:
-    """401 without a valid active key, 404 for an unknown crossing, 403 when not scoped."""
+    """401 without a valid active key, 404 for an unknown crossing, 403 when not scoped.
+
+    Runs before the request body is read. One hop to the threadpool for the database work
+    (a sync dependency chain would cost three on every upload).
+    """
     token = _token(credentials)
-    key: GatewayKey | None = keys_repo.authenticate(session, token)
-    if key is None:
-        raise ProblemError(
-            401, "invalid_credentials", "unknown or revoked gateway key", headers=_WWW_AUTH
-        )
-    crossing: Crossing | None = crossings_repo.get_by_code(session, code)
-    if crossing is None:
-        raise ProblemError(404, "unknown_crossing", f"no crossing with code {code!r}")
-    if not keys_repo.is_scoped_to(key, crossing):
-        raise ProblemError(
-            403, "key_not_scoped", f"this gateway key may not upload to crossing {code!r}"
-        )
-    ctx = GatewayContext(key.id, key.name, crossing.id, crossing.code)
-    # End the read transaction now: the body is streamed and parsed before any write.
-    session.rollback()
-    return ctx
+    return await run_in_threadpool(_authorise_upload, request, code, token)
 
 
 GatewayUpload = Annotated[GatewayContext, Depends(require_gateway_for_crossing)]

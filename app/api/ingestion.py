@@ -30,6 +30,7 @@ from app.api.problems import ProblemError
 from app.config import Settings
 from app.db import gateway_keys as keys_repo
 from app.db import ingest
+from app.db.models import utcnow
 from app.processing.passage_file import PassageFileError, Recording, read_passage
 from app.storage import FileStore, content_key
 
@@ -152,6 +153,7 @@ def ingest_bytes(
     read_session_factory: sessionmaker[Session],
     store: FileStore,
     settings: Settings,
+    key_last_used_at: dt.datetime | None = None,
     recorded_at: dt.datetime | None = None,
     fs_hz: float | None = None,
     recorded_at_fallback: dt.datetime | None = None,
@@ -196,7 +198,10 @@ def ingest_bytes(
                 metadata=dict(recording.metadata),
                 max_attempts=settings.job_max_attempts,
             )
-            if key_id is not None:
+            if key_id is not None and (
+                key_last_used_at is None
+                or utcnow() - key_last_used_at >= keys_repo.LAST_USED_RESOLUTION
+            ):
                 keys_repo.touch(session, key_id)
             session.commit()
         except IntegrityError:

@@ -181,6 +181,7 @@ def _ingest_kwargs(request: Request, gw: GatewayContext) -> dict[str, Any]:
         "crossing_id": gw.crossing_id,
         "crossing_code": gw.crossing_code,
         "key_id": gw.key_id,
+        "key_last_used_at": gw.key_last_used_at,
         "session_factory": state.session_factory,
         "read_session_factory": state.read_session_factory,
         "store": state.store,

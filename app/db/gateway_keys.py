@@ -78,6 +78,14 @@ def create_key(
     return key, f"{KEY_SCHEME}_{prefix}_{secret}"
 
 
+# sha256(plaintext key) -> the stored hash it was verified against. Saves the scrypt cost
+# (a few ms of CPU) on every upload of a busy gateway. Only keys that verified are kept, the
+# row is still read on every request (revocation and scope act at once), and a changed
+# ``key_hash`` invalidates the entry.
+_VERIFIED: dict[str, str] = {}
+_VERIFIED_MAX = 4096
+
+
 def authenticate(session: Session, plaintext: str) -> GatewayKey | None:
     """The active key matching ``plaintext`` (constant-time hash check), else None."""
     parts = split_key(plaintext)
@@ -87,8 +95,15 @@ def authenticate(session: Session, plaintext: str) -> GatewayKey | None:
     key = session.scalars(select(GatewayKey).where(GatewayKey.prefix == prefix)).one_or_none()
     if key is None or key.revoked_at is not None:
         return None
+    fingerprint = hashlib.sha256(plaintext.encode()).hexdigest()
+    cached = _VERIFIED.get(fingerprint)
+    if cached is not None and hmac.compare_digest(cached, key.key_hash):
+        return key
     if not _verify_secret(secret, key.key_hash):
         return None
+    if len(_VERIFIED) >= _VERIFIED_MAX:
+        _VERIFIED.clear()
+    _VERIFIED[fingerprint] = key.key_hash
     return key
 
 

@@ -1,0 +1,384 @@
+"""Ingestion benchmark against the real ``crossmon serve`` (uvicorn) process.
+
+Prints
+
+1. upload latency p50/p95/max (and uploads/s) for ~400 KB passage files at 1, 10 and 50
+   concurrent clients, with ``serve --workers 0`` so that the figure is the API's own;
+2. end-to-end throughput (passages/s from the first upload to the last stored result) with
+   ``serve --workers 2`` on SQLite and on PostgreSQL, for ``--passages`` (default 2000)
+   synthetic passages.
+
+Targets (issue 3, 2-core machine): p95 < 100 ms at 10 concurrent; >= 15 passages/s.
+
+The files are synthetic X2 / X31 passages (37-45 m/s) at 20 kHz written as ``.npz`` with
+float32 acceleration and ``fs_hz`` (about 400 KB for a 5 s passage: what a gateway that
+stores 4-byte samples sends). Each upload is made unique by a ``seq`` metadata member so that
+no upload is a duplicate. ``--format csv.gz`` uses gzip-compressed CSV instead (~550 KB,
+slower to parse).
+
+Usage::
+
+    python bench/ingest.py                       # everything (about 15 minutes)
+    python bench/ingest.py --phase latency
+    python bench/ingest.py --phase throughput --backends sqlite --passages 500
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import io
+import os
+import re
+import signal
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+CODE = "BENCH-1"
+PG_ADMIN_URL = os.environ.get(
+    "CROSSMON_TEST_PG_URL", "postgresql+psycopg://postgres@127.0.0.1:5432/postgres"
+)
+
+
+# --- files -----------------------------------------------------------------------------------
+
+
+def base_passages(n: int = 12, seed: int = 0) -> list[tuple[np.ndarray, float]]:
+    """A few simulated passages (acc_g float32, fs_hz) to derive unique uploads from."""
+    from app.processing.synthetic import paper_noise, simulate_passage
+
+    rng = np.random.default_rng(seed)
+    trains = ["X2", "X31"]
+    out = []
+    for i in range(n):
+        p = simulate_passage(
+            trains[i % len(trains)], float(rng.uniform(37, 45)), seed=seed + i, noise=paper_noise()
+        )
+        out.append((p.acc_g.astype("<f4"), float(p.fs_hz)))
+    return out
+
+
+def make_file(base: tuple[np.ndarray, float], seq: int, fmt: str) -> bytes:
+    acc, fs = base
+    if fmt == "npz":
+        buf = io.BytesIO()
+        np.savez(buf, acc_g=acc, fs_hz=np.float64(fs), seq=np.str_(str(seq)))
+        return buf.getvalue()
+    import gzip
+
+    text = "\n".join([f"# fs_hz: {fs:g}", f"# seq: {seq}", "acc_g", *(f"{v:.6g}" for v in acc)])
+    return gzip.compress(text.encode(), compresslevel=6, mtime=0)
+
+
+CTYPE = {"npz": "application/octet-stream", "csv.gz": "application/gzip"}
+
+
+# --- server ----------------------------------------------------------------------------------
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def cli(env: dict[str, str], *args: str) -> str:
+    out = subprocess.run(
+        [sys.executable, "-m", "app.cli", *args],
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+        cwd=ROOT,
+    )
+    return out.stdout
+
+
+@contextlib.contextmanager
+def serve(data_dir: Path, workers: int, env: dict[str, str]) -> Iterator[str]:
+    port = free_port()
+    log = open(data_dir.parent / "serve.log", "ab")  # noqa: SIM115 - closed below
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "app.cli",
+            "serve",
+            "--port",
+            str(port),
+            "--data-dir",
+            str(data_dir),
+            "--workers",
+            str(workers),
+            "--no-access-log",
+            "--log-level",
+            "warning",
+        ],
+        env=env,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        cwd=ROOT,
+        start_new_session=True,
+    )
+    base = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.monotonic() + 60
+        while True:
+            if proc.poll() is not None:
+                raise RuntimeError(f"serve exited, see {log.name}")
+            with contextlib.suppress(httpx.HTTPError):
+                if httpx.get(f"{base}/readyz", timeout=1).status_code == 200:
+                    break
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"serve not ready, see {log.name}")
+            time.sleep(0.1)
+        yield base
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGTERM)
+        try:
+            proc.wait(60)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+        log.close()
+
+
+@contextlib.contextmanager
+def database(backend: str, tmp: Path) -> Iterator[dict[str, str]]:
+    """Environment for a fresh database of ``backend``."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("CROSSMON_")}
+    env["PYTHONPATH"] = str(ROOT)
+    if backend == "sqlite":
+        yield env
+        return
+    import psycopg
+    from sqlalchemy.engine import make_url
+
+    name = f"crossmon_bench_{uuid.uuid4().hex[:10]}"
+    admin = make_url(PG_ADMIN_URL).set(drivername="postgresql").render_as_string(False)
+    with psycopg.connect(admin, autocommit=True) as c:
+        c.execute(f'CREATE DATABASE "{name}"')
+    env["CROSSMON_DATABASE_URL"] = make_url(PG_ADMIN_URL).set(database=name).render_as_string(False)
+    try:
+        yield env
+    finally:
+        with psycopg.connect(admin, autocommit=True) as c:
+            c.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+
+
+def setup_crossing(env: dict[str, str], data_dir: Path) -> str:
+    cli(env, "crossings", "add", CODE, "--name", "bench", "--data-dir", str(data_dir))
+    return (
+        cli(
+            env,
+            "keys",
+            "create",
+            "--name",
+            "bench",
+            "--crossing",
+            CODE,
+            "--data-dir",
+            str(data_dir),
+        )
+        .strip()
+        .splitlines()[-1]
+    )
+
+
+# --- load ------------------------------------------------------------------------------------
+
+
+async def upload_all(
+    base: str, key: str, files: list[bytes], concurrency: int, ctype: str
+) -> tuple[list[float], float, dict[int, int]]:
+    """Upload ``files`` with ``concurrency`` clients; (latencies s, wall s, status counts)."""
+    latencies: list[float] = []
+    codes: dict[int, int] = {}
+    queue: asyncio.Queue[bytes] = asyncio.Queue()
+    for f in files:
+        queue.put_nowait(f)
+    limits = httpx.Limits(max_connections=concurrency, max_keepalive_connections=concurrency)
+    async with httpx.AsyncClient(
+        base_url=base,
+        timeout=120,
+        limits=limits,
+        headers={"Authorization": f"Bearer {key}", "Content-Type": ctype},
+    ) as client:
+
+        async def one_client() -> None:
+            while not queue.empty():
+                data = queue.get_nowait()
+                t = time.perf_counter()
+                r = await client.post(f"/api/v1/crossings/{CODE}/passages", content=data)
+                latencies.append(time.perf_counter() - t)
+                codes[r.status_code] = codes.get(r.status_code, 0) + 1
+                if r.status_code >= 300:
+                    print(f"  upload refused: {r.status_code} {r.text[:200]}", file=sys.stderr)
+
+        t0 = time.perf_counter()
+        await asyncio.gather(*(one_client() for _ in range(concurrency)))
+        wall = time.perf_counter() - t0
+    return latencies, wall, codes
+
+
+def load() -> str:
+    """The 1/5/15-minute load average: figures taken on a busy machine are not comparable."""
+    return "/".join(f"{x:.1f}" for x in os.getloadavg())
+
+
+def pct(values: list[float], q: float) -> float:
+    return float(np.percentile(np.asarray(values), q)) if values else float("nan")
+
+
+def passage_counts(base: str) -> dict[str, int]:
+    text = httpx.get(f"{base}/metrics", timeout=30).text
+    return {
+        m.group(1): int(float(m.group(2)))
+        for m in re.finditer(r'^crossmon_passages\{status="(\w+)"\} (\S+)$', text, re.M)
+    }
+
+
+# --- phases ----------------------------------------------------------------------------------
+
+
+def latency_phase(args: argparse.Namespace, bases: list[tuple[np.ndarray, float]]) -> None:
+    print(
+        f"\n== upload latency, crossmon serve --workers 0, backend {args.latency_backend}, "
+        f"load average {load()}"
+    )
+    print(
+        f"{'format':<8} {'size KB':>8} {'clients':>8} {'uploads':>8} {'p50 ms':>8} "
+        f"{'p95 ms':>8} {'max ms':>8} {'uploads/s':>10}"
+    )
+    seq = 0
+    with tempfile.TemporaryDirectory() as tmp, database(args.latency_backend, Path(tmp)) as env:
+        data_dir = Path(tmp) / "data"
+        with serve(data_dir, 0, env) as base:
+            key = setup_crossing(env, data_dir)
+            for fmt in args.formats:
+                for conc in args.concurrency:
+                    n = max(args.requests, 4 * conc)
+                    files = []
+                    for _ in range(n + conc):
+                        files.append(make_file(bases[seq % len(bases)], seq, fmt))
+                        seq += 1
+                    # Warm-up (connections, first-request imports) is not measured.
+                    asyncio.run(upload_all(base, key, files[:conc], conc, CTYPE[fmt]))
+                    lat, wall, codes = asyncio.run(
+                        upload_all(base, key, files[conc:], conc, CTYPE[fmt])
+                    )
+                    size_kb = statistics.mean(len(f) for f in files) / 1000
+                    ok = codes.get(202, 0)
+                    print(
+                        f"{fmt:<8} {size_kb:>8.0f} {conc:>8} {ok:>8} {pct(lat, 50) * 1e3:>8.1f} "
+                        f"{pct(lat, 95) * 1e3:>8.1f} {max(lat) * 1e3:>8.1f} {n / wall:>10.1f}"
+                        + ("" if ok == n else f"  (status codes {codes})"),
+                        flush=True,
+                    )
+
+
+def throughput_phase(
+    args: argparse.Namespace, bases: list[tuple[np.ndarray, float]], backend: str
+) -> None:
+    n = args.passages
+    print(
+        f"\n== end-to-end throughput, {backend}, crossmon serve --workers {args.workers}, "
+        f"{n} passages ({args.formats[0]}), {args.upload_clients} upload clients",
+        flush=True,
+    )
+    files = [make_file(bases[i % len(bases)], 10_000_000 + i, args.formats[0]) for i in range(n)]
+    with tempfile.TemporaryDirectory() as tmp, database(backend, Path(tmp)) as env:
+        data_dir = Path(tmp) / "data"
+        with serve(data_dir, args.workers, env) as base:
+            key = setup_crossing(env, data_dir)
+            t0 = time.perf_counter()
+            lat, wall, codes = asyncio.run(
+                upload_all(base, key, files, args.upload_clients, CTYPE[args.formats[0]])
+            )
+            print(
+                f"  uploads: {codes.get(202, 0)} accepted in {wall:.1f} s "
+                f"({n / wall:.1f}/s; p50 {pct(lat, 50) * 1e3:.0f} ms, "
+                f"p95 {pct(lat, 95) * 1e3:.0f} ms while the workers run)",
+                flush=True,
+            )
+            deadline = time.monotonic() + args.timeout_s
+            last = -1
+            while True:
+                c = passage_counts(base)
+                finished = c.get("done", 0) + c.get("rejected", 0) + c.get("failed", 0)
+                if finished >= n or time.monotonic() > deadline:
+                    break
+                if time.perf_counter() - t0 > 0 and finished != last and finished % 250 < 25:
+                    print(
+                        f"  ... {finished}/{n} processed after {time.perf_counter() - t0:.0f} s",
+                        flush=True,
+                    )
+                last = finished
+                time.sleep(0.5)
+            elapsed = time.perf_counter() - t0
+            print(f"  processed: {c} after {elapsed:.1f} s (load average {load()})")
+            print(
+                f"  END-TO-END THROUGHPUT {backend}: {finished / elapsed:.2f} passages/s "
+                f"({finished}/{n} passages, upload to stored result, {args.workers} workers)"
+                + ("" if finished >= n else "  ** timed out **"),
+                flush=True,
+            )
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--phase", choices=["latency", "throughput", "all"], default="all")
+    ap.add_argument(
+        "--backends",
+        nargs="+",
+        default=["sqlite", "postgresql"],
+        choices=["sqlite", "postgresql"],
+        help="for the throughput phase",
+    )
+    ap.add_argument("--latency-backend", default="sqlite", choices=["sqlite", "postgresql"])
+    ap.add_argument(
+        "--formats",
+        nargs="+",
+        default=["npz"],
+        choices=["npz", "csv.gz"],
+        help="latency: each; throughput: the first",
+    )
+    ap.add_argument("--concurrency", nargs="+", type=int, default=[1, 10, 50])
+    ap.add_argument("--requests", type=int, default=200, help="uploads per latency level")
+    ap.add_argument("--passages", type=int, default=2000)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--upload-clients", type=int, default=4)
+    ap.add_argument("--timeout-s", type=float, default=1800)
+    args = ap.parse_args()
+    sys.path.insert(0, str(ROOT))
+    t = time.perf_counter()
+    bases = base_passages()
+    sizes = [len(make_file(b, 0, args.formats[0])) for b in bases]
+    print(
+        f"{len(bases)} base passages simulated in {time.perf_counter() - t:.1f} s; "
+        f"{args.formats[0]} file size {min(sizes) / 1000:.0f}-{max(sizes) / 1000:.0f} KB; "
+        f"{os.cpu_count()} CPUs"
+    )
+    if args.phase in ("latency", "all"):
+        latency_phase(args, bases)
+    if args.phase in ("throughput", "all"):
+        for backend in args.backends:
+            throughput_phase(args, bases, backend)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
