@@ -62,6 +62,7 @@ _P1_PAD_EXPONENT = 1.3
 _NOMINAL_DIP_MRAD = {"facing": 4.0, "trailing": 4.6}  # trailing: higher forces (paper 6.2)
 _IMPACT_OFFSET_M = {"facing": -0.2, "trailing": 0.5}  # impact point relative to sensor sleeper
 _REF_SPEED_MPS = 44.0
+_VOID_SLAP_S = 1e-3  # time scale of a voided sleeper closing its gap (sleeper inertia)
 _IRREGULARITY_RMS_MM = 0.05  # nominal design: smooth transition zone (tolerances only)
 _IRREGULARITY_HALF_M = 1.5
 _IRREGULARITY_BAND_M = (0.1, 1.0)
@@ -792,7 +793,15 @@ def simulate_passage(
                 z = per_set[s_i, 1 + j] - model.gap_m
                 viol[s_i] += np.maximum(-z, 0.0) if j in active else np.maximum(z, 0.0)
         best = np.argmin(viol, axis=0)
-        qs_m = per_set[best, 0, np.arange(n_fft)]
+        qs_sel = per_set[best, 0, np.arange(n_fft)]
+        # A hard bilinear contact puts a slope kink (an acceleration delta, as large as the
+        # sample rate allows) where a gap closes or opens. The sleeper's inertia on the ballast
+        # spreads that over about a millisecond: smooth the nonlinear part of the response with a
+        # 1 ms Gaussian, which leaves a "slap" of ~1-2 g per closing (the multiple impacts of
+        # voided sleepers) and the smooth quasi-static shape untouched.
+        qs_lin = per_set[-1, 0]  # all voided sleepers in contact: linear, smooth
+        corr_spec = sfft.rfft(qs_sel - qs_lin) * np.exp(-0.5 * (2 * np.pi * f * _VOID_SLAP_S) ** 2)
+        qs_m = qs_lin + sfft.irfft(corr_spec, n_fft)
     del per_out, per_set
 
     # ---- dynamic impact responses ---------------------------------------------------------------
