@@ -5,6 +5,7 @@ from __future__ import annotations
 import gzip
 import io
 import itertools
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -209,3 +210,109 @@ def test_cli_simulate_single_file(tmp_path) -> None:
     rec = read_passage(out.read_bytes())
     ref = simulate_passage("X2", 44.0, seed=0)
     np.testing.assert_array_equal(rec.acc_g, ref.acc_g)
+
+
+def test_voided_sleeper_contact_gives_no_sample_rate_spike() -> None:
+    base = simulate_passage("X2", 44.0, track=TrackParams(pad="soft"), seed=3)
+    void = simulate_passage(
+        "X2", 44.0, track=TrackParams(pad="soft", voided_sleepers=3, void_gap_mm=1.0), seed=3
+    )
+    assert void.disp_mm.max() > base.disp_mm.max() + 0.5  # the gap has to close first
+    # closing the gap adds a ~1 g slap, not an acceleration delta
+    assert np.abs(void.acc_clean_g - base.acc_clean_g).max() < 3.0
+
+
+def test_missing_first_bogies_start_late() -> None:
+    full = simulate_passage("X2", 40.0, seed=4)
+    late = simulate_passage("X2", 40.0, seed=4, first_bogies_missing=2)
+    assert late.n_axles == full.n_axles - 4
+    assert late.bogie_times_s.size == full.bogie_times_s.size - 2
+    shift = full.axle_times_s[4] - late.axle_times_s[0]
+    np.testing.assert_allclose(full.axle_times_s[4:] - shift, late.axle_times_s, atol=1e-12)
+    i = round(shift * full.fs_hz)
+    np.testing.assert_allclose(late.disp_mm, full.disp_mm[i : i + late.disp_mm.size], atol=1e-9)
+    # the first recorded sample lies between two cars: on the shoulders of both basins (1.9 m
+    # from an axle), not at rest
+    assert 0.02 < late.disp_mm[0] < 0.25 * full.disp_mm.max()
+
+
+def test_sensor_corruption_parts() -> None:
+    clean = simulate_passage("X2", 50.0, track=TrackParams(pad="stiff"), seed=11)
+    off = NoiseParams(noise_rms_ratio=0.0)
+    biased = simulate_passage(
+        "X2", 50.0, track=TrackParams(pad="stiff"), seed=11, noise=replace(off, bias_g=0.3)
+    )
+    np.testing.assert_allclose(biased.acc_g - clean.acc_clean_g, 0.3, atol=1e-12)
+    clipped = simulate_passage(
+        "X2",
+        50.0,
+        track=TrackParams(pad="stiff"),
+        seed=11,
+        noise=replace(off, clip_g=10.0, quantise_bits=16),
+    )
+    step = 100.0 / 2**16
+    assert np.abs(clipped.acc_g).max() <= 10.0 + step / 2  # saturated, then the nearest code
+    assert np.mean(np.abs(clipped.acc_g) >= 10.0 - step) > 0  # it saturates
+    np.testing.assert_allclose(clipped.acc_g / step, np.round(clipped.acc_g / step), atol=1e-6)
+    woke = simulate_passage(
+        "X2",
+        50.0,
+        seed=11,
+        noise=replace(off, wakeup=True, wakeup_duration_s=0.4, wakeup_amplitude_g=12.0),
+    )
+    assert woke.wakeup_end_s == pytest.approx(0.4)
+    burst = woke.acc_g - woke.acc_clean_g
+    n = round(0.4 * woke.fs_hz)
+    assert np.abs(burst[:n]).max() == pytest.approx(12.0)
+    assert np.all(burst[n:] == 0.0)
+
+
+def test_paper_noise_sine_and_pulsation_parts() -> None:
+    p = simulate_passage("X31", 45.0, seed=5)
+    only_sine = simulate_passage("X31", 45.0, seed=5, noise=NoiseParams(pulsation=1.0))
+    noise = only_sine.acc_g - only_sine.acc_clean_g
+    # white 0-5 kHz: nothing above the band edge
+    spec = np.abs(sfft.rfft(noise))
+    f = sfft.rfftfreq(noise.size, 1 / p.fs_hz)
+    assert spec[f > 5100].max() < 1e-6 * spec[f < 4900].max()
+    # the 1/(2T) half-sine shows as a mean offset of the noise: positive over the record
+    assert noise.mean() > 0
+    pulsed = simulate_passage("X31", 45.0, seed=5, noise=NoiseParams(sine_ratio=0.0))
+    n2 = pulsed.acc_g - pulsed.acc_clean_g
+    fs = p.fs_hz
+    near = np.zeros(n2.size, bool)
+    for tk in p.axle_times_s:
+        near[max(0, round((tk - 0.1 / 45) * fs)) : round((tk + 0.1 / 45) * fs)] = True
+    far = np.ones(n2.size, bool)
+    for tk in p.axle_times_s:
+        far[max(0, round((tk - 1.2 / 45) * fs)) : round((tk + 1.2 / 45) * fs)] = False
+    ratio = np.sqrt(np.mean(n2[near] ** 2) / np.mean(n2[far] ** 2))
+    assert 1.1 < ratio < 1.3  # up to 1.2x over the axle regions
+
+
+def test_crossing_geometry_band_rms_ratio_paper_6_2() -> None:
+    a = [simulate_passage("X2", 44.44, track=syn.crossing_track("A"), seed=s) for s in (0, 1)]
+    b = [simulate_passage("X2", 44.44, track=syn.crossing_track("B"), seed=s) for s in (0, 1)]
+    ra = np.mean([syn.band_rms_mm(p) for p in a])
+    rb = np.mean([syn.band_rms_mm(p) for p in b])
+    assert 0.015 < ra < 0.04  # paper: 0.025-0.029 mm
+    assert 1.6 < rb / ra < 1.95  # paper: about 78 % higher for the worn crossing
+
+
+def test_validation_specs_are_wide_and_seeded() -> None:
+    a = syn.validation_specs(60, seed=1)
+    b = syn.validation_specs(60, seed=1)
+    c = syn.validation_specs(60, seed=2)
+    assert [s["speed_mps"] for s in a] == [s["speed_mps"] for s in b]
+    assert [s["speed_mps"] for s in a] != [s["speed_mps"] for s in c]
+    assert {s["train"] for s in a} == set(syn.TRAINS)
+    assert {s["track"].pad for s in a} == {"soft", "nominal", "stiff"}
+    assert {s["track"].direction for s in a} == {"facing", "trailing"}
+    assert any(s["track"].voided_sleepers for s in a)
+    speeds = np.array([s["speed_mps"] for s in a])
+    ballast = np.array([s["track"].ballast_stiffness_mn_m2 for s in a])
+    assert speeds.min() >= 20 and speeds.max() <= 60 and np.ptp(speeds) > 30
+    assert ballast.min() >= 10 and ballast.max() <= 45 and np.ptp(ballast) > 25
+    p = next(syn.iter_validation_set(1, seed=3))
+    assert p.noise == NoiseParams()
+    assert np.isfinite(p.true_axle_max_disp_mm).all()
