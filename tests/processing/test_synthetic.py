@@ -20,6 +20,12 @@ def x2() -> syn.SyntheticPassage:
     return simulate_passage("X2", 44.0, seed=3)
 
 
+@pytest.fixture(scope="module")
+def small() -> syn.SyntheticPassage:
+    noise = NoiseParams(quantise_bits=16, clip_g=50.0)
+    return simulate_passage("regional", 50.0, noise=noise, fs_hz=5000.0)
+
+
 def _spectral_second_derivative(x_mm: np.ndarray, fs_hz: float) -> np.ndarray:
     n = sfft.next_fast_len(2 * x_mm.size, real=True)
     f = sfft.rfftfreq(n, 1 / fs_hz)
@@ -82,9 +88,10 @@ def test_voided_sleepers_raise_displacement() -> None:
 
 
 def test_seed_determinism() -> None:
-    a = simulate_passage("X31", 30.0, noise=NoiseParams(wakeup=True), seed=7)
-    b = simulate_passage("X31", 30.0, noise=NoiseParams(wakeup=True), seed=7)
-    c = simulate_passage("X31", 30.0, noise=NoiseParams(wakeup=True), seed=8)
+    kw = {"noise": NoiseParams(wakeup=True), "fs_hz": 5000.0}
+    a = simulate_passage("X31", 30.0, seed=7, **kw)
+    b = simulate_passage("X31", 30.0, seed=7, **kw)
+    c = simulate_passage("X31", 30.0, seed=8, **kw)
     np.testing.assert_array_equal(a.acc_g, b.acc_g)
     assert not np.array_equal(a.acc_g, c.acc_g)
 
@@ -113,10 +120,12 @@ def test_csv_and_npz_formats(x2: syn.SyntheticPassage) -> None:
 @pytest.mark.parametrize("fmt", ["csv", "tsv", "npy", "npz"])
 @pytest.mark.parametrize("gz", [False, True])
 @pytest.mark.parametrize("unit", ["g", "mps2"])
-def test_round_trip_through_read_passage(fmt: str, gz: bool, unit: str) -> None:
+def test_round_trip_through_read_passage(
+    fmt: str, gz: bool, unit: str, small: syn.SyntheticPassage
+) -> None:
     from app.processing.passage_file import read_passage
 
-    p = simulate_passage("regional", 50.0, noise=NoiseParams(quantise_bits=16, clip_g=50.0))
+    p = small
     if fmt == "npy" and unit == "mps2":
         with pytest.raises(ValueError, match="in g"):
             syn.passage_file_bytes(p, fmt, unit=unit)
