@@ -94,6 +94,26 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, default=None, help="output file (one passage)")
     parser.add_argument("--out-dir", type=Path, default=None, help="output directory")
     parser.add_argument(
+        "--speed-profile",
+        choices=["uniform", "realistic"],
+        default="uniform",
+        help="with --count: speeds U(20, 60) m/s, or per-type line speeds (freight 20-28 ...)",
+    )
+    parser.add_argument(
+        "--vary-track",
+        action="store_true",
+        help="with --count: draw pad, direction, ballast and irregularity per passage",
+    )
+    parser.add_argument(
+        "--wakeup-share", type=float, default=0.0, help="share of passages with a wake-up"
+    )
+    parser.add_argument(
+        "--missing-share",
+        type=float,
+        default=0.0,
+        help="share of passages missing their first 1-2 bogies",
+    )
+    parser.add_argument(
         "--calibration",
         action="store_true",
         help="print the measured calibration figures (JSON) instead of writing files",
@@ -151,25 +171,48 @@ def run(args: argparse.Namespace) -> int:
     )
     if args.out_dir is not None:
         args.out_dir.mkdir(parents=True, exist_ok=True)
-    for i in range(args.count):
-        seed = args.seed + i
-        train = str(rng.choice(kinds)) if args.train == "mix" else args.train
-        if args.speed_mps is not None:
-            speed = args.speed_mps
-        elif args.count > 1:
-            speed = float(np.round(rng.uniform(20.0, 60.0), 2))
-        else:
-            speed = 44.0
-        passage = syn.simulate_passage(
-            train,
-            speed,
-            track=track,
-            noise=noise,
-            fs_hz=args.fs_hz,
-            seed=seed,
-            first_bogies_missing=args.missing_bogies,
-            cars=args.cars,
+    jobs: list[dict] = []
+    if args.vary_track or args.wakeup_share or args.missing_share or args.speed_profile != "uniform":
+        specs = syn.mix_specs(
+            args.count,
+            args.seed,
+            trains=None if args.train == "mix" else [args.train],
+            speed_profile=args.speed_profile,
+            vary_track=args.vary_track,
+            base_track=track,
+            noise=noise if noise is not None else syn.NoiseParams(noise_rms_ratio=0.0),
+            wakeup_share=args.wakeup_share,
+            missing_share=args.missing_share,
         )
+        for spec in specs:
+            if args.speed_mps is not None:
+                spec["speed_mps"] = args.speed_mps
+            if args.missing_bogies:
+                spec["first_bogies_missing"] = args.missing_bogies
+            spec["speed_mps"] = round(spec["speed_mps"], 2)
+            jobs.append(spec)
+    else:
+        for i in range(args.count):
+            train = str(rng.choice(kinds)) if args.train == "mix" else args.train
+            if args.speed_mps is not None:
+                speed = args.speed_mps
+            elif args.count > 1:
+                speed = float(np.round(rng.uniform(20.0, 60.0), 2))
+            else:
+                speed = 44.0
+            jobs.append(
+                {
+                    "train": train,
+                    "speed_mps": speed,
+                    "track": track,
+                    "noise": noise,
+                    "first_bogies_missing": args.missing_bogies,
+                    "seed": args.seed + i,
+                }
+            )
+    for job in jobs:
+        train, speed, seed = job["train"], job["speed_mps"], job["seed"]
+        passage = syn.simulate_passage(fs_hz=args.fs_hz, cars=args.cars, **job)
         meta = syn.labelled_metadata(passage) if args.labelled else None
         data = syn.passage_file_bytes(
             passage,

@@ -460,7 +460,8 @@ class NoiseParams:
     wakeup : bool
         Add a non-physical decaying burst at the start (sensor wake-up).
     wakeup_duration_s, wakeup_amplitude_g : float or None
-        Length and peak of the wake-up burst; None draws 0.15-0.6 s and 2-15 g.
+        Length and peak of the wake-up burst; None draws 0.25-1.15 x the time of the first
+        recorded axle (so it sometimes overlaps the first axles) and 2-15 g.
     clip_g : float or None
         Sensor range; samples beyond +-clip_g saturate (e.g. 50).
     quantise_bits : int or None
@@ -951,7 +952,10 @@ def _corrupt(
         dur = (
             noise.wakeup_duration_s
             if noise.wakeup_duration_s is not None
-            else float(rng.uniform(0.15, 0.6))
+            # relative to the first recorded axle: ~17 % of bursts outlast it, more reach the
+            # basin of the first bogie (the sensor woke up late, paper section 2.1)
+            else float(rng.uniform(0.25, 1.15))
+            * float(axle_times_s[0] if axle_times_s.size else 0.5)
         )
         amp = (
             noise.wakeup_amplitude_g
@@ -1017,6 +1021,82 @@ def validation_specs(n: int, seed: int) -> list[dict]:
                 "train": str(rng.choice(names)),
                 "speed_mps": float(rng.uniform(20.0, 60.0)),
                 "track": track,
+                "seed": int(rng.integers(0, 2**31 - 1)),
+            }
+        )
+    return specs
+
+
+_REALISTIC_SPEEDS_MPS = {
+    "X2": (33.0, 56.0),  # up to 200 km/h
+    "X31": (28.0, 50.0),  # up to 180 km/h
+    "regional": (25.0, 50.0),
+    "freight": (20.0, 28.0),  # up to 100 km/h
+}
+
+
+def mix_specs(
+    n: int,
+    seed: int,
+    *,
+    trains: list[str] | None = None,
+    speed_profile: Literal["uniform", "realistic"] = "uniform",
+    vary_track: bool = True,
+    base_track: TrackParams | None = None,
+    noise: NoiseParams | None = None,
+    wakeup_share: float = 0.0,
+    missing_share: float = 0.0,
+) -> list[dict]:
+    """Specifications of a traffic mix (identification references and unknown passages).
+
+    Parameters
+    ----------
+    n, seed : int
+        Number of passages; seed of the draw.
+    trains : list of str, optional
+        Train kinds to draw from uniformly (default all of :data:`TRAINS`).
+    speed_profile : {"uniform", "realistic"}
+        "uniform": 20-60 m/s for every type; "realistic": per-type line-speed ranges
+        (X2 33-56, X31 28-50, regional 25-50, freight 20-28 m/s).
+    vary_track : bool
+        Draw pad (soft/stiff/nominal), direction, ballast 10-45 and irregularity 0-0.3 mm per
+        passage; otherwise use ``base_track`` for all.
+    noise : NoiseParams, optional
+        Corruption (default the paper noise); ``wakeup_share`` of the passages get a wake-up
+        transient on top.
+    missing_share : float
+        Share of passages whose recording misses the first 1-2 bogies.
+    """
+    rng = np.random.default_rng(seed)
+    names = list(trains) if trains else sorted(TRAINS)
+    base_noise = NoiseParams() if noise is None else noise
+    specs = []
+    for _ in range(n):
+        train = str(rng.choice(names))
+        lo, hi = (20.0, 60.0)
+        if speed_profile == "realistic":
+            lo, hi = _REALISTIC_SPEEDS_MPS.get(train, (20.0, 60.0))
+        speed = float(rng.uniform(lo, hi))
+        if vary_track:
+            track = TrackParams(
+                ballast_stiffness_mn_m2=float(rng.uniform(10.0, 45.0)),
+                pad=str(rng.choice(["soft", "nominal", "stiff"])),  # type: ignore[arg-type]
+                direction=str(rng.choice(["facing", "trailing"])),  # type: ignore[arg-type]
+                irregularity_rms_mm=float(rng.uniform(0.0, 0.3)),
+            )
+        else:
+            track = base_track or TrackParams()
+        wake = bool(rng.random() < wakeup_share)
+        missing = int(rng.integers(1, 3)) if rng.random() < missing_share else 0
+        specs.append(
+            {
+                "train": train,
+                "speed_mps": speed,
+                "track": track,
+                "noise": NoiseParams(
+                    **{**base_noise.__dict__, "wakeup": base_noise.wakeup or wake}
+                ),
+                "first_bogies_missing": missing,
                 "seed": int(rng.integers(0, 2**31 - 1)),
             }
         )
@@ -1275,6 +1355,7 @@ __all__ = [
     "labelled_metadata",
     "literal_mask_share",
     "make_train",
+    "mix_specs",
     "paper_noise",
     "passage_file_bytes",
     "sensor_noise",

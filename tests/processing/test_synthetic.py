@@ -325,3 +325,24 @@ def test_validation_specs_are_wide_and_seeded() -> None:
     p = next(syn.iter_validation_set(1, seed=3))
     assert p.noise == NoiseParams()
     assert np.isfinite(p.true_axle_max_disp_mm).all()
+
+
+def test_mix_specs_and_cli_mix(tmp_path) -> None:
+    from app.cli import main
+    from app.processing.passage_file import read_passage
+
+    specs = syn.mix_specs(40, 3, speed_profile="realistic", wakeup_share=0.5, missing_share=0.3)
+    freight = [s["speed_mps"] for s in specs if s["train"] == "freight"]
+    assert freight and max(freight) <= 28.0
+    assert 0 < sum(s["noise"].wakeup for s in specs) < 40
+    assert 0 < sum(s["first_bogies_missing"] > 0 for s in specs) < 40
+    rc = main(
+        ["simulate", "--train", "mix", "--count", "4", "--vary-track", "--wakeup-share", "1",
+         "--missing-share", "1", "--labelled", "--fs-hz", "4000", "--out-dir", str(tmp_path)]
+    )
+    assert rc == 0
+    files = sorted(tmp_path.glob("*.csv"))
+    assert len(files) == 4
+    for f in files:
+        rec = read_passage(f.read_bytes())
+        assert rec.metadata["train_type"] in syn.TRAINS
