@@ -135,3 +135,15 @@ def _given_speed(metadata: dict[str, str]) -> float | None:
     except ValueError:
         return None
     return value if 0.0 < value < 200.0 else None
+
+
+# Stable job names (``jobs.kind``) and their handlers.
+HANDLERS = {"analyse": analyse}
+
+
+def run_job(ctx: JobContext) -> StoreFn | None:
+    """The default handler: dispatch on ``jobs.kind``; an unknown kind is dead at once."""
+    handler = HANDLERS.get(ctx.job.kind)
+    if handler is None:
+        raise PermanentJobError(f"unknown job kind {ctx.job.kind!r} (known: {sorted(HANDLERS)})")
+    return handler(ctx)

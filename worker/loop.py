@@ -7,8 +7,8 @@ Per job:
 
 1. :func:`app.db.queue.claim` takes a lease (attempt counted).
 2. A heartbeat thread renews the lease every ``heartbeat_s`` while the handler runs.
-3. The handler (default :func:`worker.jobs.analyse`) computes outside any transaction and
-   returns a ``store(session)`` callable.
+3. The handler (default :func:`worker.jobs.run_job`, dispatching on the job kind) computes
+   outside any transaction and returns a ``store(session)`` callable.
 4. One transaction: fenced :func:`app.db.queue.complete`, then ``store(session)`` (results and
    the after-result hooks). A worker whose lease was lost writes nothing.
 5. A handler exception is recorded with :func:`app.db.queue.fail` (backoff, or dead after
@@ -61,7 +61,7 @@ class WorkerConfig:
 
     database_url: str
     store_dir: str | None = None  # raw file store (None: from settings)
-    handler: str = "worker.jobs:analyse"  # "module:function" returning a store callable
+    handler: str = "worker.jobs:run_job"  # "module:function" returning a store callable
     lease_s: float = 60.0
     heartbeat_s: float | None = None  # default lease_s / 3
     poll_s: float = 0.5  # idle wait between claims (jittered)

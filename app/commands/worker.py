@@ -37,7 +37,7 @@ def add_worker_arguments(parser: argparse.ArgumentParser) -> None:
         default=60.0,
         help="wait this long for the schema to reach head (another process migrates), s",
     )
-    parser.add_argument("--handler", default="worker.jobs:analyse", help=argparse.SUPPRESS)
+    parser.add_argument("--handler", default="worker.jobs:run_job", help=argparse.SUPPRESS)
 
 
 def configure(parser: argparse.ArgumentParser) -> None:

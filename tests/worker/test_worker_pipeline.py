@@ -97,3 +97,17 @@ def test_missing_raw_file_is_dead_at_once(database_url, session_factory, tmp_pat
         assert (job.status, job.attempts) == ("dead", 1)
         assert "missing from the store" in job.last_error
         assert s.get(Passage, pid).status == "failed"
+
+
+def test_unknown_job_kind_is_dead_at_once(database_url, session_factory, tmp_path, caplog):
+    from sqlalchemy import update
+
+    store = FilesystemStore(tmp_path / "store")
+    _ingest(session_factory, store, b"x")
+    with session_factory() as s, s.begin():
+        s.execute(update(Job).values(kind="frobnicate"))
+    _run_worker(database_url, tmp_path / "store", caplog)
+    with session_factory() as s:
+        job = s.scalar(select(Job))
+        assert (job.status, job.attempts) == ("dead", 1)
+        assert "unknown job kind 'frobnicate'" in job.last_error
