@@ -172,7 +172,8 @@ def run(args: argparse.Namespace) -> int:
     if args.out_dir is not None:
         args.out_dir.mkdir(parents=True, exist_ok=True)
     jobs: list[dict] = []
-    if args.vary_track or args.wakeup_share or args.missing_share or args.speed_profile != "uniform":
+    mixed = args.vary_track or args.wakeup_share or args.missing_share
+    if mixed or args.speed_profile != "uniform":
         specs = syn.mix_specs(
             args.count,
             args.seed,

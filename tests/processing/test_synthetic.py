@@ -337,8 +337,23 @@ def test_mix_specs_and_cli_mix(tmp_path) -> None:
     assert 0 < sum(s["noise"].wakeup for s in specs) < 40
     assert 0 < sum(s["first_bogies_missing"] > 0 for s in specs) < 40
     rc = main(
-        ["simulate", "--train", "mix", "--count", "4", "--vary-track", "--wakeup-share", "1",
-         "--missing-share", "1", "--labelled", "--fs-hz", "4000", "--out-dir", str(tmp_path)]
+        [
+            "simulate",
+            "--train",
+            "mix",
+            "--count",
+            "4",
+            "--vary-track",
+            "--wakeup-share",
+            "1",
+            "--missing-share",
+            "1",
+            "--labelled",
+            "--fs-hz",
+            "4000",
+            "--out-dir",
+            str(tmp_path),
+        ]
     )
     assert rc == 0
     files = sorted(tmp_path.glob("*.csv"))
