@@ -101,7 +101,7 @@ def analyse(ctx: JobContext) -> StoreFn:
     from app.processing.pipeline import analyse_passage
 
     job = ctx.job
-    with ctx.session_factory() as session:
+    with ctx.reading() as session:
         row = session.execute(
             select(Passage.storage_key, Passage.fs_hz, Passage.file_metadata, Crossing.code)
             .join(Crossing, Crossing.id == Passage.crossing_id)

@@ -47,7 +47,7 @@ from sqlalchemy.exc import DBAPIError, IntegrityError
 from sqlalchemy.orm import Session, sessionmaker
 
 from app.db import queue
-from app.db.session import make_engine, make_session_factory
+from app.db.session import make_engine, make_session_factory, reader
 
 log = logging.getLogger("crossmon.worker")
 
@@ -97,6 +97,11 @@ class JobContext:
     config: WorkerConfig
     worker_id: str
     resources: dict[str, Any]  # per-worker cache (file store, reference sets, ...)
+    read_session_factory: sessionmaker[Session] | None = None  # read-only (BEGIN DEFERRED)
+
+    def reading(self) -> Session:
+        """A session for reads only (never takes SQLite's write lock)."""
+        return (self.read_session_factory or self.session_factory)()
 
 
 class _StopNow(BaseException):
@@ -173,6 +178,7 @@ class Worker:
         )
         self.engine = make_engine(config.database_url)
         self.session_factory = make_session_factory(self.engine)
+        self.read_session_factory = make_session_factory(reader(self.engine))
         self.handler = handler or load_handler(config.handler)
         self.resources: dict[str, Any] = {}
         self.stopping = threading.Event()
@@ -299,12 +305,13 @@ class Worker:
             beat.start()
             try:
                 ctx = JobContext(
-                    job,
-                    self.engine,
-                    self.session_factory,
-                    self.config,
-                    self.worker_id,
-                    self.resources,
+                    job=job,
+                    engine=self.engine,
+                    session_factory=self.session_factory,
+                    config=self.config,
+                    worker_id=self.worker_id,
+                    resources=self.resources,
+                    read_session_factory=self.read_session_factory,
                 )
                 store = self.handler(ctx)
             except _StopNow:

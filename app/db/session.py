@@ -81,6 +81,12 @@ def make_engine(url: str | URL, **kwargs: Any) -> Engine:
     return create_engine(u, **kwargs)
 
 
+def reader(engine: Engine) -> Engine:
+    """The same engine for read-only work: on SQLite, transactions start ``BEGIN DEFERRED``
+    (a reader in WAL mode then never waits for, nor blocks, the writer). Same pool."""
+    return engine.execution_options(sqlite_begin="DEFERRED")
+
+
 def make_session_factory(engine: Engine) -> sessionmaker[Session]:
     """Session factory; ``expire_on_commit=False`` so objects stay readable after the commit."""
     return sessionmaker(bind=engine, expire_on_commit=False, autoflush=False)
