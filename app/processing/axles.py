@@ -225,6 +225,65 @@ def impact_lag(
     return float(lags_s[int(np.argmax(score))])
 
 
+def comb_select(
+    impact_times_s: np.ndarray,
+    disp_mm: np.ndarray,
+    fs_hz: float,
+    speed_mps: float,
+    wheelbase_range_m: tuple[float, float],
+    *,
+    search_m: float = 1.5,
+    step_m: float = 0.05,
+    nms_m: float = 1.3,
+    local_m: float = 3.5,
+    local_fraction: float = 0.5,
+) -> tuple[np.ndarray, float]:
+    """One event per axle when wheels produce several bursts (e.g. over voided sleepers).
+
+    A voided sleeper closing its gap gives a burst about a metre before and after the wheel,
+    as strong as the crossing impact, so timing alone cannot tell which burst is the wheel.
+    All bursts of one kind share one lag to the axle, so for every trial lag the lagged events
+    are thinned (largest displacement first, none closer than ``nms_m``), events far below
+    their neighbours' displacement are dropped (they sit in the gap before a bogie), and the
+    lag that leaves the most axles in bogie pairs wins (ties: largest summed displacement).
+
+    Returns
+    -------
+    axle_times_s : ndarray
+        Lagged events kept, s, increasing.
+    lag_s : float
+        The chosen lag, s.
+    """
+    ev = np.sort(np.asarray(impact_times_s, dtype=float))
+    t = np.arange(disp_mm.size) / fs_hz
+    best: tuple[tuple[int, float], np.ndarray, float] | None = None
+    nms_s, local_s = nms_m / speed_mps, local_m / speed_mps
+    for lag_m in np.arange(-search_m, search_m + 0.5 * step_m, step_m):
+        lag = lag_m / speed_mps
+        c = ev + lag
+        c = c[(c >= 0) & (c <= t[-1])]
+        if c.size == 0:
+            continue
+        h = np.interp(c, t, disp_mm)
+        kept: list[int] = []
+        for i in np.argsort(-h, kind="stable"):
+            if all(abs(c[i] - c[k]) > nms_s for k in kept):
+                kept.append(int(i))
+        kept.sort()
+        ck, hk = c[kept], h[kept]
+        local = np.array([hk[np.abs(ck - ci) <= local_s].max() for ci in ck])
+        ok = hk >= local_fraction * local
+        ck, hk = ck[ok], hk[ok]
+        groups = pair_bogies(ck, speed_mps, wheelbase_range_m)
+        paired = sum(len(g) for g in groups)
+        score = (paired - (ck.size - paired), float(hk.sum()))
+        if best is None or score > best[0]:
+            best = (score, ck, lag)
+    if best is None:
+        return np.empty(0), 0.0
+    return best[1], best[2]
+
+
 def _low_pass(x: np.ndarray, fs_hz: float, cutoff_hz: float) -> np.ndarray:
     """Zero-phase 4th-order Butterworth low-pass (forward-backward)."""
     cutoff_hz = min(cutoff_hz, 0.45 * fs_hz)
@@ -315,6 +374,7 @@ def find_axles_and_bogies(
     events = events[(events >= 0) & (events < duration_s)]
     if events.size:
         method = "impacts"
+        raw_events = events
         events = merge_impacts(events, speed_mps, merge_m)
         # Impacts in pairs at a plausible wheelbase are wheels of a bogie. A lone impact (noise
         # in an unloaded gap, or an axle whose partner is outside the recording) counts only
@@ -334,6 +394,15 @@ def find_axles_and_bogies(
         if events.size:
             lag_s = impact_lag(disp_mm, fs_hz, speed_mps, events, lag_search_m)
         centres = events + lag_s
+        # Several bursts per wheel (voided sleepers) leave many axles without a partner: then
+        # choose one burst per wheel by a common lag (comb_select) if that pairs better.
+        n_paired = sum(len(g) for g in pair_bogies(centres, speed_mps, wheelbase_range_m))
+        if centres.size - n_paired > max(1, 0.1 * centres.size):
+            alt, alt_lag = comb_select(raw_events, disp_mm, fs_hz, speed_mps, wheelbase_range_m)
+            alt_paired = sum(len(g) for g in pair_bogies(alt, speed_mps, wheelbase_range_m))
+            if alt.size - alt_paired < centres.size - n_paired and alt_paired >= 0.8 * n_paired:
+                centres, lag_s = alt, alt_lag
+                flags.append("several_bursts_per_wheel")
     else:
         method = "displacement"
         flags.append("axles_from_displacement")

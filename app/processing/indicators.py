@@ -2,8 +2,9 @@
 
 Spatial quantities are converted to time with the train speed: a wavelength ``lambda_m``
 is the temporal frequency ``speed_mps / lambda_m`` Hz. Filters are zero-phase FFT brick walls
-(the paper's spatial band-pass), applied to the whole recording zero-padded to at least twice
-its length, so nothing wraps around.
+(the paper's spatial band-pass) applied to the recording extended by its mirror image
+(``[x, x[::-1]]``): the extension is continuous at both ends, so a recording that starts or
+ends loaded (transient cut, missing first bogie) does not ring like a zero-padded step would.
 """
 
 from __future__ import annotations
@@ -64,9 +65,7 @@ def fft_filter(
     n = x.size
     if n == 0:
         return x.copy()
-    nfft = sfft.next_fast_len(2 * n, real=True)
-    spec = sfft.rfft(x, nfft)
-    f = sfft.rfftfreq(nfft, 1.0 / fs_hz)
+    spec, f, nfft = _mirrored_spectrum(x, fs_hz)
     keep = np.ones(f.size, dtype=bool)
     if low_hz is not None and low_hz > 0:
         keep &= f >= low_hz
@@ -74,6 +73,13 @@ def fft_filter(
         keep &= f <= high_hz
     spec[~keep] = 0.0
     return sfft.irfft(spec, nfft)[:n]
+
+
+def _mirrored_spectrum(x: np.ndarray, fs_hz: float) -> tuple[np.ndarray, np.ndarray, int]:
+    """Real FFT of ``[x, x[::-1]]`` (continuous circular extension), its frequencies and size."""
+    nfft = 2 * x.size
+    spec = sfft.rfft(np.concatenate([x, x[::-1]]))
+    return spec, sfft.rfftfreq(nfft, 1.0 / fs_hz), nfft
 
 
 def spatial_band(
@@ -158,6 +164,24 @@ def long_wave_energy_share(
     return float(energy[f < speed_mps / wavelength_m].sum() / total)
 
 
+def _band_and_quasi_static(
+    disp_mm: np.ndarray,
+    fs_hz: float,
+    speed_mps: float,
+    band_wavelengths_m: tuple[float, float],
+    quasi_static_m: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Both spatial filters of :func:`compute_indicators` from one forward FFT."""
+    n = disp_mm.size
+    if n == 0:
+        return disp_mm.copy(), disp_mm.copy()
+    spec, f, nfft = _mirrored_spectrum(disp_mm, fs_hz)
+    lo_hz, hi_hz = speed_mps / band_wavelengths_m[1], speed_mps / band_wavelengths_m[0]
+    band = sfft.irfft(np.where((f >= lo_hz) & (f <= hi_hz), spec, 0.0), nfft)[:n]
+    quasi = sfft.irfft(np.where(f <= speed_mps / quasi_static_m, spec, 0.0), nfft)[:n]
+    return band, quasi
+
+
 def compute_indicators(
     acc_g: np.ndarray,
     disp_mm: np.ndarray,
@@ -199,8 +223,9 @@ def compute_indicators(
     disp_mm = np.asarray(disp_mm, dtype=float)
     flags: list[str] = []
     n = disp_mm.size
-    band = spatial_band(disp_mm, fs_hz, speed_mps, band_wavelengths_m[0], band_wavelengths_m[1])
-    quasi = spatial_band(disp_mm, fs_hz, speed_mps, quasi_static_m, None)
+    band, quasi = _band_and_quasi_static(
+        disp_mm, fs_hz, speed_mps, band_wavelengths_m, quasi_static_m
+    )
     axle_d = detection.axle_disp_mm
     last_sig = last_max = None
     if detection.last_bogie is not None:

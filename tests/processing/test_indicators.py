@@ -65,7 +65,8 @@ def test_fft_filter_is_zero_phase() -> None:
     x = np.sin(2 * np.pi * 50 * t)
     y = fft_filter(x, FS_HZ, 10.0, 100.0)
     mid = slice(4000, 16000)
-    np.testing.assert_allclose(y[mid], x[mid], atol=0.01)
+    # 2 % allows the brick wall's Gibbs ripple; a phase lag of 1.2 degrees would exceed it.
+    np.testing.assert_allclose(y[mid], x[mid], atol=0.02)
 
 
 def test_long_wave_energy_share_of_two_tones() -> None:

@@ -1,0 +1,215 @@
+"""``crossmon analyze FILE...``: displacement, axles and indicators of passage files.
+
+One JSON object per analysed file and line with ``--json``, a readable summary otherwise.
+A file that cannot be read gives one line on stderr naming it; the other files are still
+analysed and the exit status is 1. A passage rejected by screening is a result, not an error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+NAME = "analyze"
+HELP = "Analyse passage files: sleeper displacement, axles, bogies and indicators."
+
+# Keys every JSON line starts with (issue 2 point 9, issue 4 point 4); the rest follow.
+JSON_KEYS = (
+    "file",
+    "status",
+    "reject_reason",
+    "fs_hz",
+    "duration_s",
+    "peak_acc_g",
+    "speed_mps",
+    "speed_source",
+    "speed_uncertainty_mps",
+    "train_type",
+    "train_subtype",
+    "similarity",
+    "cutoff_hz",
+    "axles",
+    "bogies",
+    "max_disp_mm",
+    "mean_axle_max_disp_mm",
+    "last_bogie_max_disp_mm",
+    "band_rms_mm",
+    "long_wave_energy_share",
+    "quasi_static_max_disp_mm",
+    "flags",
+    "algorithm_version",
+)
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("files", nargs="+", metavar="FILE", help="passage files (any format)")
+    parser.add_argument(
+        "--fs-hz", type=float, default=None, help="sample rate when the file does not say, Hz"
+    )
+    parser.add_argument(
+        "--speed-mps", type=float, default=None, help="known train speed, m/s (else identified)"
+    )
+    parser.add_argument(
+        "--references",
+        metavar="DIR",
+        default=None,
+        help="directory of labelled passage files (train_type, speed_mps) for identification",
+    )
+    parser.add_argument("--json", action="store_true", help="one JSON object per file and line")
+    parser.add_argument(
+        "--displacement-out",
+        metavar="PATH",
+        default=None,
+        help="CSV t_s,disp_mm (a file for one input, a directory for several)",
+    )
+    parser.add_argument(
+        "--plot",
+        metavar="PATH",
+        default=None,
+        help="self-contained plotly HTML (a file for one input, a directory for several)",
+    )
+
+
+def _err(msg: str) -> None:
+    """One line on stderr (newlines in messages folded)."""
+    print(f"crossmon analyze: {' '.join(str(msg).split())}", file=sys.stderr)
+
+
+def _json_line(file: str, result: Any) -> str:
+    data = result.to_json()
+    data["file"] = file
+    ordered = {k: data.get(k) for k in JSON_KEYS}
+    ordered.update({k: v for k, v in data.items() if k not in ordered})
+    return json.dumps(ordered, allow_nan=False)
+
+
+def _fmt(x: float | None, spec: str, unit: str = "") -> str:
+    return "-" if x is None else f"{x:{spec}}{unit}"
+
+
+def summary(file: str, r: Any) -> str:
+    """Readable multi-line summary of one result."""
+    head = f"{file}: {r.status}  {r.duration_s:.2f} s at {r.fs_hz:g} Hz  peak {r.peak_acc_g:.1f} g"
+    if r.status != "ok":
+        lines = [head, f"  rejected: {r.reject_reason}"]
+    else:
+        unc = "" if r.speed_uncertainty_mps is None else f" ± {r.speed_uncertainty_mps:.2f}"
+        train = r.train_type or "-"
+        if r.train_subtype:
+            train += f" ({r.train_subtype})"
+        if r.similarity is not None:
+            train += f", similarity {r.similarity:.2f}"
+        band = r.params.get("band_wavelengths_m", [0.1, 1.0])
+        share = r.long_wave_energy_share
+        share_pct = None if share is None else 100 * share
+        lines = [
+            head,
+            f"  speed {r.speed_mps:.2f}{unc} m/s ({r.speed_source})   train {train}   "
+            f"cut-off {_fmt(r.cutoff_hz, '.3f', ' Hz')}",
+            f"  {len(r.axles)} axles, {len(r.bogies)} bogies   max {_fmt(r.max_disp_mm, '.3f')} mm"
+            f"   mean axle max {_fmt(r.mean_axle_max_disp_mm, '.3f')} mm"
+            f"   last bogie {_fmt(r.last_bogie_max_disp_mm, '.3f')} mm",
+            f"  band RMS ({band[0]:g}-{band[1]:g} m) {_fmt(r.band_rms_mm, '.4f')} mm"
+            f"   energy > {r.params.get('long_wave_m', 0.5):g} m "
+            f"{_fmt(share_pct, '.1f')} %"
+            f"   quasi-static max {_fmt(r.quasi_static_max_disp_mm, '.3f')} mm",
+        ]
+    if r.flags:
+        lines.append(f"  flags: {', '.join(r.flags)}")
+    lines.append(f"  algorithm {r.algorithm_version}")
+    return "\n".join(lines)
+
+
+def _out_paths(base: str | None, files: list[str], suffix: str) -> dict[str, Path]:
+    """Output path per input: ``base`` itself for one input, ``base/<name><suffix>`` for several."""
+    if base is None:
+        return {}
+    if len(files) == 1:
+        return {files[0]: Path(base)}
+    root = Path(base)
+    root.mkdir(parents=True, exist_ok=True)
+    used: set[str] = set()
+    out: dict[str, Path] = {}
+    for f in files:
+        name = Path(f).name + suffix
+        k = 2
+        while name in used:  # same file name from two directories
+            name = f"{Path(f).name}-{k}{suffix}"
+            k += 1
+        used.add(name)
+        out[f] = root / name
+    return out
+
+
+def write_displacement_csv(path: Path, result: Any) -> None:
+    """CSV ``t_s,disp_mm`` (t from the first recorded sample, after the transient cut)."""
+    import numpy as np
+
+    disp = result.displacement_mm
+    t0 = result.duration_s - disp.size / result.fs_hz
+    t = t0 + np.arange(disp.size) / result.fs_hz
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", encoding="utf-8", newline="") as fh:
+        fh.write("t_s,disp_mm\n")
+        np.savetxt(fh, np.column_stack([t, disp]), fmt=("%.6f", "%.6f"), delimiter=",")
+
+
+def run(args: argparse.Namespace) -> int:
+    from app.processing.passage_file import PassageFileError, read_passage
+    from app.processing.pipeline import ProcessingParams, analyse_passage
+
+    params = ProcessingParams()
+    status = 0
+    references = None
+    if args.references:
+        try:
+            from app.processing import identification
+        except ImportError:
+            _err(f"{args.references}: train identification is not available in this build")
+            return 2
+        try:
+            references = identification.load_reference_dir(args.references, fs_hz=args.fs_hz)
+        except (identification.ReferenceError, OSError) as err:
+            _err(f"{args.references}: no usable references: {err}")
+            return 2
+        for name, why in getattr(references, "skipped", []):
+            _err(f"{args.references}: {name}: skipped ({why})")
+
+    disp_paths = _out_paths(args.displacement_out, args.files, ".disp.csv")
+    plot_paths = _out_paths(args.plot, args.files, ".html")
+    for file in args.files:
+        try:
+            data = Path(file).read_bytes()
+        except OSError as err:
+            _err(f"{file}: cannot read: {err.strerror or err}")
+            status = 1
+            continue
+        try:
+            rec = read_passage(data, fs_hz=args.fs_hz, max_duration_s=params.max_duration_s)
+        except PassageFileError as err:
+            _err(f"{file}: {err}")
+            status = 1
+            continue
+        result = analyse_passage(
+            rec, speed_mps=args.speed_mps, references=references, params=params
+        )
+        if args.json:
+            print(_json_line(file, result), flush=True)
+        else:
+            print(summary(file, result), flush=True)
+        if file in disp_paths:
+            if result.displacement_mm is None:
+                _err(f"{file}: rejected ({result.reject_reason}): no displacement written")
+            else:
+                write_displacement_csv(disp_paths[file], result)
+        if file in plot_paths:
+            from app.web.passage_figure import build_passage_figure, write_passage_html
+
+            fig = build_passage_figure(result, rec.acc_g, title=None)
+            fig.update_layout(title_text=f"{Path(file).name}: {fig.layout.title.text}")
+            plot_paths[file].parent.mkdir(parents=True, exist_ok=True)
+            write_passage_html(fig, plot_paths[file])
+    return status

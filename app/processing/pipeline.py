@@ -1,0 +1,303 @@
+"""One passage from acceleration to indicators: ``analyse_passage``.
+
+Steps (paper sections 2-6, METHOD.md): screen (clipped / too weak / wake-up transient) ->
+cut the transient -> speed (given > identified against references > estimated from the
+recording) -> displacement reconstruction -> wheel impacts -> axles and bogies -> indicators.
+
+A passage that screening (or a data-dependent processing failure) rules out comes back with
+``status="rejected"`` and the reason; it never raises. Every result carries
+``ALGORITHM_VERSION`` and the parameters used, so stored results can be recomputed and compared.
+"""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+from app.processing import impacts, reconstruction, screening, speed
+from app.processing.axles import find_axles_and_bogies
+from app.processing.indicators import compute_indicators
+from app.processing.passage_file import Recording
+from app.processing.result import Axle, Bogie, PassageResult, SpeedSource
+
+# Bump the suffix on ANY change that alters results (stored results are keyed by it).
+ALGORITHM_VERSION = "crossmon-0.1.0+robust-1"
+
+
+@dataclass(frozen=True)
+class ProcessingParams:
+    """Every tunable of the pipeline; stored with each result via :meth:`as_dict`.
+
+    Attributes
+    ----------
+    sensor_range_g, min_peak_g : float
+        Screening: clipped at the sensor range, too weak below ``min_peak_g`` (g).
+    max_duration_s : float
+        Longest accepted recording, s (used by the file reader).
+    cut_transient : bool
+        Cut the wake-up transient found by screening before anything else.
+    method : str
+        Reconstruction method, ``"robust"`` (default) or ``"paper"`` (literal reference).
+    band_wavelengths_m : (float, float)
+        Dynamic band, shortest and longest wavelength, m (paper: 0.1-1.0 m).
+    long_wave_m : float
+        Energy share is computed for wavelengths above this, m (paper: 0.5 m).
+    quasi_static_m : float
+        Quasi-static part: wavelengths above this, m (paper: 1 m).
+    signature_grid_m : (float, float, float)
+        Start, stop (inclusive) and step of the last-bogie signature grid, m.
+    wheelbase_range_m : (float, float)
+        Plausible axle spacing inside one bogie, m.
+    impact_merge_m, min_load_fraction, axle_window_m : float
+        Axle detection, see :func:`app.processing.axles.find_axles_and_bogies`.
+    disp_limit_mm : float
+        Flag ``"max_disp_above_limit"`` above this per-passage maximum, mm (maintenance: 3 mm).
+    speed_range_mps : (float, float)
+        Plausible train speeds; outside it the passage is flagged ``"speed_implausible"``.
+    max_speed_rel_uncertainty : float
+        Flag ``"speed_uncertain"`` when uncertainty / speed exceeds this.
+    identified_speed_rel_uncertainty : float
+        Nominal relative uncertainty recorded for an identified speed (identification gives
+        none; 0.5 % is the acceptance target of identification, issue 4).
+    """
+
+    sensor_range_g: float = 50.0
+    min_peak_g: float = 1.0
+    max_duration_s: float = 120.0
+    cut_transient: bool = True
+    method: str = "robust"
+    band_wavelengths_m: tuple[float, float] = (0.1, 1.0)
+    long_wave_m: float = 0.5
+    quasi_static_m: float = 1.0
+    signature_grid_m: tuple[float, float, float] = (-4.0, 4.0, 0.05)
+    wheelbase_range_m: tuple[float, float] = (1.4, 3.4)
+    impact_merge_m: float = 1.0
+    min_load_fraction: float = 0.15
+    axle_window_m: float = 1.25
+    disp_limit_mm: float = 3.0
+    speed_range_mps: tuple[float, float] = (10.0, 90.0)
+    max_speed_rel_uncertainty: float = 0.05
+    identified_speed_rel_uncertainty: float = 0.005
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-ready dict (tuples as lists)."""
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+
+    def grid_m(self) -> np.ndarray:
+        """The signature grid, m, rounded to the step's decimals like ``SIGNATURE_GRID_M``."""
+        start, stop, step = self.signature_grid_m
+        return np.round(np.arange(start, stop + 1e-9, step), 6)
+
+
+def _identify(acc_g: np.ndarray, fs_hz: float, references: Any) -> Any:
+    """Hook for train identification (issue 4): ``identification.identify``.
+
+    Imported at call time so the core works before and without the identification module.
+    """
+    identification = importlib.import_module("app.processing.identification")
+    return identification.identify(acc_g, fs_hz, references)
+
+
+def _rejected(
+    recording: Recording,
+    params: ProcessingParams,
+    reason: str,
+    *,
+    peak_acc_g: float,
+    flags: list[str],
+    transient_end_s: float | None = None,
+) -> PassageResult:
+    return PassageResult(
+        status="rejected",
+        reject_reason=reason,
+        fs_hz=float(recording.fs_hz),
+        duration_s=float(recording.acc_g.size / recording.fs_hz),
+        peak_acc_g=float(peak_acc_g),
+        algorithm_version=ALGORITHM_VERSION,
+        params=params.as_dict(),
+        flags=flags,
+        transient_end_s=transient_end_s,
+    )
+
+
+def analyse_passage(
+    recording: Recording,
+    *,
+    speed_mps: float | None = None,
+    references: Any = None,
+    params: ProcessingParams | None = None,
+) -> PassageResult:
+    """Analyse one passage: screening, speed, displacement, axles, bogies, indicators.
+
+    Parameters
+    ----------
+    recording : Recording
+        Acceleration in g (positive down) and sample rate.
+    speed_mps : float or None
+        Known train speed, m/s (``speed_source="given"``). Otherwise identified against
+        ``references`` when they match, else estimated from the recording.
+    references : identification.ReferenceSet or None
+        Reference passages of this crossing for train type and speed (paper section 5).
+    params : ProcessingParams or None
+        Defaults to ``ProcessingParams()``.
+
+    Returns
+    -------
+    PassageResult
+        ``status="ok"`` with indicators, or ``"rejected"`` with ``reject_reason``. Times
+        (``axles``, ``bogies``) are seconds from the first recorded sample; the arrays
+        (``displacement_mm``, ``band_disp_mm``, ``at_rest``) start after the transient cut,
+        i.e. at ``duration_s - displacement_mm.size / fs_hz``.
+    """
+    p = params or ProcessingParams()
+    acc = np.asarray(recording.acc_g, dtype=float)
+    fs = float(recording.fs_hz)
+    scr = screening.screen(acc, fs, sensor_range_g=p.sensor_range_g, min_peak_g=p.min_peak_g)
+    flags = list(scr.flags)
+    if not scr.accepted:
+        return _rejected(
+            recording,
+            p,
+            scr.reason or "rejected by screening",
+            peak_acc_g=scr.peak_acc_g,
+            flags=flags,
+            transient_end_s=scr.transient_end_s,
+        )
+    start = int(scr.start_index) if p.cut_transient else 0
+    t0_s = start / fs
+    a = acc[start:]
+    if a.size < fs:  # the reconstruction needs at-rest gaps; 1 s is the file minimum too
+        return _rejected(
+            recording,
+            p,
+            f"too short after the wake-up transient cut: {a.size / fs:.2f} s left",
+            peak_acc_g=scr.peak_acc_g,
+            flags=flags,
+            transient_end_s=scr.transient_end_s,
+        )
+
+    # Speed: given > identified > estimated.
+    ident = None
+    source: SpeedSource
+    uncertainty: float | None = None
+    if references is not None:
+        ident = _identify(a, fs, references)
+    if speed_mps is not None:
+        v, source = float(speed_mps), "given"
+    elif ident is not None and ident.train_type is not None and ident.speed_mps is not None:
+        v, source = float(ident.speed_mps), "identified"
+        uncertainty = p.identified_speed_rel_uncertainty * v
+    else:
+        try:
+            est = speed.estimate_speed(a, fs)
+        except (ValueError, FloatingPointError) as err:
+            est, why = None, str(err)
+        else:
+            why = "no estimate"
+        if est is None or not np.isfinite(est.speed_mps) or est.speed_mps <= 0:
+            return _rejected(
+                recording,
+                p,
+                f"speed unknown: {why}",
+                peak_acc_g=scr.peak_acc_g,
+                flags=flags,
+                transient_end_s=scr.transient_end_s,
+            )
+        v, source = float(est.speed_mps), "estimated"
+        uncertainty = float(est.uncertainty_mps)
+        flags.append(f"speed_method:{est.method}")
+    if not p.speed_range_mps[0] <= v <= p.speed_range_mps[1]:
+        flags.append("speed_implausible")
+    if uncertainty is not None and uncertainty > p.max_speed_rel_uncertainty * v:
+        flags.append("speed_uncertain")
+
+    try:
+        # Impacts once: they mark the axles for the robust at-rest mask and for axles.py.
+        impact_times = impacts.find_wheel_impacts(a, fs)
+        rec = reconstruction.reconstruct_displacement(
+            a, fs, v, method=p.method, axle_times_s=impact_times
+        )
+    except (ValueError, FloatingPointError, np.linalg.LinAlgError) as err:
+        return _rejected(
+            recording,
+            p,
+            f"processing failed: {err}",
+            peak_acc_g=scr.peak_acc_g,
+            flags=flags,
+            transient_end_s=scr.transient_end_s,
+        )
+    disp = np.asarray(rec.disp_mm, dtype=float)
+    det = find_axles_and_bogies(
+        disp,
+        fs,
+        v,
+        impact_times_s=impact_times,
+        wheelbase_range_m=p.wheelbase_range_m,
+        merge_m=p.impact_merge_m,
+        min_load_fraction=p.min_load_fraction,
+        axle_window_m=p.axle_window_m,
+    )
+    ind = compute_indicators(
+        a,
+        disp,
+        fs,
+        v,
+        det,
+        band_wavelengths_m=p.band_wavelengths_m,
+        long_wave_m=p.long_wave_m,
+        quasi_static_m=p.quasi_static_m,
+        grid_m=p.grid_m(),
+    )
+    flags += det.flags + ind.flags
+    if ind.max_disp_mm is not None and ind.max_disp_mm > p.disp_limit_mm:
+        flags.append("max_disp_above_limit")
+
+    return PassageResult(
+        status="ok",
+        reject_reason=None,
+        fs_hz=fs,
+        duration_s=float(acc.size / fs),
+        peak_acc_g=ind.peak_acc_g,
+        algorithm_version=ALGORITHM_VERSION,
+        params=p.as_dict(),
+        flags=flags,
+        speed_mps=v,
+        speed_source=source,
+        speed_uncertainty_mps=uncertainty,
+        train_type=getattr(ident, "train_type", None),
+        train_subtype=getattr(ident, "train_subtype", None),
+        similarity=_opt_float(getattr(ident, "similarity", None)),
+        similarities={k: float(s) for k, s in (getattr(ident, "similarities", None) or {}).items()},
+        reference_set_version=getattr(ident, "reference_set_version", None),
+        cutoff_hz=_opt_float(rec.cutoff_hz),
+        axles=[
+            Axle(t_s=t0_s + float(t), disp_mm=float(d))
+            for t, d in zip(det.axle_times_s, det.axle_disp_mm, strict=True)
+        ],
+        bogies=[
+            Bogie(t_s=t0_s + float(t), max_disp_mm=float(d))
+            for t, d in zip(det.bogie_times_s, det.bogie_max_disp_mm, strict=True)
+        ],
+        max_disp_mm=ind.max_disp_mm,
+        mean_axle_max_disp_mm=ind.mean_axle_max_disp_mm,
+        last_bogie_max_disp_mm=ind.last_bogie_max_disp_mm,
+        band_rms_mm=ind.band_rms_mm,
+        long_wave_energy_share=ind.long_wave_energy_share,
+        quasi_static_max_disp_mm=ind.quasi_static_max_disp_mm,
+        transient_end_s=scr.transient_end_s,
+        last_bogie_signature_mm=ind.last_bogie_signature_mm,
+        displacement_mm=disp,
+        band_disp_mm=ind.band_disp_mm,
+        at_rest=None if rec.at_rest is None else np.asarray(rec.at_rest, dtype=bool),
+    )
+
+
+def _opt_float(x: Any) -> float | None:
+    """``float(x)`` or ``None`` for missing / non-finite values (JSON has no NaN)."""
+    if x is None:
+        return None
+    x = float(x)
+    return x if np.isfinite(x) else None
