@@ -64,11 +64,14 @@ class IdentificationParams:
     lowpass_hz : float
         Low-pass corner, Hz (paper: 20 Hz). Zero-phase Butterworth of ``filter_order``.
     highpass_hz : float or None
-        High-pass corner, Hz (not in the paper). A slow drift (the paper's own noise model has
-        a sine at 1 / (2 T), 0.1 Hz for a 5 s record) survives a 20 Hz low-pass and would
-        dominate the energy normalisation; the bogie pattern has almost nothing below 1 Hz
-        (acceleration is the second derivative of a few-metre-wide displacement basin).
-        ``None`` keeps the paper's low-pass only.
+        Optional linear high-pass corner, Hz (not in the paper; default off, see
+        ``detrend_window_s``).
+    detrend_window_s : float or None
+        Running-median trend removed after the low-pass, s (not in the paper). A slow drift
+        (the paper's own noise model has a sine at 1 / (2 T), 0.1 Hz for a 5 s record)
+        survives a 20 Hz low-pass and would weigh in the energy normalisation; the bogie
+        pattern oscillates about zero several times a second. ``None`` keeps the paper's
+        low-pass only.
     filter_order : int
         Butterworth order (applied forwards and backwards).
     speed_min_mps, speed_max_mps, speed_step_mps : float
@@ -96,11 +99,22 @@ class IdentificationParams:
         A bogie's smoothed energy must reach this share of the largest one.
     refine_speed : bool
         Parabolic interpolation of the best speed between grid points.
+    wheelbase_tolerance : float or None
+        Wheelbase check (not in the paper): a candidate type at its best speed ``v`` predicts
+        the time between the two wheel impacts of a bogie, ``wheelbase / v``, with the
+        wheelbase measured on the type's references. Candidates whose prediction misses the
+        unknown's median within-bogie impact interval by more than this relative amount are
+        not identified. It resolves the near speed-scaled layouts (an X2 reference matches an
+        X31 at 0.93 times its speed, but its wheelbase then predicts 15 % too long an interval).
+        ``None`` disables it.
+    wheelbase_range_m : (float, float)
+        Axle spacings counted as within one bogie, m.
     """
 
     fs_hz: float = 1000.0
     lowpass_hz: float = 20.0
-    highpass_hz: float | None = 1.0
+    highpass_hz: float | None = None
+    detrend_window_s: float | None = 1.0
     filter_order: int = 4
     speed_min_mps: float = 20.0
     speed_max_mps: float = 60.0
@@ -114,6 +128,8 @@ class IdentificationParams:
     min_bogie_spacing_m: float = 4.5
     bogie_rel_height: float = 0.02
     refine_speed: bool = True
+    wheelbase_tolerance: float | None = 0.05
+    wheelbase_range_m: tuple[float, float] = (1.4, 3.6)
 
     def speed_grid(self) -> np.ndarray:
         """The speed grid, m/s, shape (n_speeds,)."""
@@ -171,6 +187,8 @@ class ReferenceSegment:
         Bogies found in the reference (two of them dropped).
     energy_fraction : float
         Share of the filtered passage's energy inside the kept part (``kappa``).
+    wheelbase_m : float or None
+        Median within-bogie axle spacing from the reference's wheel impacts, m.
     source : str or None
     """
 
@@ -181,6 +199,7 @@ class ReferenceSegment:
     end_s: float
     n_bogies: int
     energy_fraction: float = 1.0
+    wheelbase_m: float | None = None
     source: str | None = None
 
 
@@ -309,6 +328,10 @@ class Identification:
         Best speed per candidate train type, m/s.
     offset_s : float or None
         Time in the unknown passage where the best reference's kept part starts, s.
+    wheelbase_mismatch : dict
+        Per candidate type: relative miss of the within-bogie impact interval its best speed
+        predicts (see ``IdentificationParams.wheelbase_tolerance``); ``None`` where it cannot
+        be checked. Types beyond the tolerance are not identified.
     """
 
     train_type: str | None
@@ -320,6 +343,7 @@ class Identification:
     best_type: str | None = None
     candidate_speeds_mps: dict[str, float] = field(default_factory=dict)
     offset_s: float | None = None
+    wheelbase_mismatch: dict[str, float | None] = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -384,8 +408,7 @@ def preprocess(
     x = np.asarray(acc_g, dtype=float).ravel()
     if x.size < 4 or not np.all(np.isfinite(x)):
         raise ValueError("acceleration must be finite with at least 4 samples")
-    # Linear detrend, and long padding for the slow high-pass edge (its time constant ~ 1/f).
-    x = signal.detrend(x, type="linear")
+    x = x - np.median(x)
     target = params.fs_hz
     ratio = fs_hz / target
     if abs(ratio - round(ratio)) < 1e-9 and round(ratio) >= 1:
@@ -394,16 +417,35 @@ def preprocess(
             # Polyphase anti-alias FIR and decimation in one step; the 20 Hz filter follows at
             # the low rate where it is cheap and numerically comfortable.
             x = signal.resample_poly(x, 1, k)
-        y = x
+        sos = _sos(target, params.lowpass_hz, params.highpass_hz, params.filter_order)
+        y = signal.sosfiltfilt(sos, x, padlen=_padlen(x.size, target, params))
     else:
         y_hi = signal.sosfiltfilt(
             _sos(fs_hz, params.lowpass_hz, params.highpass_hz, params.filter_order), x,
             padlen=_padlen(x.size, fs_hz, params),
         )
         t_out = np.arange(math.floor((x.size - 1) * target / fs_hz) + 1) / target
-        return np.interp(t_out, np.arange(x.size) / fs_hz, y_hi)
-    sos = _sos(target, params.lowpass_hz, params.highpass_hz, params.filter_order)
-    return signal.sosfiltfilt(sos, y, padlen=_padlen(y.size, target, params))
+        y = np.interp(t_out, np.arange(x.size) / fs_hz, y_hi)
+    if params.detrend_window_s:
+        y = y - _running_median_trend(y, target, params.detrend_window_s)
+    return y
+
+
+def _running_median_trend(y: np.ndarray, fs_hz: float, window_s: float) -> np.ndarray:
+    """Slow trend of a low-passed signal: running median over ``window_s``, no ringing.
+
+    Computed at 1/10 of the rate (the trend is far slower) and interpolated back. A linear
+    high-pass would do the same to a drift but spreads a wake-up burst's remains over a second
+    each way; the median follows the burst's slow offset and leaves the train alone (its
+    acceleration oscillates about zero several times per second).
+    """
+    from scipy.ndimage import median_filter
+
+    step = 10
+    coarse = y[::step]
+    w = max(3, round(window_s * fs_hz / step) | 1)
+    trend = median_filter(coarse, size=w, mode="nearest")
+    return np.interp(np.arange(y.size), np.arange(coarse.size) * step, trend)
 
 
 def _padlen(n: int, fs_hz: float, params: IdentificationParams) -> int:
@@ -452,6 +494,25 @@ def find_bogie_centres(
     return peaks / fs_hz
 
 
+def impact_times(acc_g: np.ndarray, fs_hz: float) -> np.ndarray:
+    """Wheel impact times, s (:func:`app.processing.impacts.find_wheel_impacts`)."""
+    from app.processing.impacts import find_wheel_impacts
+
+    return np.asarray(find_wheel_impacts(np.asarray(acc_g, float), float(fs_hz)), float)
+
+
+def _wheelbase_m(
+    times_s: np.ndarray, speed_mps: float, params: IdentificationParams
+) -> float | None:
+    """Median spacing of consecutive impacts that fall in ``wheelbase_range_m`` at a speed."""
+    if times_s.size < 2:
+        return None
+    d = np.diff(times_s) * speed_mps
+    lo, hi = params.wheelbase_range_m
+    d = d[(d >= lo) & (d <= hi)]
+    return float(np.median(d)) if d.size >= 2 else None
+
+
 def prepare_reference(
     passage: LabelledPassage, params: IdentificationParams = DEFAULT_PARAMS
 ) -> ReferenceSegment:
@@ -479,6 +540,8 @@ def prepare_reference(
         end_s=end / fs,
         n_bogies=int(peaks.size),
         energy_fraction=kappa,
+        wheelbase_m=_wheelbase_m(impact_times(passage.acc_g, passage.fs_hz), passage.speed_mps,
+                                 params),
         source=passage.source,
     )
 
@@ -497,8 +560,9 @@ def _content_version(
     }
     h.update(json.dumps(head, sort_keys=True).encode())
     for s in segments:
-        h.update(json.dumps([s.train_type, round(s.speed_mps, 6),
-                             round(s.energy_fraction, 9)]).encode())
+        h.update(json.dumps([s.train_type, round(s.speed_mps, 6), round(s.energy_fraction, 9),
+                             None if s.wheelbase_m is None else round(s.wheelbase_m, 6)]
+                            ).encode())
         h.update(np.ascontiguousarray(s.acc, dtype="<f8").tobytes())
     return h.hexdigest()
 
@@ -754,8 +818,26 @@ def _scaled_rows(
     return rows, lengths
 
 
+def _coverage_ratio(u: np.ndarray, fs_hz: float) -> float:
+    """Share of the unknown's energy that counts towards the coverage floor (<= 1).
+
+    The local energy (0.25 s moving mean of ``u**2``) is capped at twice its 95th percentile
+    over the record after its first second (a third, for short records), so the remains of
+    a sensor wake-up transient that screening cut short (the synthetic bursts decay slowly;
+    in the 1-20 Hz band their tail still outweighs a bogie) count like train, not like ten
+    trains, against a reference that explains the train.
+    """
+    w = max(1, round(0.25 * fs_hz))
+    e = np.convolve(u * u, np.ones(w) / w, mode="same")
+    skip = int(min(fs_hz, u.size / 3))
+    body = e[skip:] if e.size - skip > w else e
+    cap = 2.0 * float(np.percentile(body, 95))
+    total = float(np.sum(e))
+    return float(np.sum(np.minimum(e, cap)) / total) if total > 0 else 1.0
+
+
 def _segment_scores(
-    u: np.ndarray, refs: ReferenceSet, exclude: int | None = None
+    u: np.ndarray, refs: ReferenceSet, exclude: int | None = None, coverage: float = 1.0
 ) -> list[tuple[float, int, float, np.ndarray]]:
     """Similarity of every reference segment with the unknown ``u`` (processing rate).
 
@@ -772,7 +854,7 @@ def _segment_scores(
     buf[off : off + n] = uc
     uspec = sp_fft.rfft(buf, workers=1)
     csum = np.concatenate(([0.0], np.cumsum(uc.astype(float) ** 2)))
-    total = csum[-1]
+    total = csum[-1] * coverage
     # Columns of the inverse transform that hold lags -(max_len - 1) .. n - 1.
     lags = np.arange(n + max_len - 1) - off
     # Cumulative energy of u at any index, clipped to [0, n]: window energy = C[lag + L] - C[lag].
@@ -795,14 +877,20 @@ def _segment_scores(
         sim = c
         sim /= energy
         sim *= sp["inv_norm"]
-        j = np.argmax(sim, axis=1)
-        y0 = sim[rows, j].astype(float)
-        ym = sim[rows, np.maximum(j - 1, 0)].astype(float)
-        yp = sim[rows, np.minimum(j + 1, lags.size - 1)].astype(float)
-        den = ym - 2.0 * y0 + yp
+        # Parabolic peak value at every local maximum before choosing the lag: the 100 Hz
+        # lag grid samples a 15-20 Hz oscillation, so a raw sample can rank a side peak
+        # (one car length off) above the true peak that falls between two samples.
+        ym, y0, yp = sim[:, :-2], sim[:, 1:-1], sim[:, 2:]
+        num = ym - yp
+        den = ym + yp - 2.0 * y0
+        ismax = (y0 >= ym) & (y0 >= yp) & (den < 0)
         with np.errstate(divide="ignore", invalid="ignore"):
-            delta = np.where(den < 0, np.clip(0.5 * (ym - yp) / den, -0.5, 0.5), 0.0)
-        peak = np.minimum(y0 - 0.25 * (ym - yp) * delta, 1.0)
+            refined = np.where(ismax, y0 - 0.125 * num * num / den, y0)
+        jj = np.argmax(refined, axis=1)
+        peak = np.minimum(refined[rows, jj].astype(float), 1.0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            delta = np.where(ismax[rows, jj], 0.5 * num[rows, jj] / den[rows, jj], 0.0)
+        j = jj + 1
         best = int(np.argmax(peak))
         offsets = (lags[j] + delta) / fs_c
         out.append((float(peak[best]), best, float(offsets[best]), peak, offsets))
@@ -825,7 +913,7 @@ def _scaled_reference(seg: ReferenceSegment, v: float, p: IdentificationParams) 
 
 def _exact_similarity(
     u: np.ndarray, csum: np.ndarray, r: np.ndarray, kappa: float, lags: np.ndarray,
-    p: IdentificationParams,
+    p: IdentificationParams, coverage: float = 1.0,
 ) -> np.ndarray:
     """Similarity of reference ``r`` placed at each of ``lags`` (samples) of ``u``, 1 kHz."""
     n, L = u.size, r.size
@@ -835,14 +923,15 @@ def _exact_similarity(
     c = windows @ r
     lo = np.clip(lags, 0, n)
     hi = np.clip(lags + L, 0, n)
-    e = np.maximum(csum[hi] - csum[lo], max(p.coverage_tolerance * kappa, 1e-3) * csum[-1])
+    floor = max(p.coverage_tolerance * kappa, 1e-3) * csum[-1] * coverage
+    e = np.maximum(csum[hi] - csum[lo], floor)
     return c / (np.sqrt(e) * np.linalg.norm(r))
 
 
 def _refine_exact(
     u: np.ndarray, csum: np.ndarray, seg: ReferenceSegment, speeds: np.ndarray,
     coarse: tuple[float, int, float, np.ndarray, np.ndarray], p: IdentificationParams,
-    half_width: int = 2,
+    coverage: float = 1.0, half_width: int = 2,
 ) -> tuple[float, float, float]:
     """Exact similarity at the processing rate around the batched optimum.
 
@@ -859,7 +948,7 @@ def _refine_exact(
         r = _scaled_reference(seg, float(speeds[ii]), p)
         centre = round(offsets[ii] * p.fs_hz)
         lags = np.arange(centre - 15, centre + 16)
-        sim = _exact_similarity(u, csum, r, seg.energy_fraction, lags, p)
+        sim = _exact_similarity(u, csum, r, seg.energy_fraction, lags, p, coverage)
         j = int(np.argmax(sim))
         vals[k], offs[k] = sim[j], lags[j] / p.fs_hz
     b = int(np.argmax(vals))
@@ -882,25 +971,45 @@ def _refine(speeds: np.ndarray, curve: np.ndarray, i: int) -> float:
 def _decide(
     refs: ReferenceSet,
     per_type: dict[str, tuple[float, float, float]],
+    impacts_s: np.ndarray | None = None,
 ) -> Identification:
-    """Thresholds and classes from the best (similarity, speed, offset) of every type."""
+    """Thresholds, classes and the wheelbase check from the best (similarity, speed, offset)
+    of every type."""
     p = refs.params
     sims = {t: round(v[0], 4) for t, v in per_type.items()}
     speeds = {t: round(v[1], 3) for t, v in per_type.items()}
-    best_type = max(per_type, key=lambda t: per_type[t][0])
+    mismatch: dict[str, float | None] = {}
+    for t, (_, v, _) in per_type.items():
+        wb_ref = _type_wheelbase(refs, t)
+        wb_u = None if impacts_s is None else _wheelbase_m(impacts_s, v, p)
+        mismatch[t] = None if wb_ref is None or wb_u is None else round(wb_u / wb_ref - 1.0, 4)
+    tol = p.wheelbase_tolerance
+
+    def consistent(t: str) -> bool:
+        m = mismatch[t]
+        return tol is None or m is None or abs(m) <= tol
+
+    pool = [t for t in per_type if consistent(t)] or list(per_type)
+    best_type = max(pool, key=lambda t: per_type[t][0])
     best_sim, best_speed, best_off = per_type[best_type]
-    if best_sim < p.type_threshold:
+    if best_sim < p.type_threshold or not consistent(best_type):
         return Identification(None, None, round(best_sim, 4), sims, None, refs.version,
-                              best_type, speeds, None)
+                              best_type, speeds, None, mismatch)
     cls = refs.class_of(best_type)
     members = refs.members(cls)
     subtype = None
     if len(members) > 1 and refs.separable.get(cls, False):
-        above = [t for t in members if per_type[t][0] >= p.subtype_threshold]
+        above = [t for t in members if per_type[t][0] >= p.subtype_threshold and consistent(t)]
         if len(above) == 1:
             subtype = above[0]
     return Identification(cls, subtype, round(best_sim, 4), sims, round(best_speed, 3),
-                          refs.version, best_type, speeds, round(best_off, 4))
+                          refs.version, best_type, speeds, round(best_off, 4), mismatch)
+
+
+def _type_wheelbase(refs: ReferenceSet, train_type: str) -> float | None:
+    vals = [s.wheelbase_m for s in refs.segments
+            if s.train_type == train_type and s.wheelbase_m is not None]
+    return float(np.median(vals)) if vals else None
 
 
 def identify(
@@ -924,14 +1033,21 @@ def identify(
         the reference-free speed estimate.
     """
     u = preprocess(acc_g, fs_hz, references.params)
-    return identify_prepared(u, references)
+    impacts_s = impact_times(acc_g, fs_hz) if references.params.wheelbase_tolerance else None
+    return identify_prepared(u, references, impacts_s)
 
 
-def identify_prepared(u: np.ndarray, references: ReferenceSet) -> Identification:
-    """:func:`identify` for a signal already through :func:`preprocess`."""
+def identify_prepared(
+    u: np.ndarray, references: ReferenceSet, impacts_s: np.ndarray | None = None
+) -> Identification:
+    """:func:`identify` for a signal already through :func:`preprocess`.
+
+    ``impacts_s``: wheel impact times of the unknown (s) for the wheelbase check, if any.
+    """
     p = references.params
     u = _rms_normalise(u) if np.any(u) else u
-    scores = _segment_scores(u, references)
+    coverage = _coverage_ratio(u, p.fs_hz)
+    scores = _segment_scores(u, references, coverage=coverage)
     speeds = p.speed_grid()
     csum = np.concatenate(([0.0], np.cumsum(u * u)))
     # Exact re-evaluation of every type's best segment, and of any other segment whose
@@ -943,11 +1059,11 @@ def identify_prepared(u: np.ndarray, references: ReferenceSet) -> Identification
     for seg, sc in zip(references.segments, scores, strict=True):
         if sc[0] < best_coarse[seg.train_type] - 0.02:
             continue
-        res = _refine_exact(u, csum, seg, speeds, sc, p)
+        res = _refine_exact(u, csum, seg, speeds, sc, p, coverage)
         cur = per_type.get(seg.train_type)
         if cur is None or res[0] > cur[0]:
             per_type[seg.train_type] = res
-    return _decide(references, per_type)
+    return _decide(references, per_type, impacts_s)
 
 
 def similarity_curves(
@@ -959,7 +1075,8 @@ def similarity_curves(
     """
     u = preprocess(acc_g, fs_hz, references.params)
     u = _rms_normalise(u) if np.any(u) else u
-    scores = _segment_scores(u, references)
+    scores = _segment_scores(u, references,
+                             coverage=_coverage_ratio(u, references.params.fs_hz))
     out: dict[str, np.ndarray] = {"speed_mps": references.params.speed_grid()}
     for seg, (_, _, _, curve, _) in zip(references.segments, scores, strict=True):
         prev = out.get(seg.train_type)
@@ -978,6 +1095,7 @@ def identify_loop(acc_g: np.ndarray, fs_hz: float, references: ReferenceSet) -> 
     u = _rms_normalise(u) if np.any(u) else u
     n = u.size
     csum = np.concatenate(([0.0], np.cumsum(u * u)))
+    coverage = _coverage_ratio(u, p.fs_hz)
     speeds = p.speed_grid()
     per_type: dict[str, tuple[float, float, float]] = {}
     for seg in references.segments:
@@ -990,7 +1108,8 @@ def identify_loop(acc_g: np.ndarray, fs_hz: float, references: ReferenceSet) -> 
             lo = np.clip(lags, 0, n)
             hi = np.clip(lags + r.size, 0, n)
             e = np.maximum(csum[hi] - csum[lo],
-                           max(p.coverage_tolerance * seg.energy_fraction, 1e-3) * csum[-1])
+                           max(p.coverage_tolerance * seg.energy_fraction, 1e-3) * csum[-1]
+                           * coverage)
             sim = c / (np.sqrt(e) * np.linalg.norm(r))
             j = int(np.argmax(sim))
             curve[i] = sim[j]
@@ -1002,4 +1121,5 @@ def identify_loop(acc_g: np.ndarray, fs_hz: float, references: ReferenceSet) -> 
         cur = per_type.get(seg.train_type)
         if cur is None or best[0] > cur[0]:
             per_type[seg.train_type] = best
-    return _decide(references, per_type)
+    impacts_s = impact_times(acc_g, fs_hz) if p.wheelbase_tolerance else None
+    return _decide(references, per_type, impacts_s)

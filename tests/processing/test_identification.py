@@ -139,14 +139,20 @@ def test_subtypes_separate_only_where_allowed(ref_passages, refs):
         assert auto.train_subtype == "X31"
 
 
-def test_batched_correlation_matches_the_plain_loop(refs):
+def test_batched_correlation_matches_the_plain_loop(ref_passages):
+    # A coarser grid keeps the plain loop (one correlation per speed) fast enough for the suite.
+    params = ident.IdentificationParams(speed_step_mps=0.4)
+    refs = ident.build_reference_set(
+        [_labelled(q, f"ref{i}") for i, q in enumerate(ref_passages[1:3])],
+        cut_transients=False, params=params,
+    )
     p = _passage("X2", 38.8, 61, track=STIFF)
     fast = ident.identify(p.acc_g, p.fs_hz, refs)
     slow = ident.identify_loop(p.acc_g, p.fs_hz, refs)
-    assert fast.train_type == slow.train_type
+    assert fast.train_type == slow.train_type == "X2/X31"
     for t in refs.train_types:
         assert fast.similarities[t] == pytest.approx(slow.similarities[t], abs=0.01), t
-    assert abs(fast.speed_mps - slow.speed_mps) <= refs.params.speed_step_mps
+        assert abs(fast.candidate_speeds_mps[t] - slow.candidate_speeds_mps[t]) <= 0.4, t
 
 
 def test_reference_set_version_and_serialisation(ref_passages, refs):
