@@ -114,6 +114,19 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="share of passages missing their first 1-2 bogies",
     )
     parser.add_argument(
+        "--load-spread",
+        type=float,
+        default=0.0,
+        help="relative spread of each vehicle's load (e.g. 0.05); mixes use 0.03",
+    )
+    parser.add_argument(
+        "--meta",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="extra metadata line (e.g. crossing=HOR-22A, recorded_at=2017-10-02T08:14:00Z)",
+    )
+    parser.add_argument(
         "--calibration",
         action="store_true",
         help="print the measured calibration figures (JSON) instead of writing files",
@@ -171,6 +184,13 @@ def run(args: argparse.Namespace) -> int:
     )
     if args.out_dir is not None:
         args.out_dir.mkdir(parents=True, exist_ok=True)
+    extra_meta: dict[str, str] = {}
+    for item in args.meta:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            print(f"crossmon simulate: --meta wants KEY=VALUE, got {item!r}", file=sys.stderr)
+            return 2
+        extra_meta[key.strip().lower()] = value.strip()
     jobs: list[dict] = []
     mixed = args.vary_track or args.wakeup_share or args.missing_share
     if mixed or args.speed_profile != "uniform":
@@ -191,6 +211,8 @@ def run(args: argparse.Namespace) -> int:
             if args.missing_bogies:
                 spec["first_bogies_missing"] = args.missing_bogies
             spec["speed_mps"] = round(spec["speed_mps"], 2)
+            if args.load_spread:
+                spec["load_spread"] = args.load_spread
             jobs.append(spec)
     else:
         for i in range(args.count):
@@ -209,17 +231,20 @@ def run(args: argparse.Namespace) -> int:
                     "noise": noise,
                     "first_bogies_missing": args.missing_bogies,
                     "seed": args.seed + i,
+                    "load_spread": args.load_spread,
                 }
             )
     for job in jobs:
         train, speed, seed = job["train"], job["speed_mps"], job["seed"]
         passage = syn.simulate_passage(fs_hz=args.fs_hz, cars=args.cars, **job)
-        meta = syn.labelled_metadata(passage) if args.labelled else None
+        meta = dict(extra_meta)
+        if args.labelled:
+            meta.update(syn.labelled_metadata(passage))
         data = syn.passage_file_bytes(
             passage,
             fmt=args.fmt,
             gz=args.gzip,
-            metadata=meta,
+            metadata=meta or None,
             unit=args.unit,
             time_column=args.time_column,
         )

@@ -537,6 +537,8 @@ class SyntheticPassage:
     p2_frequency_hz, p1_frequency_hz : float
         Natural frequencies of the P2 (wheel + track on the track stiffness) and P1 (contact,
         through the pad) responses, Hz.
+    axle_loads_kn : np.ndarray
+        Static load of each recorded axle as simulated (after ``load_spread``), kN.
     """
 
     acc_g: np.ndarray
@@ -557,6 +559,7 @@ class SyntheticPassage:
     disp_quasi_static_mm: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
     p2_frequency_hz: float = float("nan")
     p1_frequency_hz: float = float("nan")
+    axle_loads_kn: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
 
     @property
     def n_samples(self) -> int:
@@ -697,6 +700,7 @@ def simulate_passage(
     lead_out_s: float | None = None,
     first_bogies_missing: int = 0,
     cars: int | None = None,
+    load_spread: float = 0.0,
 ) -> SyntheticPassage:
     """Simulate one train passage over the crossing: true displacement and acceleration.
 
@@ -722,6 +726,10 @@ def simulate_passage(
         last missing and the first recorded axle, and only recorded axles are reported.
     cars : int, optional
         Number of cars for a train given by name (see :func:`make_train`).
+    load_spread : float
+        Relative standard deviation of the load of each vehicle (passengers, cargo), e.g. 0.05;
+        0 keeps the nominal loads. Drawn from its own stream, so the rest of the passage is the
+        same as with 0 for the same seed.
 
     Returns
     -------
@@ -738,6 +746,14 @@ def simulate_passage(
     v = float(speed_mps)
     axle_x = np.asarray(layout.axle_positions_m, dtype=float)
     axle_q_n = np.asarray(layout.axle_loads_kn, dtype=float) * 1e3
+    if load_spread > 0:
+        rng_load = np.random.default_rng([seed, 7])
+        if layout.bogie_of_axle is not None:
+            vehicle = np.asarray(layout.bogie_of_axle) // 2  # two bogies per vehicle
+        else:
+            vehicle = np.arange(axle_x.size)
+        factor = np.clip(rng_load.normal(1.0, load_spread, int(vehicle.max()) + 1), 0.5, 1.5)
+        axle_q_n = axle_q_n * factor[vehicle]
     n_bogies_total = len(layout.bogie_centres_m)
     if not 0 <= first_bogies_missing < n_bogies_total:
         raise ValueError("first_bogies_missing must leave at least one bogie")
@@ -892,6 +908,7 @@ def simulate_passage(
         disp_quasi_static_mm=qs_mm,
         p2_frequency_hz=f2,
         p1_frequency_hz=f1,
+        axle_loads_kn=axle_q_n[keep] / 1e3,
     )
 
 
@@ -997,8 +1014,8 @@ def validation_specs(n: int, seed: int) -> list[dict]:
     Train types uniformly from :data:`TRAINS`, speed 20-60 m/s, pad soft/nominal/stiff, ballast
     10-45 MN/m/m, facing/trailing, geometry factor 0.8-1.8, transition-zone irregularity
     0-0.3 mm RMS (smooth nominal design to worse than crossing A), voided sleepers in ~20 % of
-    passages (1-3 sleepers, full void or a 1-2 mm gap). The specification seeds are drawn too,
-    so two different ``seed`` values give independent sets.
+    passages (1-3 sleepers, full void or a 1-2 mm gap), vehicle loads spread by 3 %. The
+    specification seeds are drawn too, so two different ``seed`` values give independent sets.
     """
     rng = np.random.default_rng(seed)
     names = sorted(TRAINS)
@@ -1022,6 +1039,7 @@ def validation_specs(n: int, seed: int) -> list[dict]:
                 "speed_mps": float(rng.uniform(20.0, 60.0)),
                 "track": track,
                 "seed": int(rng.integers(0, 2**31 - 1)),
+                "load_spread": 0.03,
             }
         )
     return specs
@@ -1098,6 +1116,7 @@ def mix_specs(
                 ),
                 "first_bogies_missing": missing,
                 "seed": int(rng.integers(0, 2**31 - 1)),
+                "load_spread": 0.03,
             }
         )
     return specs

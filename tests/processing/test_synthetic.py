@@ -353,6 +353,8 @@ def test_mix_specs_and_cli_mix(tmp_path) -> None:
             "4000",
             "--out-dir",
             str(tmp_path),
+            "--meta",
+            "crossing=HOR-22A",
         ]
     )
     assert rc == 0
@@ -361,3 +363,14 @@ def test_mix_specs_and_cli_mix(tmp_path) -> None:
     for f in files:
         rec = read_passage(f.read_bytes())
         assert rec.metadata["train_type"] in syn.TRAINS
+        assert rec.metadata["crossing"] == "HOR-22A"
+
+
+def test_load_spread_changes_only_the_loads() -> None:
+    a = simulate_passage("X2", 40.0, seed=2, fs_hz=5000.0)
+    b = simulate_passage("X2", 40.0, seed=2, fs_hz=5000.0, load_spread=0.05)
+    np.testing.assert_allclose(a.axle_loads_kn, 15.5 * 9.80665)
+    per_car = b.axle_loads_kn.reshape(-1, 4)  # four axles per X2 vehicle share one load
+    assert np.allclose(per_car, per_car[:, :1])
+    assert 0.01 < np.std(per_car[:, 0]) / np.mean(per_car[:, 0]) < 0.12
+    assert not np.allclose(a.disp_mm, b.disp_mm)
