@@ -300,8 +300,9 @@ def test_paper_noise_sine_and_pulsation_parts() -> None:
 
 
 def test_crossing_geometry_band_rms_ratio_paper_6_2() -> None:
-    a = [simulate_passage("X2", 44.44, track=syn.crossing_track("A"), seed=s) for s in (0, 1)]
-    b = [simulate_passage("X2", 44.44, track=syn.crossing_track("B"), seed=s) for s in (0, 1)]
+    kw = {"fs_hz": 8000.0}  # the band ends at 444 Hz
+    a = [simulate_passage("X2", 44.44, track=syn.crossing_track("A"), seed=s, **kw) for s in (0, 1)]
+    b = [simulate_passage("X2", 44.44, track=syn.crossing_track("B"), seed=s, **kw) for s in (0, 1)]
     ra = np.mean([syn.band_rms_mm(p) for p in a])
     rb = np.mean([syn.band_rms_mm(p) for p in b])
     assert 0.015 < ra < 0.04  # paper: 0.025-0.029 mm
