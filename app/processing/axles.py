@@ -129,6 +129,43 @@ def axle_maxima(
     return out_t, out_d
 
 
+def drop_weak_bursts(
+    impact_times_s: np.ndarray,
+    strength: np.ndarray,
+    speed_mps: float,
+    *,
+    radius_m: float = 1.6,
+    ratio: float = 0.45,
+) -> np.ndarray:
+    """Drop bursts much weaker than a burst less than ``radius_m`` away (secondary bursts).
+
+    A voided sleeper closing its gap as a bogie arrives or leaves gives a burst about 1-1.5 m
+    before the first or after the last wheel, typically a quarter of the wheel impact. Two
+    wheels of one bogie are at least 1.8 m apart and hit alike, so neither is dropped.
+
+    Parameters
+    ----------
+    impact_times_s, strength : ndarray, shape (n,)
+        Burst times (s) and a strength (e.g. the impact envelope at each time, g).
+    speed_mps : float
+        Train speed, m/s.
+    radius_m, ratio : float
+        A burst within ``radius_m`` of one more than ``1 / ratio`` times stronger is dropped.
+
+    Returns
+    -------
+    ndarray
+        Times kept, s, increasing.
+    """
+    t = np.asarray(impact_times_s, dtype=float)
+    st = np.asarray(strength, dtype=float)
+    order = np.argsort(t)
+    t, st = t[order], st[order]
+    near = np.abs(t[:, None] - t[None, :]) <= radius_m / speed_mps
+    strongest = np.max(np.where(near, st[None, :], -np.inf), axis=1)
+    return t[st >= ratio * strongest]
+
+
 def merge_impacts(impact_times_s: np.ndarray, speed_mps: float, merge_m: float) -> np.ndarray:
     """Merge impacts closer than ``merge_m`` of travel into one wheel event (first impact kept).
 
@@ -326,9 +363,11 @@ def find_axles_and_bogies(
     speed_mps: float,
     *,
     impact_times_s: np.ndarray | None = None,
+    impact_strength: np.ndarray | None = None,
     wheelbase_range_m: tuple[float, float] = DEFAULT_WHEELBASE_RANGE_M,
     merge_m: float = 1.0,
     min_load_fraction: float = 0.15,
+    strong_fraction: float = 0.5,
     axle_window_m: float = 1.25,
     lag_search_m: float = 0.8,
 ) -> AxleDetection:
@@ -346,6 +385,10 @@ def find_axles_and_bogies(
         Wheel impact times from the acceleration (``impacts.find_wheel_impacts``), s from the
         first sample. ``None`` or empty: paper 4.4 low-pass method (flag
         ``"axles_from_displacement"``).
+    impact_strength : ndarray or None
+        Strength of each impact (e.g. ``impacts.impact_envelope`` at its time, g). With it,
+        secondary bursts much weaker than a neighbouring impact are dropped first
+        (:func:`drop_weak_bursts`, flag ``"weak_bursts_dropped"``).
     wheelbase_range_m : (float, float)
         Plausible axle spacing inside a bogie, m.
     merge_m : float
@@ -354,6 +397,8 @@ def find_axles_and_bogies(
         A wheel event without a partner at a plausible wheelbase counts only if the
         displacement under it reaches this fraction of the 90th percentile of the paired
         events (rejects impacts in the unloaded gaps).
+    strong_fraction : float
+        ... or if its strength reaches this fraction of the paired events' median strength.
     axle_window_m : float
         Half-window in which an axle's displacement maximum is searched, m.
     lag_search_m : float
@@ -371,11 +416,28 @@ def find_axles_and_bogies(
     events = (
         np.empty(0) if impact_times_s is None else np.asarray(impact_times_s, dtype=float).ravel()
     )
-    events = events[(events >= 0) & (events < duration_s)]
+    inside = (events >= 0) & (events < duration_s)
+    strength = None
+    if impact_strength is not None:
+        strength = np.asarray(impact_strength, dtype=float).ravel()[inside]
+    events = events[inside]
+    if strength is not None and events.size:
+        kept = drop_weak_bursts(events, strength, speed_mps)
+        if kept.size < events.size:
+            flags.append("weak_bursts_dropped")
+        strength = strength[np.isin(events, kept)]
+        events = events[np.isin(events, kept)]
     if events.size:
         method = "impacts"
         raw_events = events
-        events = merge_impacts(events, speed_mps, merge_m)
+        merged = merge_impacts(events, speed_mps, merge_m)
+        if strength is not None:
+            # Strength of a wheel event: its strongest burst.
+            order = np.argsort(events)
+            ev_sorted, st_sorted = events[order], strength[order]
+            cluster = np.searchsorted(merged, ev_sorted, side="right") - 1
+            strength = np.array([st_sorted[cluster == i].max() for i in range(merged.size)])
+        events = merged
         # Impacts in pairs at a plausible wheelbase are wheels of a bogie. A lone impact (noise
         # in an unloaded gap, or an axle whose partner is outside the recording) counts only
         # if the sleeper is loaded under it.
@@ -388,6 +450,11 @@ def find_axles_and_bogies(
         ref_d = wide_d[in_pair] if np.any(in_pair) else wide_d
         ref = float(np.percentile(ref_d, 90)) if ref_d.size else 0.0
         loaded = in_pair | (wide_d >= min_load_fraction * ref) if ref > 0 else in_pair
+        if strength is not None and np.any(in_pair):
+            # A lone wheel that hits like the paired ones is a wheel (its partner is outside
+            # the recording, e.g. cut with the wake-up transient), whatever the displacement
+            # near the recording's edge says.
+            loaded |= strength >= strong_fraction * float(np.median(strength[in_pair]))
         if np.any(~loaded):
             flags.append("impacts_without_load")
         events = events[loaded]

@@ -217,6 +217,9 @@ def analyse_passage(
     try:
         # Impacts once: they mark the axles for the robust at-rest mask and for axles.py.
         impact_times = impacts.find_wheel_impacts(a, fs)
+        envelope = impacts.impact_envelope(a, fs)
+        idx = np.clip(np.round(np.asarray(impact_times) * fs).astype(int), 0, a.size - 1)
+        impact_strength = envelope[idx]
         rec = reconstruction.reconstruct_displacement(
             a, fs, v, method=p.method, axle_times_s=impact_times
         )
@@ -235,6 +238,7 @@ def analyse_passage(
         fs,
         v,
         impact_times_s=impact_times,
+        impact_strength=impact_strength,
         wheelbase_range_m=p.wheelbase_range_m,
         merge_m=p.impact_merge_m,
         min_load_fraction=p.min_load_fraction,

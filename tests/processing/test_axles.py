@@ -7,6 +7,7 @@ import pytest
 
 from app.processing.axles import (
     axle_maxima,
+    drop_weak_bursts,
     find_axles_and_bogies,
     merge_impacts,
     pair_bogies,
@@ -176,3 +177,43 @@ def test_synthetic_trains_every_axle_and_bogie(
     assert last == pytest.approx(p.bogie_times_s[-1], abs=0.1 / speed_mps)
     # Same per-axle maximum definition as the synthetic truth.
     np.testing.assert_allclose(det.axle_disp_mm, p.true_axle_max_disp_mm, rtol=0.01)
+
+
+def test_secondary_bursts_of_voided_sleepers_are_dropped_by_strength() -> None:
+    # A void closing as a bogie arrives: a burst 1.4 m before its first wheel, a quarter as
+    # strong. By timing alone it pairs with the first wheel (1.4 m looks like a wheelbase).
+    v = 30.0
+    pos = coupled_cars(3, wheelbase_m=2.5)
+    disp, axle_t = passage(pos, v, char_len_m=1.3)
+    first = axle_t[0::2]
+    imp = np.concatenate([axle_t, first - 1.4 / v])
+    strength = np.concatenate([np.full(axle_t.size, 2.0), np.full(first.size, 0.5)])
+    det = find_axles_and_bogies(disp, FS_HZ, v, impact_times_s=imp, impact_strength=strength)
+    assert det.n_axles == axle_t.size
+    assert "weak_bursts_dropped" in det.flags
+    assert [len(g) for g in det.bogie_axles] == [2] * (axle_t.size // 2)
+    np.testing.assert_allclose(det.axle_times_s, axle_t, atol=0.1 / v)
+    assert "several_bursts_per_wheel" not in det.flags  # no lag-comb rescue was needed
+
+
+def test_drop_weak_bursts_keeps_both_wheels_of_a_short_bogie() -> None:
+    v = 20.0
+    t = np.array([1.0, 1.0 + 1.8 / v, 1.0 + 3.0 / v])
+    kept = drop_weak_bursts(t, np.array([1.0, 0.6, 0.2]), v)
+    np.testing.assert_allclose(kept, t[:2])  # 0.6 is not "much weaker"; 0.2 is, 1.2 m away
+
+
+def test_lone_strong_wheel_at_the_start_is_kept() -> None:
+    # The partner of the first wheel was cut with the wake-up transient and the displacement
+    # at the recording's start is unreliable (here: zero); its impact is as strong as the rest.
+    v = 40.0
+    pos = coupled_cars(2)
+    disp, axle_t = passage(pos, v, lead_s=0.05)
+    wheels = axle_t[1:]  # the first wheel passed during the transient: no impact recorded
+    disp[: int((wheels[0] + 1.5 / v) * FS_HZ)] = 0.0
+    strength = np.ones(wheels.size)
+    det = find_axles_and_bogies(disp, FS_HZ, v, impact_times_s=wheels, impact_strength=strength)
+    assert det.n_axles == wheels.size
+    assert "unpaired_axles" in det.flags
+    no_strength = find_axles_and_bogies(disp, FS_HZ, v, impact_times_s=wheels)
+    assert no_strength.n_axles == wheels.size - 1
