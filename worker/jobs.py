@@ -137,6 +137,18 @@ def _given_speed(metadata: dict[str, str]) -> float | None:
     return value if 0.0 < value < 200.0 else None
 
 
+def warm_up() -> None:
+    """Import the pipeline and the alert hook once at worker start, so the first job's time
+    (and lease) is not spent importing scipy and pandas."""
+    import contextlib
+
+    import app.processing.passage_file
+    import app.processing.pipeline  # noqa: F401
+
+    with contextlib.suppress(ModuleNotFoundError):
+        importlib.import_module("app.db.alerts_hook")
+
+
 # Stable job names (``jobs.kind``) and their handlers.
 HANDLERS = {"analyse": analyse}
 

@@ -125,11 +125,15 @@ def configure_logging(level: int = logging.INFO) -> None:
 
 
 def load_handler(spec: str) -> Handler:
-    """Import ``"module:function"``."""
-    module, _, name = spec.partition(":")
+    """Import ``"module:function"``; call the module's ``warm_up()`` if it has one."""
+    module_name, _, name = spec.partition(":")
     if not name:
         raise ValueError(f"handler must be 'module:function', got {spec!r}")
-    return getattr(importlib.import_module(module), name)
+    module = importlib.import_module(module_name)
+    warm_up = getattr(module, "warm_up", None)
+    if callable(warm_up):
+        warm_up()
+    return getattr(module, name)
 
 
 class _Heartbeat(threading.Thread):
@@ -317,9 +321,13 @@ class Worker:
             except _StopNow:
                 raise
             except Exception as exc:
+                fields["compute_s"] = round(time.monotonic() - t0, 3)
                 fields.update(self._record_failure(job, exc, beat))
             else:
+                t1 = time.monotonic()
+                fields["compute_s"] = round(t1 - t0, 3)
                 fields.update(self._complete(job, store, beat))
+                fields["store_s"] = round(time.monotonic() - t1, 3)
         except _StopNow:
             beat.stop()
             try:
