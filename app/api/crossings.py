@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-from typing import Annotated
-
-from fastapi import APIRouter, Path, Response
+from fastapi import APIRouter, Response
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
-from app.api.deps import AdminDep, ReadSessionDep, SessionDep, SettingsDep
+from app.api.deps import AdminDep, CodePath, ReadSessionDep, SessionDep, SettingsDep
 from app.api.problems import ProblemError, problem_responses
 from app.api.schemas import CrossingCreate, CrossingOut, CrossingPatch, ReprocessOut
 from app.db import crossings as crossings_repo
@@ -16,7 +14,6 @@ from app.db import ingest
 from app.db.models import Crossing
 
 router = APIRouter(prefix="/crossings", tags=["crossings"])
-CodePath = Annotated[str, Path(max_length=32, description="Crossing code, e.g. HOR-22A")]
 
 
 def _get(session: Session, code: str) -> Crossing:
@@ -36,7 +33,7 @@ def list_crossings(session: ReadSessionDep) -> list[CrossingOut]:
     status_code=201,
     response_model=CrossingOut,
     summary="Register a crossing (admin)",
-    responses=problem_responses(401, 403, 409, 422),
+    responses=problem_responses(400, 401, 403, 409, 422),
 )
 def create_crossing(
     body: CrossingCreate, session: SessionDep, response: Response, _admin: AdminDep
@@ -55,7 +52,7 @@ def create_crossing(
 
 
 @router.get(
-    "/{code}",
+    "/{code:code}",
     response_model=CrossingOut,
     summary="One crossing",
     responses=problem_responses(404, 422),
@@ -65,10 +62,10 @@ def get_crossing(code: CodePath, session: ReadSessionDep) -> CrossingOut:
 
 
 @router.patch(
-    "/{code}",
+    "/{code:code}",
     response_model=CrossingOut,
     summary="Change a crossing's description (admin)",
-    responses=problem_responses(401, 403, 404, 422),
+    responses=problem_responses(400, 401, 403, 404, 422),
 )
 def patch_crossing(
     code: CodePath, body: CrossingPatch, session: SessionDep, _admin: AdminDep
@@ -83,7 +80,7 @@ def patch_crossing(
 
 
 @router.post(
-    "/{code}:reprocess",
+    "/{code:code}:reprocess",
     status_code=202,
     response_model=ReprocessOut,
     summary="Queue every passage of the crossing for analysis again (admin)",

@@ -22,6 +22,7 @@ from fastapi import Depends, Path, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy.orm import Session
+from starlette.convertors import Convertor, register_url_convertor
 
 from app.api.problems import ProblemError
 from app.config import Settings
@@ -29,6 +30,33 @@ from app.db import crossings as crossings_repo
 from app.db import gateway_keys as keys_repo
 from app.db.models import Crossing, GatewayKey
 from app.storage import FileStore
+
+
+class CrossingCodeConvertor(Convertor[str]):
+    """``{code:code}`` in a route path: a crossing code, never containing ``:``.
+
+    So ``/crossings/X:reprocess`` can only match the ``:reprocess`` route; with the default
+    ``[^/]+`` a wrong method would hit ``/crossings/{code}`` and answer 422 instead of 405.
+    """
+
+    regex = r"[A-Za-z0-9][A-Za-z0-9_.\-]{0,31}"
+
+    def convert(self, value: str) -> str:
+        return value
+
+    def to_string(self, value: str) -> str:
+        return value
+
+
+register_url_convertor("code", CrossingCodeConvertor())
+CodePath = Annotated[
+    str,
+    Path(
+        description="Crossing code, e.g. HOR-22A",
+        max_length=32,
+        pattern=rf"^{CrossingCodeConvertor.regex}$",
+    ),
+]
 
 _bearer = HTTPBearer(auto_error=False, description="Gateway key or admin token")
 _WWW_AUTH = {"WWW-Authenticate": "Bearer"}
@@ -131,7 +159,7 @@ def _authorise_upload(request: Request, code: str, token: str) -> GatewayContext
 
 async def require_gateway_for_crossing(
     request: Request,
-    code: Annotated[str, Path(description="Crossing code, e.g. HOR-22A", max_length=32)],
+    code: CodePath,
     credentials: BearerDep,
 ) -> GatewayContext:
     """401 without a valid active key, 404 for an unknown crossing, 403 when not scoped.

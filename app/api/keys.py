@@ -33,7 +33,7 @@ def key_out(key: GatewayKey) -> KeyOut:
     status_code=201,
     response_model=KeyCreated,
     summary="Create a gateway key scoped to crossings (admin); the key is shown only here",
-    responses=problem_responses(401, 403, 404, 422),
+    responses=problem_responses(400, 401, 403, 404, 422),
 )
 def create_key(body: KeyCreate, session: SessionDep, _admin: AdminDep) -> KeyCreated:
     crossings = []

@@ -17,7 +17,14 @@ from fastapi.concurrency import run_in_threadpool
 from starlette.datastructures import UploadFile
 
 from app.api.archives import Member, iter_members
-from app.api.deps import GatewayContext, GatewayUpload, ReadSessionDep, SettingsDep, StoreDep
+from app.api.deps import (
+    CodePath,
+    GatewayContext,
+    GatewayUpload,
+    ReadSessionDep,
+    SettingsDep,
+    StoreDep,
+)
 from app.api.ingestion import (
     MULTIPART,
     RAW_CONTENT_TYPES,
@@ -32,6 +39,7 @@ from app.api.schemas import (
     BatchMemberResult,
     BatchResult,
     DisplacementOut,
+    IsoDatetime,
     PassageOut,
     PassagePage,
     PassageStatus,
@@ -102,7 +110,7 @@ _BATCH_BODY = {
 }
 
 RecordedAtQuery = Annotated[
-    dt.datetime | None,
+    IsoDatetime | None,
     Query(description="When the train passed (ISO 8601); else the file's metadata"),
 ]
 FsQuery = Annotated[
@@ -200,7 +208,7 @@ def _accepted(outcome: IngestOutcome) -> UploadAccepted:
 
 
 @router.post(
-    "/crossings/{code}/passages",
+    "/crossings/{code:code}/passages",
     status_code=202,
     response_model=UploadAccepted,
     summary="Upload one passage file (gateway key)",
@@ -293,7 +301,7 @@ def _ingest_archive(
 
 
 @router.post(
-    "/crossings/{code}/passages:batch",
+    "/crossings/{code:code}/passages:batch",
     response_model=BatchResult,
     summary="Upload an archive of passage files (gateway key)",
     responses={
@@ -506,19 +514,19 @@ def _aware(value: dt.datetime | None) -> dt.datetime | None:
 
 
 @router.get(
-    "/crossings/{code}/passages",
+    "/crossings/{code:code}/passages",
     response_model=PassagePage,
     summary="Passages of a crossing, newest first (keyset pagination)",
     responses=problem_responses(404, 422),
 )
 def list_passages(
-    code: Annotated[str, Path(max_length=32)],
+    code: CodePath,
     session: ReadSessionDep,
     recorded_from: Annotated[
-        dt.datetime | None, Query(alias="from", description="recorded_at >= from")
+        IsoDatetime | None, Query(alias="from", description="recorded_at >= from (ISO 8601)")
     ] = None,
     recorded_to: Annotated[
-        dt.datetime | None, Query(alias="to", description="recorded_at < to")
+        IsoDatetime | None, Query(alias="to", description="recorded_at < to (ISO 8601)")
     ] = None,
     status: PassageStatus | None = None,
     train_type: Annotated[str | None, Query(max_length=64)] = None,

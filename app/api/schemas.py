@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import datetime as dt
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, field_validator
 
 from app.api.problems import Problem
 
@@ -13,6 +13,21 @@ PassageStatus = Literal["queued", "processing", "done", "rejected", "failed"]
 RailPad = Literal["soft", "stiff"]
 Direction = Literal["facing", "trailing"]
 CODE_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,31}$"
+
+
+def _iso_datetime(value: Any) -> Any:
+    # Lax pydantic reads "0.5" as a Unix time; the API documents ISO 8601 only.
+    if isinstance(value, str):
+        try:
+            return dt.datetime.fromisoformat(value.strip().replace("Z", "+00:00"))
+        except ValueError:
+            raise ValueError("must be an ISO 8601 date-time, e.g. 2024-03-01T08:14:00Z") from None
+    if isinstance(value, dt.datetime):
+        return value
+    raise ValueError("must be an ISO 8601 date-time string")
+
+
+IsoDatetime = Annotated[dt.datetime, BeforeValidator(_iso_datetime)]
 
 
 class _Out(BaseModel):
@@ -23,7 +38,8 @@ class _Out(BaseModel):
 
 
 class CrossingFields(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    # Strict: a number is not a name and 0 is not a date (the OpenAPI schema says so too).
+    model_config = ConfigDict(extra="forbid", strict=True)
 
     site: str | None = Field(default=None, max_length=128)
     name: str | None = Field(default=None, max_length=200)
@@ -35,7 +51,21 @@ class CrossingFields(BaseModel):
     disp_limit_mm: float | None = Field(
         default=None, gt=0, le=100, description="Maintenance limit, mm (default 3)"
     )
-    installed_on: dt.date | None = None
+    installed_on: dt.date | None = Field(default=None, description="ISO date, YYYY-MM-DD")
+
+    @field_validator("installed_on", mode="before")
+    @classmethod
+    def _iso_date(cls, value: Any) -> Any:
+        # JSON has no date type: accept exactly an ISO 8601 date string (strict mode alone
+        # would refuse every string when FastAPI validates the decoded JSON).
+        if value is None or isinstance(value, dt.date):
+            return value
+        if isinstance(value, str):
+            try:
+                return dt.date.fromisoformat(value)
+            except ValueError:
+                raise ValueError("must be an ISO 8601 date, YYYY-MM-DD") from None
+        raise ValueError("must be an ISO 8601 date string, YYYY-MM-DD")
 
 
 class CrossingCreate(CrossingFields):
