@@ -1018,6 +1018,9 @@ def validation_specs(n: int, seed: int) -> list[dict]:
     specification seeds are drawn too, so two different ``seed`` values give independent sets.
     """
     rng = np.random.default_rng(seed)
+    # parameters added after the first version come from a second stream, so that the draws of
+    # the first version (train, speed, pad, ballast, voids, ...) stay the same for a seed
+    rng2 = np.random.default_rng([seed, 2])
     names = sorted(TRAINS)
     specs = []
     for _ in range(n):
@@ -1030,8 +1033,8 @@ def validation_specs(n: int, seed: int) -> list[dict]:
             voided_sleepers=voids,
             void_gap_mm=gap,
             geometry_factor=float(rng.uniform(0.8, 1.8)),
-            irregularity_rms_mm=float(rng.uniform(0.0, 0.3)),
-            crossing_seed=int(rng.integers(0, 1000)),
+            irregularity_rms_mm=float(rng2.uniform(0.0, 0.3)),
+            crossing_seed=int(rng2.integers(0, 1000)),
         )
         specs.append(
             {
