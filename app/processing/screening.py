@@ -17,7 +17,13 @@ long every few tens of ms) and does not die away smoothly. The detector therefor
 1. Is the onset well above the at-rest noise floor (the 10th percentile of the envelope)?
 2. Is its energy sustained (median over the first 20 ms, so a single impact does not count)?
 3. Does its running minimum (the envelope with every later impact ignored) decay smoothly
-   and slowly, longer than any single-axle event, and stay clear of the floor for a while?
+   and slowly, more slowly than any comparable event later in the recording?
+4. Is it non-physical? Integrated once, it must swing the sleeper velocity by more than a
+   sleeper can move (0.25 m/s; mm-scale displacements give ~0.1-0.2 m/s) and by twice as
+   much as any later stretch of the same length. This is what rules out a recording that
+   starts with a bogie already on the sensor, and it is exactly the part of a transient that
+   corrupts a double integration. A burst with little low-frequency content (high-frequency
+   ringing without offset) is therefore left in place: it barely affects the displacement.
 
 The transient ends where that running minimum reaches the floor band (3x floor). If, before
 that, the envelope rises again well above the decaying trend, or a sample spikes far above
@@ -47,14 +53,19 @@ _TREND_S = 0.050  # ... and over a whole period of a 20 Hz ring for the decay tr
 _FLOOR_PERCENTILE = 10.0  # at-rest floor: every passage has rest before/after or between bogies
 _ONSET_OVER_FLOOR = 5.0  # onset must be this far above the floor
 _END_OVER_FLOOR = 3.0  # transient ends where its decaying trend enters this band
-_MIN_SUSTAIN_S = 0.040  # trend must stay above half the onset level at least this long ...
-_MIN_DURATION_S = 0.060  # ... and above the end band at least this long
+_MIN_SUSTAIN_S = 0.025  # trend must stay above half the onset level at least this long ...
+_MIN_DURATION_S = 0.050  # ... and above the end band at least this long
 _MAX_TRANSIENT_S = 1.0  # search horizon; the body (for references) starts after it
 _RISE_FACTOR = 2.0  # a new event: envelope this far above the running minimum of the trend
 _SPIKE_FACTOR = 4.0  # an impact inside the transient: sample peak / local trend RMS
-_VELOCITY_FACTOR = 2.0  # onset velocity swing / largest swing of any later window
+_BODY_DECAY_FACTOR = 1.0  # onset must decay more slowly than this x any later event
+_VELOCITY_FACTOR = 2.0
+# Physical bound on the sleeper velocity swing: a few mm of displacement within a few tens of
+# ms is ~0.1-0.2 m/s (bench: every later window of every synthetic passage stays below 0.18).
+_PHYS_SWING_MPS = 0.25  # onset velocity swing / largest swing of any later window
 _EXTEND_FACTOR = 1.5  # the residual tail: cut 1.5x as long, but never into the next event
 _NEXT_EVENT_OVER_FLOOR = 5.0  # where the next event (an axle) starts
+_MIN_KEPT_S = 1.0  # as read_passage's minimum duration
 # --- clipping ---
 _RANGE_TOL = 1e-3  # |a| >= (1 - tol) x range counts as reaching it (ADC top code, rounding)
 _FLAT_REL_TOL = 1e-6  # samples this close to the extreme are "on the ceiling"
@@ -161,10 +172,15 @@ def screen(
         return result(
             f"too weak: max |a| is {peak:.3g} g, below {min_peak_g:g} g (no real passage)"
         )
-    if kept.size < fs_hz * 1.0:
+    if kept.size < fs_hz * _MIN_KEPT_S:
+        if transient_end_s is None:
+            return result(
+                f"too short: the recording is {kept.size / fs_hz:.3g} s, at least "
+                f"{_MIN_KEPT_S:g} s is needed"
+            )
         return result(
             f"too short: {kept.size / fs_hz:.3g} s left after cutting the wake-up transient "
-            f"at {transient_end_s:.3g} s"
+            f"at {transient_end_s:.3g} s, at least {_MIN_KEPT_S:g} s is needed"
         )
     return result(None)
 
@@ -271,7 +287,8 @@ def detect_wakeup_transient(acc_g: np.ndarray, fs_hz: float) -> WakeupTransient 
     if sustain_blocks * _BLOCK_S < _MIN_SUSTAIN_S or end_block * _BLOCK_S < _MIN_DURATION_S:
         return None  # decays like a single axle event, not like a wake-up transient
     # ... and slower than any comparable event of this train later on
-    if _longest_body_decay(env[horizon:], width, 0.5 * onset) >= sustain_blocks:
+    if _BODY_DECAY_FACTOR * _longest_body_decay(env[horizon:], width, 0.5 * onset) \
+            >= sustain_blocks:
         return None  # the train's own events decay as slowly: a train already on the sensor
 
     # 3. overlap with axles: inside the transient the 25 ms envelope rises well above the
@@ -282,11 +299,11 @@ def detect_wakeup_transient(acc_g: np.ndarray, fs_hz: float) -> WakeupTransient 
     spikes = peaks[seg] > _SPIKE_FACTOR * (trend[seg] + floor)
     sustained_rise = bool(np.any(rises[1:] & rises[:-1])) if rises.size > 1 else False
     overlaps = sustained_rise or bool(np.any(spikes))
-    # With impacts inside, this may just be a train already on the sensor. Cut only if the
-    # onset is non-physical: it swings the integrated velocity far more than any stretch of
-    # the same length later on (a decaying offset or slow ring does; a bogie passage cannot,
-    # its sleeper velocity is bounded by a mm-scale displacement).
-    if overlaps and not _velocity_swing_unique(acc_g, fs_hz, block, end_block, horizon):
+    # 4. non-physical: the onset swings the integrated velocity beyond what a sleeper can do
+    # (mm-scale displacement) and far more than any stretch of the same length later on. A
+    # decaying offset or slow ring does; a bogie passage at the start of a recording that began
+    # with the train already on the sensor does not, however loud and long it is.
+    if not _velocity_swing_unique(acc_g, fs_hz, block, end_block, horizon):
         return None
 
     # The trend reaches the floor band before the burst has quite died away: cut a little
@@ -319,17 +336,25 @@ def _longest_body_decay(body_env: np.ndarray, width: int, level: float) -> int:
 def _velocity_swing_unique(
     acc_g: np.ndarray, fs_hz: float, block: int, end_block: int, horizon: int
 ) -> bool:
-    """True if the onset's velocity swing beats every later window's by _VELOCITY_FACTOR."""
+    """True if the onset's velocity swing is non-physical (see step 4 of the detector).
+
+    Swing = max |v(t) - v(0)| over the transient, v the integrated acceleration in m/s. It must
+    exceed _PHYS_SWING_MPS and _VELOCITY_FACTOR x the swing of every later window of the same
+    length.
+    """
     nb = acc_g.size // block
     body_ref = acc_g[horizon * block : nb * block]
     span = max(1, end_block)
-    if body_ref.size < 2 * span * block:
-        return True  # nothing to compare with: keep the energy-based decision
-    x = acc_g[: nb * block] - np.median(body_ref)
+    bias = np.median(body_ref) if body_ref.size else np.median(acc_g)
+    x = acc_g[: nb * block] - bias
     # integrated velocity at block boundaries, m/s
     v = np.concatenate([[0.0], np.cumsum(x.reshape(nb, block).sum(axis=1))]) * (G_MPS2 / fs_hz)
     onset_swing = float(np.max(np.abs(v[: span + 1] - v[0])))
+    if onset_swing <= _PHYS_SWING_MPS:
+        return False
     body = v[horizon:]
+    if body.size <= 2 * span:
+        return True  # nothing later to compare with
     # swing of every window [j, j + span] about its first value (origin shifts it right)
     hi = maximum_filter1d(body, span + 1, origin=-(span // 2), mode="nearest")
     lo = minimum_filter1d(body, span + 1, origin=-(span // 2), mode="nearest")

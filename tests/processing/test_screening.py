@@ -114,7 +114,7 @@ def test_too_weak_is_rejected() -> None:
 @pytest.mark.parametrize(
     "seed,dur_s,amp_g,ring_hz,offset",
     [(0, 0.3, 8.0, 60.0, 0.3), (1, 0.2, 12.0, 150.0, -0.2), (2, 0.5, 4.0, 25.0, 0.4),
-     (3, 0.4, 15.0, 100.0, 0.0), (4, 0.2, 6.0, 40.0, 0.35)],
+     (3, 0.4, 15.0, 100.0, 0.15), (4, 0.2, 6.0, 40.0, 0.35)],
 )
 def test_wakeup_transient_at_rest_is_cut(
     seed: int, dur_s: float, amp_g: float, ring_hz: float, offset: float
@@ -186,3 +186,15 @@ def test_invalid_input() -> None:
         screen(np.array([np.nan, 1.0]), FS)
     with pytest.raises(ValueError):
         screen(np.ones(100), 0.0)
+
+
+def test_too_short_after_cut_is_rejected() -> None:
+    acc, t_axle = passage(9, lead_in_s=0.6)
+    n = int((t_axle[3] + 0.05) * FS)  # 0.6 s at rest and the first two bogies: ~1.1 s
+    res = screen(acc[:n] + wakeup(n, 9, dur_s=0.4, amp_g=15.0, offset=0.4), FS)
+    assert "wakeup_transient" in res.flags
+    assert not res.accepted and res.reason.startswith("too short:")
+    assert "transient" in res.reason
+    i0 = int(t_axle[0] * FS)
+    res = screen(acc[i0 : i0 + int(0.5 * FS)], FS)
+    assert not res.accepted and res.reason.startswith("too short:")
