@@ -229,3 +229,13 @@ def test_references_dir_identifies_type_and_speed(capsys, tmp_path) -> None:
     assert row["speed_mps"] == pytest.approx(42.0, rel=0.02)
     assert row["similarity"] >= 0.8
     assert row["reference_set_version"]
+
+
+def test_output_directory_that_is_a_file(capsys, files, tmp_path) -> None:
+    taken = tmp_path / "taken"
+    taken.write_text("x")
+    code, out, err = run_cli(
+        capsys, str(files["good"]), str(files["other"]), "--displacement-out", str(taken)
+    )
+    assert code == 2 and out == []
+    assert len(err) == 1 and str(taken) in err[0]

@@ -178,8 +178,12 @@ def run(args: argparse.Namespace) -> int:
         for name, why in getattr(references, "skipped", []):
             _err(f"{args.references}: {name}: skipped ({why})")
 
-    disp_paths = _out_paths(args.displacement_out, args.files, ".disp.csv")
-    plot_paths = _out_paths(args.plot, args.files, ".html")
+    try:
+        disp_paths = _out_paths(args.displacement_out, args.files, ".disp.csv")
+        plot_paths = _out_paths(args.plot, args.files, ".html")
+    except OSError as err:
+        _err(f"{err.filename}: cannot create the output directory: {err.strerror or err}")
+        return 2
     for file in args.files:
         try:
             data = Path(file).read_bytes()
