@@ -598,18 +598,29 @@ def _oscillator_spectrum(
     return h * np.exp(-0.5 * (w * pulse_sigma_s) ** 2)
 
 
-def _impact_sums(f_hz: np.ndarray, times_s: np.ndarray, amps: np.ndarray) -> np.ndarray:
+def _impact_sums(
+    f_hz: np.ndarray, times_s: np.ndarray, amps: np.ndarray, f_max_hz: float | None = None
+) -> np.ndarray:
     """Spectra of trains of delta impulses at exact (off-grid) ``times_s``.
 
     ``amps`` has shape (n_trains, n_times); returns (n_trains, n_freq): for each train
-    ``sum_k amps[j, k] exp(-2 pi i f t_k)``.
+    ``sum_k amps[j, k] exp(-2 pi i f t_k)`` on the uniform grid ``f_hz`` (starting at 0). Bins
+    above ``f_max_hz`` are left at zero (every response used is negligible there). The phasors
+    are built by a running product (one complex multiply per bin instead of an exp; the phase
+    error after 10^6 bins is ~1e-10 rad).
     """
+    n_f = f_hz.size if f_max_hz is None else int(np.searchsorted(f_hz, f_max_hz, "right"))
     out = np.zeros((amps.shape[0], f_hz.size), dtype=complex)
-    w = -2j * np.pi * f_hz
+    if n_f < 2:
+        return out
+    df = float(f_hz[1] - f_hz[0])
+    e = np.empty(n_f, dtype=complex)
     for k, t in enumerate(times_s):
-        e = np.exp(w * t)
+        e[0] = 1.0
+        e[1:] = np.exp(-2j * np.pi * df * t)
+        np.cumprod(e, out=e)
         for j in range(amps.shape[0]):
-            out[j] += amps[j, k] * e
+            out[j, :n_f] += amps[j, k] * e
     return out
 
 
@@ -790,7 +801,11 @@ def simulate_passage(
     amp2, amp1, (f2, f1), spec2, spec1 = _impact_parameters(
         track, layout, model, v, f, fs_hz, receptance, p2_wheel, p1_passage, p1_wheel
     )
-    sums = _impact_sums(f, t_axle, np.vstack([axle_q_n / 2.0, amp2, amp1, p2_wheel]))
+    # 6 kHz: above it the 0.2 ms contact pulse leaves < 1e-12 of the P1 spectrum, and the
+    # quasi-static and irregularity responses end below 1 kHz
+    sums = _impact_sums(
+        f, t_axle, np.vstack([axle_q_n / 2.0, amp2, amp1, p2_wheel]), f_max_hz=6000.0
+    )
     load_sum = sums[0]  # each rail carries half the axle load
     shift = np.exp(-2j * np.pi * f * (offset / v))
     # keep the whole circular buffer: parts of the passage before t = 0 (a short lead-in) wrap
