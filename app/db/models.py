@@ -344,7 +344,7 @@ class Job(Base):
 
 
 # Modules that add tables to Base.metadata (owned by other parts of the service).
-MODEL_MODULES = ("app.db.monitoring_models",)
+MODEL_MODULES = ("app.db.monitoring_models", "app.db.auth_models")
 
 
 def import_all_models() -> MetaData:
