@@ -98,9 +98,18 @@ def test_pipeline_falls_back_to_estimated_speed_without_a_match(refs):
     p = syn.simulate_passage("regional", 38.0, track=SOFT, noise=syn.NoiseParams(), seed=31)
     rec = Recording(acc_g=p.acc_g, fs_hz=p.fs_hz, format="npy")
     result = pipeline.analyse_passage(rec, references=refs)
+    assert result.status == "ok", result.reject_reason
     assert result.train_type is None
-    if result.status == "ok":
-        assert result.speed_source == "estimated"
+    assert result.speed_source == "estimated"
+    assert result.speed_mps is not None and result.speed_mps > 0
+    assert result.reference_set_version == refs.version
+    # ... and a matching passage takes the identified speed.
+    q = syn.simulate_passage("X2", 38.0, track=SOFT, noise=syn.NoiseParams(), seed=32)
+    matched = pipeline.analyse_passage(Recording(acc_g=q.acc_g, fs_hz=q.fs_hz, format="npy"),
+                                       references=refs)
+    assert matched.speed_source == "identified"
+    assert matched.train_type == "X2/X31"
+    assert abs(matched.speed_mps - 38.0) / 38.0 < 0.01
 
 
 def test_a_short_reference_does_not_match_part_of_a_long_train(ref_passages):
