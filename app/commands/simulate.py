@@ -114,6 +114,15 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="share of passages missing their first 1-2 bogies",
     )
     parser.add_argument(
+        "--reverse", action="store_true", help="train runs the other way round (last car first)"
+    )
+    parser.add_argument(
+        "--reverse-share",
+        type=float,
+        default=0.0,
+        help="with --count: share of passages running the other way round",
+    )
+    parser.add_argument(
         "--load-spread",
         type=float,
         default=0.0,
@@ -192,7 +201,7 @@ def run(args: argparse.Namespace) -> int:
             return 2
         extra_meta[key.strip().lower()] = value.strip()
     jobs: list[dict] = []
-    mixed = args.vary_track or args.wakeup_share or args.missing_share
+    mixed = args.vary_track or args.wakeup_share or args.missing_share or args.reverse_share
     if mixed or args.speed_profile != "uniform":
         specs = syn.mix_specs(
             args.count,
@@ -204,6 +213,7 @@ def run(args: argparse.Namespace) -> int:
             noise=noise if noise is not None else syn.NoiseParams(noise_rms_ratio=0.0),
             wakeup_share=args.wakeup_share,
             missing_share=args.missing_share,
+            reverse_share=args.reverse_share,
         )
         for spec in specs:
             if args.speed_mps is not None:
@@ -213,6 +223,8 @@ def run(args: argparse.Namespace) -> int:
             spec["speed_mps"] = round(spec["speed_mps"], 2)
             if args.load_spread:
                 spec["load_spread"] = args.load_spread
+            if args.reverse:
+                spec["reverse"] = True
             jobs.append(spec)
     else:
         for i in range(args.count):
@@ -232,6 +244,7 @@ def run(args: argparse.Namespace) -> int:
                     "first_bogies_missing": args.missing_bogies,
                     "seed": args.seed + i,
                     "load_spread": args.load_spread,
+                    "reverse": args.reverse,
                 }
             )
     for job in jobs:

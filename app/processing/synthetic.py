@@ -214,6 +214,25 @@ def make_train(kind: str, cars: int | None = None) -> TrainLayout:
     raise ValueError(f"unknown train kind {kind!r}")
 
 
+def reversed_layout(layout: TrainLayout) -> TrainLayout:
+    """The same train running the other way round (last axle first)."""
+    x = np.asarray(layout.axle_positions_m, dtype=float)
+    length = float(x[-1])
+    bogies = np.asarray(layout.bogie_centres_m, dtype=float)
+    boa = None
+    if layout.bogie_of_axle is not None:
+        boa = (bogies.size - 1 - np.asarray(layout.bogie_of_axle))[::-1]
+    return TrainLayout(
+        name=layout.name + "-rev" if not layout.name.endswith("-rev") else layout.name[:-4],
+        axle_positions_m=(length - x)[::-1],
+        axle_loads_kn=np.asarray(layout.axle_loads_kn)[::-1],
+        bogie_centres_m=(length - bogies)[::-1],
+        train_type=layout.train_type,
+        unsprung_mass_kg=layout.unsprung_mass_kg,
+        bogie_of_axle=boa,
+    )
+
+
 TRAINS: dict[str, TrainLayout] = {k: make_train(k) for k in ("X2", "X31", "freight", "regional")}
 """Built-in trains. X2 and X31 have similar layouts (identified together at similarity 0.80,
 separated at 0.95); freight and regional differ."""
@@ -712,6 +731,7 @@ def simulate_passage(
     first_bogies_missing: int = 0,
     cars: int | None = None,
     load_spread: float = 0.0,
+    reverse: bool = False,
 ) -> SyntheticPassage:
     """Simulate one train passage over the crossing: true displacement and acceleration.
 
@@ -741,6 +761,9 @@ def simulate_passage(
         Relative standard deviation of the load of each vehicle (passengers, cargo), e.g. 0.05;
         0 keeps the nominal loads. Drawn from its own stream, so the rest of the passage is the
         same as with 0 for the same seed.
+    reverse : bool
+        Run the train the other way round (last vehicle first: an X2 with its driving trailer
+        leading, as push-pull trains do on every other run).
 
     Returns
     -------
@@ -753,6 +776,8 @@ def simulate_passage(
     layout = train if isinstance(train, TrainLayout) else make_train(train, cars)
     if not isinstance(train, TrainLayout) and cars is None and train in TRAINS:
         layout = TRAINS[train]
+    if reverse:
+        layout = reversed_layout(layout)
     rng = np.random.default_rng(seed)
     v = float(speed_mps)
     axle_x = np.asarray(layout.axle_positions_m, dtype=float)
@@ -1082,6 +1107,7 @@ def mix_specs(
     noise: NoiseParams | None = None,
     wakeup_share: float = 0.0,
     missing_share: float = 0.0,
+    reverse_share: float = 0.0,
 ) -> list[dict]:
     """Specifications of a traffic mix (identification references and unknown passages).
 
@@ -1102,10 +1128,14 @@ def mix_specs(
         transient on top.
     missing_share : float
         Share of passages whose recording misses the first 1-2 bogies.
+    reverse_share : float
+        Share of passages with the train running the other way round (driving trailer first).
+        Drawn from a second stream: the other draws do not depend on it.
     """
     rng = np.random.default_rng(seed)
     names = list(trains) if trains else sorted(TRAINS)
     base_noise = NoiseParams() if noise is None else noise
+    rng2 = np.random.default_rng([seed, 2])
     specs = []
     for _ in range(n):
         train = str(rng.choice(names))
@@ -1135,6 +1165,7 @@ def mix_specs(
                 "first_bogies_missing": missing,
                 "seed": int(rng.integers(0, 2**31 - 1)),
                 "load_spread": 0.03,
+                "reverse": bool(rng2.random() < reverse_share),
             }
         )
     return specs
@@ -1395,6 +1426,7 @@ __all__ = [
     "mix_specs",
     "paper_noise",
     "passage_file_bytes",
+    "reversed_layout",
     "sensor_noise",
     "simulate_passage",
     "truth_csv_bytes",

@@ -375,3 +375,17 @@ def test_load_spread_changes_only_the_loads() -> None:
     assert np.allclose(per_car, per_car[:, :1])
     assert 0.01 < np.std(per_car[:, 0]) / np.mean(per_car[:, 0]) < 0.12
     assert not np.allclose(a.disp_mm, b.disp_mm)
+
+
+def test_reversed_train_runs_last_vehicle_first() -> None:
+    fwd = simulate_passage("X2", 40.0, seed=1, fs_hz=5000.0)
+    rev = simulate_passage("X2", 40.0, seed=1, fs_hz=5000.0, reverse=True)
+    gaps_f = np.diff(fwd.axle_times_s)
+    np.testing.assert_allclose(np.diff(rev.axle_times_s), gaps_f[::-1], atol=1e-12)
+    assert rev.n_axles == fwd.n_axles and rev.bogie_times_s.size == fwd.bogie_times_s.size
+    # the power car (10.6 m between its bogie centres) now comes last
+    bog = np.diff(rev.bogie_times_s) * 40.0
+    assert bog[-1] == pytest.approx(10.6) and bog[0] == pytest.approx(17.7)
+    assert syn.reversed_layout(syn.reversed_layout(syn.TRAINS["X2"])).name == "X2"
+    late = simulate_passage("X2", 40.0, seed=1, fs_hz=5000.0, reverse=True, first_bogies_missing=1)
+    assert late.n_axles == rev.n_axles - 2
