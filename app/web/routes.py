@@ -44,6 +44,22 @@ data_router = APIRouter(prefix="/data", tags=["dashboard data"])
 
 
 TypesQ = Annotated[list[str] | None, Query(description="Train types to include (repeat)")]
+# A form leaves empty number fields as "": accept them as "no bound".
+SpeedQ = Annotated[str | None, Query(max_length=20, description="Speed bound, m/s")]
+
+
+def _speed(value: str | None) -> float | None:
+    if value is None or not value.strip():
+        return None
+    try:
+        v = float(value)
+    except ValueError:
+        raise HTTPException(422, f"not a speed in m/s: {value!r}") from None
+    if not math.isfinite(v) or v < 0:
+        raise HTTPException(422, f"speed must be a finite value >= 0, got {value!r}")
+    return v
+
+
 DateQ = Annotated[str | None, Query(description="ISO 8601 date or date-time, UTC")]
 
 
@@ -143,11 +159,12 @@ def crossing_page(
     types: TypesQ = None,
     start: DateQ = None,
     end: DateQ = None,
-    vmin: Annotated[float | None, Query(ge=0)] = None,
-    vmax: Annotated[float | None, Query(ge=0)] = None,
+    vmin: SpeedQ = None,
+    vmax: SpeedQ = None,
     window: Annotated[int, Query(ge=1, le=1000)] = 25,
 ) -> HTMLResponse:
     c = _crossing(session, code)
+    vmin, vmax = _speed(vmin), _speed(vmax)
     period = service.default_period(session, c.id, parse_time(start), parse_time(end, end=True))
     row = service.crossing_rows(session, only=c)[0]
     summary = service.summary_table(session, [c.id]).to_dict("records")
@@ -291,13 +308,14 @@ def band_data(
     types: TypesQ = None,
     start: DateQ = None,
     end: DateQ = None,
-    vmin: Annotated[float | None, Query(ge=0)] = None,
-    vmax: Annotated[float | None, Query(ge=0)] = None,
+    vmin: SpeedQ = None,
+    vmax: SpeedQ = None,
 ) -> Response:
     """Plotly figures ``band``, ``spectrum``, ``bandpassed`` as one JSON object."""
     c = _crossing(session, code)
     period = service.default_period(session, c.id, parse_time(start), parse_time(end, end=True))
-    speed = (vmin, vmax) if vmin is not None or vmax is not None else None
+    lo, hi = _speed(vmin), _speed(vmax)
+    speed = (lo, hi) if lo is not None or hi is not None else None
     figs = service.band_figures(session, c, period, train_types=types, speed_range_mps=speed)
     body = "{" + ",".join(f'"{k}":{f.to_json()}' for k, f in figs.items()) + "}"
     return Response(body, media_type="application/json", headers={"Cache-Control": "no-store"})
@@ -324,8 +342,29 @@ def passage_figure_data(request: Request, passage_id: int, session: ReadSession)
     from app.web.passage_figure import build_passage_figure
     from app.web.passage_view import passage_analysis
 
+    p = session.get(Passage, passage_id)
+    stored = p and session.scalar(
+        select(PassageResult).where(
+            PassageResult.passage_id == p.id, PassageResult.is_current.is_(True)
+        )
+    )
     result, acc_g = passage_analysis(request, session, passage_id)
-    return _json(build_passage_figure(result, acc_g))
+    title = None
+    if stored is not None and stored.status == "ok":
+        # The recomputation reuses the stored speed ("given" to the pipeline): say where the
+        # speed really came from, as stored.
+        parts = [f"Passage {passage_id}"]
+        if stored.speed_mps is not None:
+            parts.append(f"{stored.speed_mps:.1f} m/s ({stored.speed_source})")
+        if stored.train_type:
+            parts.append(stored.train_type)
+        parts.append(f"{len(result.axles)} axles, {len(result.bogies)} bogies")
+        if stored.max_disp_mm is not None:
+            parts.append(f"max {stored.max_disp_mm:.2f} mm")
+        if stored.cutoff_hz is not None:
+            parts.append(f"cut-off {stored.cutoff_hz:.2f} Hz")
+        title = " · ".join(parts)
+    return _json(build_passage_figure(result, acc_g, title=title))
 
 
 router.include_router(data_router)

@@ -119,3 +119,12 @@ def test_acknowledge_and_resolve_through_forms(client):
     assert r.status_code == 303 and r.headers["location"] == "/alerts"
     assert f'data-alert-id="{aid}"' not in client.get("/alerts").text  # no longer active
     assert "tamped" in client.get("/alerts?state=resolved").text
+
+
+def test_filter_form_with_empty_fields(client):
+    # what the browser sends when the speed fields are left empty
+    r = client.get(
+        "/crossings/HOR-22A?types=X2&start=2024-01-01&end=2024-02-01&vmin=&vmax=&window=25"
+    )
+    assert r.status_code == 200
+    assert client.get("/crossings/HOR-22A?vmin=fast").status_code == 422
