@@ -17,6 +17,7 @@ D. C plus a burst (a late wake-up): detection rate; the overlap flag against the
 from __future__ import annotations
 
 import argparse
+import time
 
 import numpy as np
 
@@ -91,6 +92,15 @@ def main() -> None:
     print(f"C train on sensor:   false detections {c_fp}/{c_n}; real axles cut {c_axles}")
     print(f"D late wake-up:      detected {d_det}/{d_n}; overlap flag vs truth: "
           f"{d_tp} right, {d_fp} false, {d_fn} missed")
+    # speed on the longest accepted recording: 120 s at 20 kHz (passages end to end)
+    p = syn.simulate_passage("X2", 40.0, noise=syn.sensor_noise(), seed=1)
+    long = np.tile(p.acc_g, int(np.ceil(120 * p.fs_hz / p.acc_g.size)))[: int(120 * p.fs_hz)]
+    times = []
+    for _ in range(5):
+        t0 = time.perf_counter()
+        screen(long, p.fs_hz)
+        times.append(time.perf_counter() - t0)
+    print(f"screen() on 120 s x 20 kHz: median {1e3 * float(np.median(times)):.0f} ms")
 
 
 if __name__ == "__main__":

@@ -153,7 +153,7 @@ def screen(
         if transient.overlaps_axles:
             flags.append("transient_overlaps_axles")
     kept = acc[start:]
-    peak = float(np.max(np.abs(kept))) if kept.size else 0.0
+    peak = float(max(np.max(kept), -np.min(kept))) if kept.size else 0.0
 
     def result(reason: str | None) -> Screening:
         return Screening(
@@ -200,20 +200,23 @@ def clipping_reason(acc_g: np.ndarray, fs_hz: float, sensor_range_g: float) -> s
     """
     if acc_g.size == 0:
         return None
-    peak = float(np.max(np.abs(acc_g)))
+    hi, lo = float(np.max(acc_g)), float(np.min(acc_g))
+    peak = max(hi, -lo)
     limit = sensor_range_g * (1.0 - _RANGE_TOL)
-    at_range = int(np.count_nonzero(np.abs(acc_g) >= limit))
-    if at_range:
+    if peak >= limit:
+        at_range = int(np.count_nonzero(acc_g >= limit) + np.count_nonzero(acc_g <= -limit))
         return (
             f"clipped: |a| reaches the sensor range ({peak:.4g} g >= {sensor_range_g:g} g) in "
             f"{at_range} sample(s)"
         )
     min_run = max(_FLAT_MIN_RUN, round(_FLAT_MIN_RUN_S * fs_hz))
-    for sign, extreme in ((+1, float(np.max(acc_g))), (-1, float(np.min(acc_g)))):
+    for sign, extreme in ((+1, hi), (-1, lo)):
         if sign * extreme <= 0:
             continue
-        on_top = np.abs(acc_g - extreme) <= _FLAT_REL_TOL * abs(extreme)
-        runs = _run_lengths(on_top)
+        tol = _FLAT_REL_TOL * abs(extreme)
+        # indices on the ceiling (few): runs are consecutive indices
+        idx = np.flatnonzero(sign * acc_g >= sign * extreme - tol)
+        runs = _run_lengths_of_indices(idx)
         longest = int(runs.max()) if runs.size else 0
         multi = int(np.count_nonzero(runs >= 2))
         if longest >= min_run or multi >= _FLAT_MIN_RUNS:
@@ -226,13 +229,14 @@ def clipping_reason(acc_g: np.ndarray, fs_hz: float, sensor_range_g: float) -> s
     return None
 
 
-def _run_lengths(mask: np.ndarray) -> np.ndarray:
-    """Lengths of the runs of True in a boolean array."""
-    if not mask.any():
+def _run_lengths_of_indices(idx: np.ndarray) -> np.ndarray:
+    """Lengths of the runs of consecutive integers in a sorted index array."""
+    if idx.size == 0:
         return np.zeros(0, dtype=int)
-    padded = np.concatenate([[False], mask, [False]]).astype(np.int8)
-    edges = np.flatnonzero(np.diff(padded))
-    return edges[1::2] - edges[0::2]
+    breaks = np.flatnonzero(np.diff(idx) != 1)
+    starts = np.concatenate([[0], breaks + 1])
+    ends = np.concatenate([breaks + 1, [idx.size]])
+    return ends - starts
 
 
 # --------------------------------------------------------------------------------------------
@@ -262,10 +266,10 @@ def detect_wakeup_transient(acc_g: np.ndarray, fs_hz: float) -> WakeupTransient 
     if nb < 4 * n_onset:
         return None
     # Bias is not a transient: remove the recording's median (robust to the burst itself).
-    x = acc_g[: nb * block] - np.median(acc_g)
+    bias = _median_bias(acc_g)
+    x = acc_g[: nb * block] - bias
     blocks = x.reshape(nb, block)
-    env = np.sqrt(np.mean(blocks * blocks, axis=1))  # 5 ms RMS envelope, g
-    peaks = np.max(np.abs(blocks), axis=1)
+    env = np.sqrt(np.einsum("ij,ij->i", blocks, blocks) / block)  # 5 ms RMS envelope, g
     floor = max(float(np.percentile(env, _FLOOR_PERCENTILE)), 1e-12)
 
     # 1. sustained onset well above the at-rest floor
@@ -287,14 +291,15 @@ def detect_wakeup_transient(acc_g: np.ndarray, fs_hz: float) -> WakeupTransient 
     if sustain_blocks * _BLOCK_S < _MIN_SUSTAIN_S or end_block * _BLOCK_S < _MIN_DURATION_S:
         return None  # decays like a single axle event, not like a wake-up transient
     # ... and slower than any comparable event of this train later on
-    if _BODY_DECAY_FACTOR * _longest_body_decay(env[horizon:], width, 0.5 * onset) \
-            >= sustain_blocks:
+    body_decay = _longest_body_decay(env[horizon:], width, 0.5 * onset, horizon)
+    if _BODY_DECAY_FACTOR * body_decay >= sustain_blocks:
         return None  # the train's own events decay as slowly: a train already on the sensor
 
     # 3. overlap with axles: inside the transient the 25 ms envelope rises well above the
     # decaying trend (a new event, sustained over two blocks, not hiss), or a sample spikes far
     # above the local trend RMS (a wheel impact).
     seg = slice(n_onset, end_block)
+    peaks = np.max(np.abs(blocks[:end_block]), axis=1)
     rises = smooth[seg] > _RISE_FACTOR * trend[seg] + floor
     spikes = peaks[seg] > _SPIKE_FACTOR * (trend[seg] + floor)
     sustained_rise = bool(np.any(rises[1:] & rises[:-1])) if rises.size > 1 else False
@@ -316,20 +321,27 @@ def detect_wakeup_transient(acc_g: np.ndarray, fs_hz: float) -> WakeupTransient 
     return WakeupTransient(end_index=min(acc_g.size, end_block * block), overlaps_axles=overlaps)
 
 
+def _median_bias(acc_g: np.ndarray) -> float:
+    """Robust bias estimate, g: the median of at most ~200 k evenly spread samples."""
+    step = max(1, acc_g.size // 200_000)
+    return float(np.median(acc_g[::step]))
+
+
 def _sliding_rms(env: np.ndarray, width: int) -> np.ndarray:
     return np.sqrt(uniform_filter1d(env * env, width, mode="nearest"))
 
 
-def _longest_body_decay(body_env: np.ndarray, width: int, level: float) -> int:
-    """Longest time (blocks) any event at least ``level`` high takes to fall to half its peak."""
+def _longest_body_decay(body_env: np.ndarray, width: int, level: float, cap: int) -> int:
+    """Longest time (blocks, at most ``cap``) any event at least ``level`` high takes to fall
+    to half its peak."""
     if body_env.size < 2 * width:
         return 0
     smooth = _sliding_rms(body_env, width)
     peak_idx, _ = find_peaks(smooth, height=level, distance=width)
     longest = 0
     for p in peak_idx:
-        below = np.flatnonzero(smooth[p:] < 0.5 * smooth[p])
-        longest = max(longest, int(below[0]) if below.size else body_env.size - p)
+        below = np.flatnonzero(smooth[p : p + cap] < 0.5 * smooth[p])
+        longest = max(longest, int(below[0]) if below.size else min(cap, body_env.size - p))
     return longest
 
 
@@ -345,7 +357,7 @@ def _velocity_swing_unique(
     nb = acc_g.size // block
     body_ref = acc_g[horizon * block : nb * block]
     span = max(1, end_block)
-    bias = np.median(body_ref) if body_ref.size else np.median(acc_g)
+    bias = _median_bias(body_ref) if body_ref.size else _median_bias(acc_g)
     x = acc_g[: nb * block] - bias
     # integrated velocity at block boundaries, m/s
     v = np.concatenate([[0.0], np.cumsum(x.reshape(nb, block).sum(axis=1))]) * (G_MPS2 / fs_hz)
