@@ -315,27 +315,54 @@ def throughput_phase(
                 flush=True,
             )
             deadline = time.monotonic() + args.timeout_s
-            last = -1
+            next_report = time.monotonic() + 30
             while True:
                 c = passage_counts(base)
                 finished = c.get("done", 0) + c.get("rejected", 0) + c.get("failed", 0)
                 if finished >= n or time.monotonic() > deadline:
                     break
-                if time.perf_counter() - t0 > 0 and finished != last and finished % 250 < 25:
+                if time.monotonic() > next_report:
+                    next_report += 30
                     print(
-                        f"  ... {finished}/{n} processed after {time.perf_counter() - t0:.0f} s",
+                        f"  ... {finished}/{n} processed after {time.perf_counter() - t0:.0f} s"
+                        f" (load {load()})",
                         flush=True,
                     )
-                last = finished
                 time.sleep(0.5)
             elapsed = time.perf_counter() - t0
             print(f"  processed: {c} after {elapsed:.1f} s (load average {load()})")
+            job_times(data_dir.parent / "serve.log")
             print(
                 f"  END-TO-END THROUGHPUT {backend}: {finished / elapsed:.2f} passages/s "
                 f"({finished}/{n} passages, upload to stored result, {args.workers} workers)"
                 + ("" if finished >= n else "  ** timed out **"),
                 flush=True,
             )
+
+
+def job_times(log_path: Path) -> None:
+    """Per-job compute and store seconds from the workers' JSON log lines."""
+    import json
+
+    compute: list[float] = []
+    store: list[float] = []
+    for line in log_path.read_text(errors="replace").splitlines():
+        if '"event":"job"' not in line:
+            continue
+        with contextlib.suppress(ValueError):
+            rec = json.loads(line[line.index("{") :])
+            if "compute_s" in rec:
+                compute.append(rec["compute_s"])
+            if "store_s" in rec:
+                store.append(rec["store_s"])
+    if compute:
+        per_job = statistics.mean(compute) + (statistics.mean(store) if store else 0.0)
+        print(
+            f"  per job (worker log, {len(compute)} jobs): compute p50 "
+            f"{pct(compute, 50) * 1e3:.0f} ms, p95 {pct(compute, 95) * 1e3:.0f} ms; store p50 "
+            f"{pct(store, 50) * 1e3:.0f} ms, p95 {pct(store, 95) * 1e3:.0f} ms; "
+            f"one worker's ceiling {1.0 / per_job:.1f} passages/s"
+        )
 
 
 def main() -> int:
