@@ -12,9 +12,12 @@ The true sleeper displacement is built first, in millimetres, positive down:
   influence line of the sensor sleeper is evaluated for every axle position; voided sleepers
   (bilinear ballast with a gap) are solved exactly with an active set over the voided sleepers.
 * **dynamic** part: one impact per wheel crossing the transition. A P2-type response (wheel plus
-  track mass on the track stiffness, ~30-60 Hz, damped) and a P1-type response (~400-700 Hz,
+  track mass on the track stiffness, ~30-65 Hz, damped) and a P1-type response (~400-700 Hz,
   transmitted through the rail pad: soft pads attenuate it) are damped-oscillator impulse
-  responses, built in the frequency domain with a smooth contact pulse.
+  responses, built in the frequency domain with a smooth contact pulse. Every wheel also rolls
+  over the same random trajectory irregularity of the transition zone (+-1.5 m, wavelengths
+  0.1-1.0 m), which drives the P2 oscillator: the crossing-geometry signal of paper 6.2.
+  Voided sleepers closing their gap give a small slap (contact changes spread over 1 ms).
 
 The clean acceleration is exactly the spectral second time-derivative of that displacement (one
 ``rfft``), so a reconstruction can be validated against ``disp_mm`` sample by sample. Noise
