@@ -134,14 +134,15 @@ def drop_weak_bursts(
     strength: np.ndarray,
     speed_mps: float,
     *,
-    radius_m: float = 1.6,
+    radius_m: float = 1.7,
     ratio: float = 0.45,
 ) -> np.ndarray:
     """Drop bursts much weaker than a burst less than ``radius_m`` away (secondary bursts).
 
-    A voided sleeper closing its gap as a bogie arrives or leaves gives a burst about 1-1.5 m
-    before the first or after the last wheel, typically a quarter of the wheel impact. Two
-    wheels of one bogie are at least 1.8 m apart and hit alike, so neither is dropped.
+    A voided sleeper closing its gap as a bogie arrives or leaves gives a burst about 1.4-1.6 m
+    before the first or after the last wheel, typically a quarter of the wheel impact. The
+    radius stays below the shortest wheelbase (Y25: 1.8 m), because the two wheels of one
+    bogie can differ by more than 2x in impact strength.
 
     Parameters
     ----------
@@ -368,6 +369,7 @@ def find_axles_and_bogies(
     merge_m: float = 1.0,
     min_load_fraction: float = 0.15,
     strong_fraction: float = 0.5,
+    max_axle_gap_m: float = 20.0,
     axle_window_m: float = 1.25,
     lag_search_m: float = 0.8,
 ) -> AxleDetection:
@@ -397,8 +399,10 @@ def find_axles_and_bogies(
         A wheel event without a partner at a plausible wheelbase counts only if the
         displacement under it reaches this fraction of the 90th percentile of the paired
         events (rejects impacts in the unloaded gaps).
-    strong_fraction : float
-        ... or if its strength reaches this fraction of the paired events' median strength.
+    strong_fraction, max_axle_gap_m : float
+        ... or, within a wheelbase of the recording's ends, if its strength reaches this
+        fraction of the paired events' median and another event is within ``max_axle_gap_m``
+        (longest axle gap inside a train, m).
     axle_window_m : float
         Half-window in which an axle's displacement maximum is searched, m.
     lag_search_m : float
@@ -451,10 +455,16 @@ def find_axles_and_bogies(
         ref = float(np.percentile(ref_d, 90)) if ref_d.size else 0.0
         loaded = in_pair | (wide_d >= min_load_fraction * ref) if ref > 0 else in_pair
         if strength is not None and np.any(in_pair):
-            # A lone wheel that hits like the paired ones is a wheel (its partner is outside
-            # the recording, e.g. cut with the wake-up transient), whatever the displacement
-            # near the recording's edge says.
-            loaded |= strength >= strong_fraction * float(np.median(strength[in_pair]))
+            # A lone wheel at the recording's edge whose partner would be outside it (e.g. cut
+            # with the wake-up transient) counts if it hits like the paired wheels and the
+            # train follows within one car's axle gap: the displacement is least reliable there.
+            reach_s = wheelbase_range_m[1] / speed_mps
+            at_edge = (events < reach_s) | (events > duration_s - reach_s)
+            gaps = np.abs(events[:, None] - events[None, :])
+            np.fill_diagonal(gaps, np.inf)
+            in_train = gaps.min(axis=1) <= max_axle_gap_m / speed_mps
+            strong = strength >= strong_fraction * float(np.median(strength[in_pair]))
+            loaded |= strong & at_edge & in_train
         if np.any(~loaded):
             flags.append("impacts_without_load")
         events = events[loaded]

@@ -208,12 +208,22 @@ def test_lone_strong_wheel_at_the_start_is_kept() -> None:
     # at the recording's start is unreliable (here: zero); its impact is as strong as the rest.
     v = 40.0
     pos = coupled_cars(2)
-    disp, axle_t = passage(pos, v, lead_s=0.05)
-    wheels = axle_t[1:]  # the first wheel passed during the transient: no impact recorded
-    disp[: int((wheels[0] + 1.5 / v) * FS_HZ)] = 0.0
+    full, axle_t = passage(pos, v)
+    # The recording (after the transient cut) starts 0.3 m after the first wheel.
+    start = int((axle_t[0] + 0.3 / v) * FS_HZ)
+    disp = full[start:].copy()
+    wheels = axle_t[1:] - start / FS_HZ
+    disp[: int((wheels[0] + 1.5 / v) * FS_HZ)] = 0.0  # unreliable displacement at the start
     strength = np.ones(wheels.size)
     det = find_axles_and_bogies(disp, FS_HZ, v, impact_times_s=wheels, impact_strength=strength)
     assert det.n_axles == wheels.size
     assert "unpaired_axles" in det.flags
     no_strength = find_axles_and_bogies(disp, FS_HZ, v, impact_times_s=wheels)
     assert no_strength.n_axles == wheels.size - 1
+    # A strong burst far ahead of the train (an undetected transient) is not a wheel.
+    early = np.concatenate([[0.01], wheels + 25.0 / v])
+    disp2 = np.concatenate([np.zeros(int(25.0 / v * FS_HZ)), disp])
+    det2 = find_axles_and_bogies(
+        disp2, FS_HZ, v, impact_times_s=early, impact_strength=np.ones(early.size)
+    )
+    assert det2.n_axles == wheels.size - 1  # the early burst and the lone wheel (now inside)
