@@ -483,7 +483,7 @@ class NoiseParams:
         Add a non-physical decaying burst at the start (sensor wake-up).
     wakeup_duration_s, wakeup_amplitude_g : float or None
         Length and peak of the wake-up burst; None draws 0.25-1.15 x the time of the first
-        recorded axle (so it sometimes overlaps the first axles) and 2-15 g.
+        recorded axle (at least 0.4 s; so it sometimes overlaps the first axles) and 2-15 g.
     clip_g : float or None
         Sensor range; samples beyond +-clip_g saturate (e.g. 50).
     quantise_bits : int or None
@@ -1015,7 +1015,9 @@ def _corrupt(
             # relative to the first recorded axle: ~17 % of bursts outlast it, more reach the
             # basin of the first bogie (the sensor woke up late, paper section 2.1)
             else float(rng.uniform(0.25, 1.15))
-            * float(axle_times_s[0] if axle_times_s.size else 0.5)
+            # (at least 0.4 s: a recording that starts late, first bogies missing, still has
+            # a burst of normal length, over its first axles)
+            * max(0.4, float(axle_times_s[0]) if axle_times_s.size else 0.5)
         )
         amp = (
             noise.wakeup_amplitude_g
