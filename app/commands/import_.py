@@ -62,13 +62,19 @@ def run(args: argparse.Namespace) -> int:
         print(f"error: {args.dir} is not a directory", file=sys.stderr)
         return 2
     files = find_files(args.dir)
-    if args.url:
-        if not args.key:
-            print("error: --url needs --key (or CROSSMON_GATEWAY_KEY)", file=sys.stderr)
-            return 2
-        sender = _HttpSender(args.url, args.key, args.crossing, args.fs_hz)
-    else:
-        sender = _DirectSender(settings_from_args(args), args.crossing, args.fs_hz)
+    try:
+        if args.url:
+            if not args.key:
+                print("error: --url needs --key (or CROSSMON_GATEWAY_KEY)", file=sys.stderr)
+                return 2
+            sender: _HttpSender | _DirectSender = _HttpSender(
+                args.url, args.key, args.crossing, args.fs_hz
+            )
+        else:
+            sender = _DirectSender(settings_from_args(args), args.crossing, args.fs_hz)
+    except _FatalError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
     counts = {"imported": 0, "skipped": 0, "refused": 0}
     refused: list[str] = []
     bar = tqdm(files, unit="file", disable=args.no_progress, file=sys.stderr)
@@ -119,7 +125,7 @@ class _DirectSender:
             crossing = crossings_repo.get_by_code(s, code)
             if crossing is None:
                 self.engine.dispose()
-                raise SystemExit(f"error: no crossing with code {code!r}")
+                raise _FatalError(f"no crossing with code {code!r}")
             self.crossing_id, self.code = crossing.id, crossing.code
             # Resumable: one query up front, then no database round trip per stored file.
             self.known = ingest.known_hashes(s, crossing.id)
