@@ -1377,11 +1377,12 @@ def passage_file_bytes(
         buf.write("\n".join(lines) + "\n")
         if time_column:
             buf.write(f"t_s{sep}{col}\n")
-            arr = np.column_stack([np.arange(values.size) / passage.fs_hz, values])
-            np.savetxt(buf, arr, fmt=["%.8f", "%.9g"], delimiter=sep)
+            buf.write(
+                _rows([np.arange(values.size) / passage.fs_hz, values], ["%.9f", "%.9g"], sep)
+            )
         else:
             buf.write(f"{col}\n")
-            np.savetxt(buf, values, fmt="%.9g")
+            buf.write(_rows([values], ["%.9g"], sep))
         data = buf.getvalue().encode("ascii")
     elif fmt == "npy":
         b = io.BytesIO()
@@ -1400,17 +1401,23 @@ def passage_file_bytes(
         data = b.getvalue()
     else:
         raise ValueError(f"unknown format {fmt!r}")
-    return gzip.compress(data, mtime=0) if gz else data
+    # level 6: 2.5x faster than the default 9 for < 1 % larger files
+    return gzip.compress(data, compresslevel=6, mtime=0) if gz else data
 
 
 def truth_csv_bytes(passage: SyntheticPassage) -> bytes:
     """The true displacement as CSV ``t_s,disp_mm`` (with ``# fs_hz`` metadata)."""
     buf = io.StringIO()
     buf.write(f"# fs_hz: {passage.fs_hz:g}\n# unit: mm\nt_s,disp_mm\n")
-    np.savetxt(
-        buf, np.column_stack([passage.t_s, passage.disp_mm]), fmt=["%.8f", "%.9g"], delimiter=","
-    )
+    buf.write(_rows([passage.t_s, passage.disp_mm], ["%.9f", "%.9g"], ","))
     return buf.getvalue().encode("ascii")
+
+
+def _rows(columns: list[np.ndarray], fmts: list[str], sep: str) -> str:
+    """Text rows, one per sample (5x faster than ``np.savetxt``)."""
+    row = sep.join(fmts) + "\n"
+    flat = np.column_stack(columns).ravel().tolist()
+    return (row * columns[0].size) % tuple(flat)
 
 
 __all__ = [
