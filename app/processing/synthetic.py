@@ -605,6 +605,32 @@ class SyntheticPassage:
     def n_axles(self) -> int:
         return int(self.axle_times_s.size)
 
+    @property
+    def true_bogie_max_disp_mm(self) -> np.ndarray:
+        """Per recorded bogie: the largest ``true_axle_max_disp_mm`` of its axles, mm."""
+        t_b = self.bogie_times_s
+        if t_b.size == 0:
+            return np.zeros(0)
+        which = np.argmin(np.abs(self.axle_times_s[:, None] - t_b[None, :]), axis=1)
+        out = np.full(t_b.size, np.nan)
+        for b in range(t_b.size):
+            sel = self.true_axle_max_disp_mm[which == b]
+            if sel.size:
+                out[b] = float(sel.max())
+        return out
+
+    def as_recording(self, metadata: dict[str, str] | None = None):
+        """The recorded acceleration as a :class:`~app.processing.passage_file.Recording`
+        (what ``read_passage`` would return for a file of this passage)."""
+        from app.processing.passage_file import Recording
+
+        return Recording(
+            acc_g=self.acc_g.copy(),
+            fs_hz=self.fs_hz,
+            format="synthetic",
+            metadata={str(k).lower(): str(v) for k, v in (metadata or {}).items()},
+        )
+
 
 def _oscillator_spectrum(
     f_hz: np.ndarray, fn_hz: float, zeta: float, pulse_sigma_s: float

@@ -389,3 +389,12 @@ def test_reversed_train_runs_last_vehicle_first() -> None:
     assert syn.reversed_layout(syn.reversed_layout(syn.TRAINS["X2"])).name == "X2"
     late = simulate_passage("X2", 40.0, seed=1, fs_hz=5000.0, reverse=True, first_bogies_missing=1)
     assert late.n_axles == rev.n_axles - 2
+
+
+def test_bogie_maxima_and_recording(x2: syn.SyntheticPassage) -> None:
+    bm = x2.true_bogie_max_disp_mm
+    assert bm.size == x2.bogie_times_s.size
+    np.testing.assert_allclose(bm, x2.true_axle_max_disp_mm.reshape(-1, 2).max(axis=1))
+    rec = x2.as_recording(syn.labelled_metadata(x2))
+    np.testing.assert_array_equal(rec.acc_g, x2.acc_g)
+    assert rec.fs_hz == x2.fs_hz and rec.metadata["train_type"] == "X2"
