@@ -33,12 +33,15 @@ import math
 from dataclasses import dataclass, field
 from functools import lru_cache
 from itertools import combinations
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 from scipy import fft as sfft
 from scipy.sparse import csc_matrix
 from scipy.sparse.linalg import splu
+
+if TYPE_CHECKING:
+    from app.processing.passage_file import Recording
 
 G_MPS2 = 9.80665
 TONNE_KN = G_MPS2  # 1 t of axle load is 9.80665 kN
@@ -619,7 +622,7 @@ class SyntheticPassage:
                 out[b] = float(sel.max())
         return out
 
-    def as_recording(self, metadata: dict[str, str] | None = None):
+    def as_recording(self, metadata: dict[str, str] | None = None) -> Recording:
         """The recorded acceleration as a :class:`~app.processing.passage_file.Recording`
         (what ``read_passage`` would return for a file of this passage)."""
         from app.processing.passage_file import Recording
