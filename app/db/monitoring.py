@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-from sqlalchemy import and_, case, func, select
+from sqlalchemy import String, and_, case, func, select, type_coerce
 from sqlalchemy.orm import Session
 
 from app.db.models import Crossing, Passage, PassageResult, utcnow
@@ -54,10 +54,26 @@ def get_crossing(session: Session, code: str) -> Crossing | None:
     return session.scalar(select(Crossing).where(Crossing.code == code))
 
 
+def _time(session: Session) -> Any:
+    """``passages.recorded_at`` for bulk reads.
+
+    On SQLite the column is fixed-width UTC text; reading it raw and converting the whole
+    column at once with pandas is ~20x faster than the per-row type decorator (which dominated
+    the trend endpoint at 100 000 passages). PostgreSQL's driver returns datetimes natively.
+    """
+    if session.get_bind().dialect.name == "sqlite":
+        return type_coerce(Passage.recorded_at, String()).label("recorded_at")
+    return Passage.recorded_at
+
+
 def _frame(rows: Sequence[Any], columns: list[str]) -> pd.DataFrame:
     df = pd.DataFrame.from_records(list(rows), columns=columns)
     if "recorded_at" in df:
-        df["recorded_at"] = pd.to_datetime(df["recorded_at"], utc=True)
+        col = df["recorded_at"]
+        if len(col) and isinstance(col.iloc[0], str):
+            df["recorded_at"] = pd.to_datetime(col, utc=True, format="ISO8601", cache=False)
+        else:
+            df["recorded_at"] = pd.to_datetime(col, utc=True, cache=False)
     return df
 
 
@@ -76,7 +92,7 @@ def trend_rows(
     """
     cols = [getattr(PassageResult, name) for name in indicators]
     stmt = (
-        select(Passage.id, Passage.recorded_at, PassageResult.train_type, *cols)
+        select(Passage.id, _time(session), PassageResult.train_type, *cols)
         .join(PassageResult, _current_join())
         .where(
             Passage.crossing_id == crossing_id,
@@ -110,7 +126,7 @@ def indicator_rows(
         select(
             Passage.id,
             Crossing.code,
-            Passage.recorded_at,
+            _time(session),
             Passage.status,
             Passage.reject_reason,
             Passage.algorithm_version,
@@ -144,7 +160,7 @@ def recent_passages(session: Session, crossing_id: int, limit: int = 50) -> pd.D
     stmt = (
         select(
             Passage.id,
-            Passage.recorded_at,
+            _time(session),
             Passage.status,
             Passage.reject_reason,
             PassageResult.train_type,
@@ -184,17 +200,20 @@ def signature_rows(
     *,
     train_types: Sequence[str] | None = None,
     speed_range_mps: tuple[float | None, float | None] | None = None,
-    limit: int = 20000,
+    max_rows: int = 4000,
 ) -> tuple[pd.DataFrame, np.ndarray]:
     """Last-bogie signatures of valid passages: (meta frame, matrix (n, g) in mm).
 
-    Filters are applied in SQL so only the needed blobs travel. ``limit`` caps the newest rows
-    (a band over more than ~20 000 signatures does not change visibly).
+    Filters are applied in SQL so only the needed blobs travel. When more than ``max_rows``
+    passages match, every k-th one (by id, k = ceil(n / max_rows)) is read: the 5th and 95th
+    percentiles of 4 000 samples are within about +-0.35 percentile points of those of all
+    of them, and 12 500 blobs per request were the band endpoint's main cost.
+    The frame's ``attrs["matched"]`` holds the number of matching passages.
     """
     stmt = (
         select(
             Passage.id,
-            Passage.recorded_at,
+            _time(session),
             PassageResult.train_type,
             PassageResult.speed_mps,
             PassageResult.last_bogie_signature,
@@ -208,18 +227,37 @@ def signature_rows(
             PassageResult.last_bogie_signature.is_not(None),
         )
         .order_by(Passage.recorded_at.desc())
-        .limit(limit)
     )
+    conds = []
     if train_types:
-        stmt = stmt.where(PassageResult.train_type.in_(list(train_types)))
+        conds.append(PassageResult.train_type.in_(list(train_types)))
     if speed_range_mps is not None:
         lo, hi = speed_range_mps
         if lo is not None:
-            stmt = stmt.where(PassageResult.speed_mps >= lo)
+            conds.append(PassageResult.speed_mps >= lo)
         if hi is not None:
-            stmt = stmt.where(PassageResult.speed_mps <= hi)
+            conds.append(PassageResult.speed_mps <= hi)
+    stmt = stmt.where(*conds)
+    count_stmt = (
+        select(func.count())
+        .select_from(Passage)
+        .join(PassageResult, _current_join())
+        .where(
+            Passage.crossing_id == crossing_id,
+            Passage.recorded_at >= start,
+            Passage.recorded_at < end,
+            PassageResult.status == "ok",
+            PassageResult.last_bogie_signature.is_not(None),
+            *conds,
+        )
+    )
+    matched = int(session.scalar(count_stmt) or 0)
+    if matched > max_rows:
+        stride = -(-matched // max_rows)
+        stmt = stmt.where(Passage.id % stride == 0)
     rows = session.execute(stmt).all()
     meta = _frame([r[:4] for r in rows], ["passage_id", "recorded_at", "train_type", "speed_mps"])
+    meta.attrs["matched"] = matched
     blobs = [r[4] for r in rows]
     if not blobs:
         return meta, np.zeros((0, 0))
@@ -228,6 +266,7 @@ def signature_rows(
     if len(same) != len(blobs):  # a different grid (older algorithm): keep the common one
         keep = [i for i, b in enumerate(blobs) if len(b) == width * 4]
         meta = meta.iloc[keep].reset_index(drop=True)
+        meta.attrs["matched"] = matched
     mat = np.frombuffer(b"".join(same), dtype="<f4").reshape(len(same), width).astype(float)
     return meta, mat
 

@@ -14,6 +14,14 @@ DEFAULT_WINDOW_PASSAGES = 25  # the paper's Fig. 4 moving average
 DEFAULT_WINDOW_DAYS = 7
 
 
+def as_utc(recorded_at: pd.Series | np.ndarray) -> pd.Series:
+    """Timestamps as a tz-aware UTC Series (cheap when they already are)."""
+    if isinstance(recorded_at, pd.Series) and isinstance(recorded_at.dtype, pd.DatetimeTZDtype):
+        t = recorded_at if str(recorded_at.dt.tz) == "UTC" else recorded_at.dt.tz_convert("UTC")
+        return t.reset_index(drop=True)
+    return pd.Series(pd.to_datetime(recorded_at, utc=True, cache=False)).reset_index(drop=True)
+
+
 def moving_average(values: np.ndarray, window: int = DEFAULT_WINDOW_PASSAGES) -> np.ndarray:
     """Trailing moving average over the last ``window`` valid values.
 
@@ -60,7 +68,7 @@ def trend_frame(
     -------
     DataFrame with columns ``recorded_at`` (UTC), ``value``, ``moving_avg``.
     """
-    t = pd.to_datetime(pd.Series(recorded_at), utc=True).reset_index(drop=True)
+    t = as_utc(recorded_at)
     df = pd.DataFrame({"recorded_at": t, "value": np.asarray(values, dtype=float)})
     df = df[np.isfinite(df["value"])].sort_values("recorded_at", kind="stable")
     df = df.reset_index(drop=True)
@@ -76,8 +84,8 @@ def daily_stats(recorded_at: pd.Series | np.ndarray, values: np.ndarray) -> pd.D
     DataFrame indexed by ``day`` (UTC midnight timestamps) with ``median``, ``mean``, ``count``;
     days without valid values are absent (not zero-filled: no passage is not a zero).
     """
-    t = pd.to_datetime(pd.Series(recorded_at), utc=True).reset_index(drop=True)
-    s = pd.Series(np.asarray(values, dtype=float), index=t)
+    t = as_utc(recorded_at)
+    s = pd.Series(np.asarray(values, dtype=float), index=pd.DatetimeIndex(t))
     s = s[np.isfinite(s.to_numpy())]
     if s.empty:
         return pd.DataFrame(

@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import plotly.graph_objects as go
+import plotly.io as pio
 
 from app.monitoring import spectra
 from app.monitoring.bands import SignatureBand
@@ -26,12 +27,23 @@ EXAMPLES = ("#2a9d8f", "#e76f51", "#6a4c93")
 FONT = "system-ui, -apple-system, Segoe UI, Roboto, Helvetica, Arial, sans-serif"
 
 
+# The plotly_white template as a plain dict, built once: assigning a template to a figure
+# deep-copies it (~0.2 s per figure under load, the largest cost of the trend endpoint).
+TEMPLATE: dict = pio.templates["plotly_white"].to_plotly_json()
+
+
+def to_json(fig: go.Figure) -> str:
+    """Figure JSON for the browser, with the dashboard's template attached."""
+    d = fig.to_plotly_json()
+    d["layout"]["template"] = TEMPLATE
+    return pio.to_json(d, validate=False)
+
+
 def _layout(fig: go.Figure, title: str, *, height: int = 440, legend: bool = True) -> go.Figure:
     # The legend goes under the x-axis title: above the plot it collides with the title as
     # soon as it wraps (half-width panels at 1366 px, tablets).
     fig.update_layout(
         title={"text": title, "x": 0.01, "xanchor": "left", "font": {"size": 15}},
-        template="plotly_white",
         height=height,
         margin={"l": 70, "r": 20, "t": 44, "b": 120 if legend else 55},
         font={"family": FONT, "size": 12},
@@ -97,11 +109,18 @@ def trend_figure(
         return empty_figure(
             title, "no valid passages in this period", x_title="date (UTC)", y_title=y_title
         )
-    text = trend["train_type"].fillna("unidentified") if "train_type" in trend else None
+    text = (
+        trend["train_type"].fillna("unidentified").to_numpy(dtype=object)
+        if "train_type" in trend
+        else None
+    )
+    # Dates as epoch milliseconds in float64 numpy arrays on a date axis: plotly sends them as
+    # base64 typed arrays (4x smaller JSON, no per-point validation in plotly.py).
+    x_ms = _ms(trend["recorded_at"])
     fig.add_trace(
         go.Scattergl(
-            x=trend["recorded_at"],
-            y=trend["value"],
+            x=x_ms,
+            y=trend["value"].to_numpy(float),
             mode="markers",
             name=f"{value_name} (passage)",
             marker={"size": 4, "color": POINT},
@@ -111,8 +130,8 @@ def trend_figure(
     )
     fig.add_trace(
         go.Scattergl(
-            x=trend["recorded_at"],
-            y=trend["moving_avg"],
+            x=x_ms,
+            y=trend["moving_avg"].to_numpy(float),
             mode="lines",
             name=f"moving average ({window} passages)",
             line={"color": MA, "width": 2},
@@ -122,8 +141,8 @@ def trend_figure(
     if daily is not None and not daily.empty:
         fig.add_trace(
             go.Scatter(
-                x=daily.index + pd.Timedelta(hours=12),
-                y=daily["median"],
+                x=_ms(daily.index + pd.Timedelta(hours=12)),
+                y=daily["median"].to_numpy(float),
                 mode="lines",
                 name="daily median",
                 line={"color": DAILY, "width": 1.5, "dash": "dot"},
@@ -140,7 +159,7 @@ def trend_figure(
         )
         fig.add_trace(
             go.Scatter(
-                x=[projection.now, x1p],
+                x=[_ms1(projection.now), _ms1(x1p)],
                 y=[projection.level_now_mm, y1p],
                 mode="lines",
                 name="Theil–Sen projection",
@@ -149,7 +168,7 @@ def trend_figure(
         )
         if projection.date <= x1p:
             fig.add_annotation(
-                x=projection.date,
+                x=_ms1(projection.date),
                 y=projection.limit_mm,
                 text=(f"limit {projection.date:%Y-%m-%d}"),
                 showarrow=True,
@@ -168,7 +187,7 @@ def trend_figure(
             continue
         fig.add_trace(
             go.Scatter(
-                x=[x0, x1],
+                x=[_ms1(x0), _ms1(x1)],
                 y=[y, y],
                 mode="lines",
                 name=f"{name} {y:.3g}",
@@ -176,9 +195,21 @@ def trend_figure(
                 hoverinfo="skip",
             )
         )
-    fig.update_xaxes(title_text="date (UTC)")
+    fig.update_xaxes(title_text="date (UTC)", type="date")
     fig.update_yaxes(title_text=y_title, rangemode="tozero")
     return _layout(fig, title)
+
+
+def _ms(t: pd.Series | pd.DatetimeIndex) -> np.ndarray:
+    """UTC timestamps as float64 epoch milliseconds (what a plotly date axis takes)."""
+    idx = pd.DatetimeIndex(t)
+    if idx.tz is not None:
+        idx = idx.tz_convert("UTC").tz_localize(None)
+    return idx.asi8.astype(np.float64) / 1e6
+
+
+def _ms1(t: pd.Timestamp) -> float:
+    return float(pd.Timestamp(t).timestamp() * 1000.0)
 
 
 def band_figure(
@@ -186,6 +217,7 @@ def band_figure(
     examples: list[tuple[str, np.ndarray]],
     *,
     title: str,
+    matched: int | None = None,
 ) -> go.Figure:
     """90 % band (5th-95th percentile) of last-bogie signatures with examples (Figs. 19-22)."""
     if band.count == 0:
@@ -211,7 +243,7 @@ def band_figure(
             line={"width": 0},
             fill="tonexty",
             fillcolor=BAND,
-            name=f"{hi - lo:g} % band ({lo:g}th–{hi:g}th pct, n={band.count})",
+            name=f"{hi - lo:g} % band ({lo:g}th–{hi:g}th pct, n={_n(band.count, matched)})",
             hoverinfo="skip",
         )
     )
@@ -231,6 +263,12 @@ def band_figure(
     fig.update_xaxes(title_text="position from bogie centre (m)", zeroline=True)
     fig.update_yaxes(title_text="sleeper displacement (mm, + down)", autorange="reversed")
     return _layout(fig, title)
+
+
+def _n(count: int, matched: int | None) -> str:
+    if matched is None or matched <= count:
+        return f"{count}"
+    return f"{count} of {matched}, evenly thinned"
 
 
 def spectrum_figure(

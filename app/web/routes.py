@@ -102,7 +102,7 @@ def _crossing(session: Session, code: str) -> Crossing:
 
 def _json(fig: Any) -> Response:
     return Response(
-        fig.to_json(), media_type="application/json", headers={"Cache-Control": "no-store"}
+        figures.to_json(fig), media_type="application/json", headers={"Cache-Control": "no-store"}
     )
 
 
@@ -317,7 +317,7 @@ def band_data(
     lo, hi = _speed(vmin), _speed(vmax)
     speed = (lo, hi) if lo is not None or hi is not None else None
     figs = service.band_figures(session, c, period, train_types=types, speed_range_mps=speed)
-    body = "{" + ",".join(f'"{k}":{f.to_json()}' for k, f in figs.items()) + "}"
+    body = "{" + ",".join(f'"{k}":{figures.to_json(f)}' for k, f in figs.items()) + "}"
     return Response(body, media_type="application/json", headers={"Cache-Control": "no-store"})
 
 

@@ -285,7 +285,10 @@ def band_figures(
     dx = float(grid[1] - grid[0])
     out = {
         "band": figures.band_figure(
-            band, examples, title=f"Last-bogie displacement signatures — {crossing.code}{flt}"
+            band,
+            examples,
+            title=f"Last-bogie displacement signatures — {crossing.code}{flt}",
+            matched=meta.attrs.get("matched"),
         ),
         "spectrum": figures.spectrum_figure(
             examples, dx, title="Spatial spectrum of the example signatures"
