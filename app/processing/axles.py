@@ -5,15 +5,20 @@ then the two largest displacement maxima around each centre. At a crossing that 
 bogies of neighbouring cars (about 6.7 m apart in an X2), so the default here uses the wheel
 impacts in the acceleration, which mark every wheel crossing the transition:
 
-1. merge impacts closer than ``merge_m`` of travel into one wheel event (multiple impacts of
+1. with impact strengths, drop secondary bursts much weaker than an impact less than a
+   wheelbase away (a voided sleeper closing its gap as a bogie arrives or leaves);
+2. merge impacts closer than ``merge_m`` of travel into one wheel event (multiple impacts of
    one wheel at a worn crossing);
-2. keep events that pair with a neighbour at a plausible wheelbase; drop lone events under
-   which the sleeper is not loaded (noise impacts in the at-rest gaps);
-3. estimate the constant lag between a wheel's impact and its displacement maximum (the sensor
-   sleeper is not exactly at the transition) as the median over all wheels, then locate every
-   axle as the displacement maximum in a short window around its lagged impact time;
-4. pair neighbouring axles into bogies by plausible wheelbase, shortest gaps first (the gap
-   inside a bogie is shorter than the gap between the inner axles of two coupled cars).
+3. keep events that pair with a neighbour at a plausible wheelbase; a lone event counts if
+   the sleeper is loaded under it, or if it is at the recording's edge (its partner outside)
+   and hits like the paired wheels; noise impacts in the at-rest gaps are dropped;
+4. estimate the constant lag between a wheel's impact and its passage over the sensor sleeper
+   (the sensor is not exactly at the transition) from the displacement under all wheels;
+5. if many wheels are still without a partner (several bursts per wheel), choose one burst per
+   wheel by a common lag instead (:func:`comb_select`);
+6. pair neighbouring axles into bogies by plausible wheelbase, shortest gaps first (the gap
+   inside a bogie is shorter than the gap between the inner axles of two coupled cars); the
+   displacement maximum of each axle is taken around it (the synthetic truth's definition).
 
 Without impacts the paper's low-pass method is used (``method="displacement"``) and flagged.
 All times are seconds from the first sample of ``disp_mm``.
