@@ -172,6 +172,18 @@ def _short(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"[:500]
 
 
+def _engine_options(config: WorkerConfig) -> dict[str, Any]:
+    """PostgreSQL: a worker session left idle inside a transaction (process paused or stuck
+    mid-transaction) is ended by the server after one lease, so the job's row lock cannot
+    outlive the lease and block the takeover. The worker's own transactions last ms."""
+    from sqlalchemy.engine import make_url
+
+    if make_url(config.database_url).get_backend_name() != "postgresql":
+        return {}
+    timeout_ms = int(max(1.0, config.lease_s) * 1000)
+    return {"connect_args": {"options": f"-c idle_in_transaction_session_timeout={timeout_ms}"}}
+
+
 class Worker:
     """One worker process's loop (see the module docstring)."""
 
@@ -180,7 +192,7 @@ class Worker:
         self.worker_id = config.worker_id or (
             f"{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:6]}"
         )
-        self.engine = make_engine(config.database_url)
+        self.engine = make_engine(config.database_url, **_engine_options(config))
         self.session_factory = make_session_factory(self.engine)
         self.read_session_factory = make_session_factory(reader(self.engine))
         self.handler = handler or load_handler(config.handler)

@@ -8,6 +8,7 @@ Behaviour is configured by environment variables so the test controls the subpro
 from __future__ import annotations
 
 import os
+import signal
 import time
 
 from sqlalchemy import text
@@ -56,8 +57,14 @@ def fast(ctx):
 
 
 def sleepy(ctx):
-    """Sleeps ``XM_TEST_SLEEP_S`` seconds (default 1) before storing: kills land mid-job."""
+    """Sleeps ``XM_TEST_SLEEP_S`` seconds (default 1) before storing: kills land mid-job.
+
+    With ``XM_TEST_SELF_STOP=1`` the process first stops itself (SIGSTOP), i.e. it is paused
+    exactly inside the job body and never inside a transaction.
+    """
     started = time.time()
+    if os.environ.get("XM_TEST_SELF_STOP") == "1":
+        os.kill(os.getpid(), signal.SIGSTOP)
     time.sleep(float(os.environ.get("XM_TEST_SLEEP_S", "1.0")))
     store = fast(ctx)
 

@@ -29,6 +29,11 @@ def _running_job_of(factory, pid: int) -> Job | None:
         )
 
 
+def _process_state(pid: int) -> str:
+    with open(f"/proc/{pid}/stat") as f:
+        return f.read().rsplit(")", 1)[1].split()[0]
+
+
 def _all_finished(factory) -> bool:
     return all(j.status in ("done", "dead") for j in _jobs(factory))
 
@@ -79,12 +84,18 @@ def test_sigstop_past_lease_write_refused(
 ):
     """Acceptance 3: a worker paused past its lease cannot write when it resumes."""
     (passage_id,) = passage_factory(1, max_attempts=3)
+    # A stops itself inside the job body (never inside a transaction: a process paused holding
+    # SQLite's write lock would stall every writer, see docs/queue.md). Its heartbeat is due
+    # only after 10 s, so nothing renews the 1.5 s lease while it is paused.
     a = spawn_worker(
-        database_url, "sleepy", lease_s=1.5, heartbeat_s=0.5, env={"XM_TEST_SLEEP_S": "2.0"}
+        database_url,
+        "sleepy",
+        lease_s=1.5,
+        heartbeat_s=10,
+        env={"XM_TEST_SLEEP_S": "1.0", "XM_TEST_SELF_STOP": "1"},
     )
     job = wait_for(lambda: _running_job_of(session_factory, a.pid), 30, "A to claim the job")
-    time.sleep(0.2)
-    os.kill(a.pid, signal.SIGSTOP)
+    wait_for(lambda: _process_state(a.pid) == "T", 30, "A to be stopped")
     try:
         time.sleep(2.5)  # well past A's 1.5 s lease
         b = spawn_worker(database_url, "sleepy", lease_s=10, env={"XM_TEST_SLEEP_S": "0.1"})
