@@ -130,11 +130,15 @@ def accuracy(args: argparse.Namespace) -> None:
     rows = []
     t_ident = []
     durations = []
+    wakeups = short_cuts = 0
     t0 = time.perf_counter()
     for spec, p in simulate_mix(args.n, args.seed):
         start = _cut(p, cut)
         a = p.acc_g[start:]
         durations.append(a.size / p.fs_hz)
+        if p.wakeup_end_s:
+            wakeups += 1
+            short_cuts += start < 0.5 * p.wakeup_end_s * p.fs_hz
         r = refs[spec["pad"]]
         t1 = time.perf_counter()
         res = ident.identify(a, p.fs_hz, r)
@@ -150,6 +154,8 @@ def accuracy(args: argparse.Namespace) -> None:
           f"{time.perf_counter() - t0:.1f} s (identify median {1e3 * np.median(t_ident):.0f} ms,"
           f" 4 types x {args.refs_per_type} references, passages "
           f"{min(durations):.1f}-{max(durations):.1f} s)")
+    print(f"wake-up transients: {wakeups}; the {cut} cut removed less than half of "
+          f"{short_cuts} of them (identification's own onset guard handles the rest)")
 
     classes = ["X2/X31", "freight", "regional"]
     preds = [*classes, "none"]

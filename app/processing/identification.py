@@ -109,6 +109,10 @@ class IdentificationParams:
         ``None`` disables it.
     wheelbase_range_m : (float, float)
         Axle spacings counted as within one bogie, m.
+    onset_guard : bool
+        Treat as missing the start of the unknown while its 50 ms energy is four times above
+        anything in the rest of the record (95th percentile): the remains of a wake-up
+        transient that screening did not cut (see :func:`_onset_guard`).
     """
 
     fs_hz: float = 1000.0
@@ -128,6 +132,7 @@ class IdentificationParams:
     min_bogie_spacing_m: float = 4.5
     bogie_rel_height: float = 0.02
     refine_speed: bool = True
+    onset_guard: bool = True
     wheelbase_tolerance: float | None = 0.05
     wheelbase_range_m: tuple[float, float] = (1.4, 3.6)
 
@@ -529,6 +534,16 @@ def prepare_reference(
     peaks = np.round(centres_s * fs).astype(int)
     start = int((peaks[0] + peaks[1]) // 2)
     end = min(int((peaks[-2] + peaks[-1]) // 2), x.size)
+    if params.onset_guard:
+        # Wake-up remains screening did not cut: not part of the passage's energy, and never
+        # inside the kept part.
+        guard = _onset_guard(x, fs)
+        if guard:
+            x = x.copy()
+            x[:guard] = 0.0
+            start = max(start, guard)
+    if end - start < 2:
+        raise ReferenceError("nothing left between the first and last bogie")
     kept = x[start:end]
     kappa = float(np.sum(kept * kept) / np.sum(x * x))
     seg = _rms_normalise(kept)
@@ -836,6 +851,28 @@ def _coverage_ratio(u: np.ndarray, fs_hz: float) -> float:
     return float(np.sum(np.minimum(e, cap)) / total) if total > 0 else 1.0
 
 
+def _onset_guard(u: np.ndarray, fs_hz: float) -> int:
+    """Number of leading samples of a 20 Hz signal that look like wake-up remains.
+
+    A sensor wake-up burst starts at the first sample and, in the 20 Hz band, dwarfs a bogie.
+    If the first 50 ms hold a 50 ms energy above four times the 95th percentile of the 50 ms
+    energy over the rest of the record (after its first second, a third for short records),
+    everything up to the last such sample in that first part (+25 ms) is treated as missing,
+    like a screening cut. A record that starts inside a train (missing first bogies) starts at
+    train level and is left alone.
+    """
+    w = max(1, round(0.05 * fs_hz))
+    e = np.convolve(u * u, np.ones(w) / w, mode="same")
+    skip = int(min(fs_hz, u.size / 3))
+    if e.size - skip <= w:
+        return 0
+    cap = 4.0 * float(np.percentile(e[skip:], 95))
+    if not e[:w].max() > cap:
+        return 0
+    above = np.nonzero(e[:skip] > cap)[0]
+    return int(min(u.size, above[-1] + w // 2 + 1))
+
+
 def _segment_scores(
     u: np.ndarray, refs: ReferenceSet, exclude: int | None = None, coverage: float = 1.0
 ) -> list[tuple[float, int, float, np.ndarray]]:
@@ -1045,6 +1082,11 @@ def identify_prepared(
     ``impacts_s``: wheel impact times of the unknown (s) for the wheelbase check, if any.
     """
     p = references.params
+    if p.onset_guard:
+        cut = _onset_guard(u, p.fs_hz)
+        if cut:
+            u = u.copy()
+            u[:cut] = 0.0
     u = _rms_normalise(u) if np.any(u) else u
     coverage = _coverage_ratio(u, p.fs_hz)
     scores = _segment_scores(u, references, coverage=coverage)

@@ -80,6 +80,20 @@ def test_identification_is_invariant_to_amplitude_scaling(refs):
             assert res.similarities[t] == pytest.approx(s, abs=2e-4)
 
 
+def test_uncut_wake_up_remains_do_not_hide_the_train(ref_passages, refs):
+    # Screening may leave (part of) a wake-up burst; in the 20 Hz band it dwarfs the train.
+    noise = syn.NoiseParams(wakeup=True, wakeup_duration_s=0.4, wakeup_amplitude_g=12.0)
+    p = syn.simulate_passage("X31", 40.0, track=SOFT, noise=noise, fs_hz=FS_HZ, seed=2)
+    guarded = ident.identify(p.acc_g, p.fs_hz, refs)
+    assert guarded.train_type == "X2/X31" and guarded.best_type == "X31"
+    assert abs(guarded.speed_mps - 40.0) < 0.2
+    unguarded = ident.build_reference_set(
+        [_labelled(q, f"ref{i}") for i, q in enumerate(ref_passages)], cut_transients=False,
+        params=ident.IdentificationParams(onset_guard=False),
+    )
+    assert ident.identify(p.acc_g, p.fs_hz, unguarded).similarity < guarded.similarity - 0.1
+
+
 def test_no_matching_type_returns_no_type_and_no_speed(refs):
     # A regional 2-car unit is none of the reference types: the caller must fall back.
     p = _passage("regional", 38.0, 31)
