@@ -26,6 +26,13 @@ class Settings(BaseSettings):
     max_batch_bytes: int = 256 * 1024 * 1024  # body of one archive upload
     max_batch_members: int = 1000  # files per archive
     max_batch_expanded_bytes: int = 1024 * 1024 * 1024  # total uncompressed archive content
+    # Access control and limits (docs: README "Security").
+    cookie_secure: bool = True  # Secure flag on the session cookie; false only for plain-HTTP LANs
+    session_hours: float = 12.0  # browser sessions expire after this
+    login_rate_per_minute: int = 10  # sign-in attempts per IP and per username
+    upload_rate_per_minute: int = 1200  # uploads per gateway key and per IP (0: no limit)
+    docs_enabled: bool = True  # serve /docs and /openapi.json
+    cors_origins: list[str] = []  # browser origins allowed to call the API (closed by default)
 
     @property
     def effective_database_url(self) -> str:

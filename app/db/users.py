@@ -163,3 +163,7 @@ def list_audit(
     if since is not None:
         query = query.where(AuditEvent.at >= since)
     return list(session.scalars(query))
+
+
+def list_users(session: Session) -> list[User]:
+    return list(session.scalars(select(User).order_by(User.username)))
