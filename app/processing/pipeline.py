@@ -18,13 +18,13 @@ from typing import Any
 import numpy as np
 
 from app.processing import impacts, reconstruction, screening, speed
-from app.processing.axles import find_axles_and_bogies
+from app.processing.axles import drop_weak_bursts, find_axles_and_bogies
 from app.processing.indicators import compute_indicators
 from app.processing.passage_file import Recording
 from app.processing.result import Axle, Bogie, PassageResult, SpeedSource
 
 # Bump the suffix on ANY change that alters results (stored results are keyed by it).
-ALGORITHM_VERSION = "crossmon-0.1.0+robust-2"
+ALGORITHM_VERSION = "crossmon-0.1.0+robust-3"
 
 
 @dataclass(frozen=True)
@@ -56,7 +56,11 @@ class ProcessingParams:
     disp_limit_mm : float
         Flag ``"max_disp_above_limit"`` above this per-passage maximum, mm (maintenance: 3 mm).
     speed_range_mps : (float, float)
-        Plausible train speeds; outside it the passage is flagged ``"speed_implausible"``.
+        Plausible train speeds; outside it the passage is flagged ``"speed_implausible"``,
+        and an estimate outside it is retried on the main impacts only (weak secondary bursts
+        dropped, flag ``"speed_from_main_impacts"``).
+    speed_restart_mps : float
+        Speed assumed for the first weak-burst pass of that retry, m/s (slowest typical).
     max_speed_rel_uncertainty : float
         Flag ``"speed_uncertain"`` when uncertainty / speed exceeds this.
     identified_speed_rel_uncertainty : float
@@ -79,6 +83,7 @@ class ProcessingParams:
     axle_window_m: float = 1.25
     disp_limit_mm: float = 3.0
     speed_range_mps: tuple[float, float] = (10.0, 90.0)
+    speed_restart_mps: float = 20.0
     max_speed_rel_uncertainty: float = 0.05
     identified_speed_rel_uncertainty: float = 0.005
 
@@ -99,6 +104,27 @@ def _identify(acc_g: np.ndarray, fs_hz: float, references: Any) -> Any:
     """
     identification = importlib.import_module("app.processing.identification")
     return identification.identify(acc_g, fs_hz, references)
+
+
+def _speed_from_main_impacts(
+    impact_times_s: np.ndarray, strength: np.ndarray, p: ProcessingParams
+) -> Any:
+    """Reference-free speed from the impacts left after dropping weak secondary bursts.
+
+    The weak-burst radius is a distance, so it needs a speed: start at the slowest plausible
+    speed (widest radius in time) and iterate once on the result.
+    """
+    v = p.speed_restart_mps
+    est = None
+    for _ in range(2):
+        kept = drop_weak_bursts(impact_times_s, strength, v)
+        if kept.size < 2:
+            return None
+        est = speed.speed_from_impacts(kept)
+        v = float(est.speed_mps)
+        if not np.isfinite(v) or v <= 0:
+            return None
+    return est
 
 
 def _rejected(
@@ -179,6 +205,12 @@ def analyse_passage(
             transient_end_s=scr.transient_end_s,
         )
 
+    # Impacts once: they mark the axles for the robust at-rest mask and for axles.py.
+    impact_times = np.asarray(impacts.find_wheel_impacts(a, fs), dtype=float)
+    envelope = impacts.impact_envelope(a, fs)
+    idx = np.clip(np.round(impact_times * fs).astype(int), 0, a.size - 1)
+    impact_strength = envelope[idx]
+
     # Speed: given > identified > estimated.
     ident = None
     source: SpeedSource
@@ -206,6 +238,15 @@ def analyse_passage(
                 flags=flags,
                 transient_end_s=scr.transient_end_s,
             )
+        lo, hi = p.speed_range_mps
+        if not lo <= est.speed_mps <= hi and impact_times.size >= 4:
+            # Secondary bursts (a wheel hitting wing rail and nose, a void closing) make the
+            # shortest recurring impact interval intra-wheel: speeds of 100-180 m/s. Retry
+            # on the main impacts only.
+            alt = _speed_from_main_impacts(impact_times, impact_strength, p)
+            if alt is not None and lo <= alt.speed_mps <= hi:
+                est = alt
+                flags.append("speed_from_main_impacts")
         v, source = float(est.speed_mps), "estimated"
         uncertainty = float(est.uncertainty_mps)
         flags.append(f"speed_method:{est.method}")
@@ -215,11 +256,6 @@ def analyse_passage(
         flags.append("speed_uncertain")
 
     try:
-        # Impacts once: they mark the axles for the robust at-rest mask and for axles.py.
-        impact_times = impacts.find_wheel_impacts(a, fs)
-        envelope = impacts.impact_envelope(a, fs)
-        idx = np.clip(np.round(np.asarray(impact_times) * fs).astype(int), 0, a.size - 1)
-        impact_strength = envelope[idx]
         rec = reconstruction.reconstruct_displacement(
             a, fs, v, method=p.method, axle_times_s=impact_times
         )

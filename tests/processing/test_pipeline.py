@@ -82,11 +82,33 @@ def test_estimated_speed_has_source_and_uncertainty(x2) -> None:
     assert r.status == "ok"
     assert r.speed_source == "estimated"
     assert r.speed_uncertainty_mps is not None and r.speed_uncertainty_mps > 0
-    # The pipeline uses the reference-free estimate as is (its accuracy is tested in speed.py).
+    # The reference-free estimate is used as is when plausible, else retried on the main
+    # impacts (this soft-pad passage has a weak second burst 0.6 m after every wheel).
     est = pipeline.speed.estimate_speed(x2.acc_g, x2.fs_hz)
-    assert r.speed_mps == pytest.approx(est.speed_mps)
-    assert r.speed_uncertainty_mps == pytest.approx(est.uncertainty_mps)
+    lo, hi = ProcessingParams().speed_range_mps
+    if lo <= est.speed_mps <= hi:
+        assert r.speed_mps == pytest.approx(est.speed_mps)
+        assert r.speed_uncertainty_mps == pytest.approx(est.uncertainty_mps)
+    else:
+        assert "speed_from_main_impacts" in r.flags
+        assert r.speed_mps == pytest.approx(40.0, rel=0.1)
     assert f"speed_method:{est.method}" in r.flags
+
+
+def test_speed_retry_on_main_impacts_ignores_secondary_bursts() -> None:
+    v, wheelbase = 38.0, 2.7
+    centres = np.arange(6) * 20.0
+    wheels = np.sort(np.concatenate([centres - wheelbase / 2, centres + wheelbase / 2])) / v
+    bursts = wheels + 0.64 / v  # a weak second burst after every wheel
+    t = np.concatenate([wheels, bursts])
+    strength = np.concatenate([np.full(wheels.size, 2.0), np.full(bursts.size, 0.4)])
+    order = np.argsort(t)
+    t, strength = t[order], strength[order]
+    raw = pipeline.speed.speed_from_impacts(t)
+    assert raw.speed_mps > 90.0  # the intra-wheel interval taken for a wheelbase
+    est = pipeline._speed_from_main_impacts(t, strength, ProcessingParams())
+    # speed.py assumes a 2.75 m wheelbase: 2.7 m bogies read 1.9 % fast.
+    assert est.speed_mps == pytest.approx(v * 2.75 / wheelbase, rel=0.01)
 
 
 def test_wakeup_transient_is_cut_and_times_stay_on_the_recording_base() -> None:
