@@ -47,10 +47,18 @@ JSON_KEYS = (
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("files", nargs="+", metavar="FILE", help="passage files (any format)")
     parser.add_argument(
-        "--fs-hz", type=float, default=None, help="sample rate when the file does not say, Hz"
+        "--fs-hz",
+        type=float,
+        default=None,
+        metavar="HZ",
+        help="sample rate when the file does not say, Hz",
     )
     parser.add_argument(
-        "--speed-mps", type=float, default=None, help="known train speed, m/s (else identified)"
+        "--speed-mps",
+        type=float,
+        default=None,
+        metavar="V",
+        help="known train speed, m/s (else identified or estimated)",
     )
     parser.add_argument(
         "--references",
