@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -136,6 +137,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="extra metadata line (e.g. crossing=HOR-22A, recorded_at=2017-10-02T08:14:00Z)",
     )
     parser.add_argument(
+        "--validation",
+        action="store_true",
+        help="with --count/--out-dir: write the validation set validation_specs(count, seed) "
+        "and a manifest.jsonl with the truth of every file",
+    )
+    parser.add_argument(
         "--calibration",
         action="store_true",
         help="print the measured calibration figures (JSON) instead of writing files",
@@ -149,8 +156,6 @@ def run(args: argparse.Namespace) -> int:
     from app.processing import synthetic as syn
 
     if args.calibration:
-        import json
-
         print(json.dumps(syn.calibration_figures(), indent=2))
         return 0
     if args.count < 1:
@@ -202,7 +207,14 @@ def run(args: argparse.Namespace) -> int:
         extra_meta[key.strip().lower()] = value.strip()
     jobs: list[dict] = []
     mixed = args.vary_track or args.wakeup_share or args.missing_share or args.reverse_share
-    if mixed or args.speed_profile != "uniform":
+    if args.validation:
+        if args.out_dir is None:
+            print("crossmon simulate: --validation needs --out-dir", file=sys.stderr)
+            return 2
+        for spec in syn.validation_specs(args.count, args.seed):
+            spec["noise"] = noise
+            jobs.append(spec)
+    elif mixed or args.speed_profile != "uniform":
         specs = syn.mix_specs(
             args.count,
             args.seed,
@@ -247,6 +259,9 @@ def run(args: argparse.Namespace) -> int:
                     "reverse": args.reverse,
                 }
             )
+    manifest = None
+    if args.validation:
+        manifest = (args.out_dir / "manifest.jsonl").open("w", encoding="utf-8")
     for job in jobs:
         train, speed, seed = job["train"], job["speed_mps"], job["seed"]
         passage = syn.simulate_passage(fs_hz=args.fs_hz, cars=args.cars, **job)
@@ -272,8 +287,38 @@ def run(args: argparse.Namespace) -> int:
             for suffix in (".gz", _EXT[args.fmt]):
                 stem = stem.removesuffix(suffix)
             path.with_name(stem + ".truth.csv").write_bytes(syn.truth_csv_bytes(passage))
+        if manifest is not None:
+            manifest.write(json.dumps(_truth_record(path.name, passage)) + "\n")
         print(
             f"{path}\t{passage.train}\t{speed:.2f} m/s\t{passage.n_axles} axles\t"
             f"max {passage.disp_mm.max():.3f} mm"
         )
+    if manifest is not None:
+        manifest.close()
     return 0
+
+
+def _truth_record(name: str, passage: object) -> dict:
+    """One manifest line: the file, its parameters and its true values."""
+    import dataclasses
+
+    from app.processing import synthetic as syn
+
+    assert isinstance(passage, syn.SyntheticPassage)
+    return {
+        "file": name,
+        "train_type": passage.train,
+        "speed_mps": passage.speed_mps,
+        "fs_hz": passage.fs_hz,
+        "seed": passage.seed,
+        "track": dataclasses.asdict(passage.track),
+        "noise": dataclasses.asdict(passage.noise) if passage.noise is not None else None,
+        "n_axles": passage.n_axles,
+        "axle_times_s": [round(float(t), 6) for t in passage.axle_times_s],
+        "bogie_times_s": [round(float(t), 6) for t in passage.bogie_times_s],
+        "true_axle_max_disp_mm": [round(float(d), 6) for d in passage.true_axle_max_disp_mm],
+        "mean_true_axle_max_disp_mm": round(passage.mean_true_axle_max_disp_mm, 6),
+        "true_max_disp_mm": round(float(passage.disp_mm.max()), 6),
+        "true_band_rms_mm": round(syn.band_rms_mm(passage), 6),
+        "wakeup_end_s": passage.wakeup_end_s,
+    }

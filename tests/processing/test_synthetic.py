@@ -398,3 +398,38 @@ def test_bogie_maxima_and_recording(x2: syn.SyntheticPassage) -> None:
     rec = x2.as_recording(syn.labelled_metadata(x2))
     np.testing.assert_array_equal(rec.acc_g, x2.acc_g)
     assert rec.fs_hz == x2.fs_hz and rec.metadata["train_type"] == "X2"
+
+
+def test_cli_validation_set_with_manifest(tmp_path) -> None:
+    import json
+
+    from app.cli import main
+
+    rc = main(
+        [
+            "simulate",
+            "--validation",
+            "--count",
+            "3",
+            "--seed",
+            "4",
+            "--fs-hz",
+            "4000",
+            "--format",
+            "npz",
+            "--out-dir",
+            str(tmp_path),
+        ]
+    )
+    assert rc == 0
+    lines = (tmp_path / "manifest.jsonl").read_text().splitlines()
+    assert len(lines) == 3
+    specs = syn.validation_specs(3, 4)
+    for line, spec in zip(lines, specs, strict=True):
+        rec = json.loads(line)
+        assert (tmp_path / rec["file"]).exists()
+        assert rec["train_type"] == syn.TRAINS[spec["train"]].label
+        assert rec["speed_mps"] == pytest.approx(spec["speed_mps"])
+        assert rec["track"]["pad"] == spec["track"].pad
+        assert len(rec["true_axle_max_disp_mm"]) == rec["n_axles"] == len(rec["axle_times_s"])
+        assert rec["mean_true_axle_max_disp_mm"] > 0.3
