@@ -17,7 +17,8 @@ What it does, in order:
 Scenarios: HOR-22A's ballast settles (stiffness 30 -> 9 MN/m/m and three sleepers loosening)
 so its robust displacement approaches the 3 mm limit; STE-21A's crossing geometry degrades
 (dip factor 1 -> 2.2 from day 30: band RMS rises against its own baseline); HOR-21B's sensor
-stops 40 h before the end (silent).
+stops 150 h before the end (silent: at two trains a day the silent threshold adapts to
+~110 h, see app.monitoring.alerts.silent_threshold_h).
 
 Size: the default 2 passages per crossing per day (8 x 110 x 2, about 1 760 passages) costs
 about 0.11 s of CPU to simulate and 0.16 s to analyse each (measured, docs/dashboard.md), which
@@ -63,7 +64,7 @@ CROSSINGS: list[dict[str, Any]] = [
         "direction": "trailing",
         "radius_m": 1200.0,
         "angle": "1:18.5",
-        "silent_last_h": 40.0,
+        "silent_last_h": 150.0,
     },
     {
         "code": "HOR-22A",

@@ -9,8 +9,9 @@ Per call it evaluates the passage's crossing (displacement, band RMS and silent 
 only when their level changes. Silence is measured on the network clock: the newest
 ``recorded_at`` of any uploaded passage, not the wall clock, so a back-fill of old data (or the
 demo filling 110 days) does not mark every sensor silent; a sensor is silent when it has been
-quiet for ``silent_after_h`` while the rest of the network kept reporting. The wall-clock age
-of the last passage is shown on the overview independently.
+quiet for ``silent_after_h`` (24 h, longer on lines with little traffic: see
+:func:`app.monitoring.alerts.silent_threshold_h`) while the rest of the network kept
+reporting. The wall-clock age of the last passage is shown on the overview independently.
 
 A failure here is logged and rolled back to a savepoint; it never fails the passage's job
 (a bug in alerting must not stop ingestion).
@@ -42,6 +43,20 @@ def config_for(crossing: Crossing, base: rules.AlertConfig = DEFAULT_CONFIG) -> 
     """The base thresholds with the crossing's own displacement limit."""
     limit = crossing.disp_limit_mm or base.limit_mm
     return dataclasses.replace(base, limit_mm=float(limit))
+
+
+def _silent_config(session: Session, crossing_id: int, cfg: rules.AlertConfig) -> rules.AlertConfig:
+    """``cfg`` with the silent threshold adapted to the crossing's recent traffic."""
+    stmt = (
+        select(Passage.recorded_at)
+        .where(Passage.crossing_id == crossing_id)
+        .order_by(Passage.recorded_at.desc())
+        .limit(50)
+    )
+    times = list(session.scalars(stmt))
+    return dataclasses.replace(
+        cfg, silent_after_h=rules.silent_threshold_h(times, cfg.silent_after_h)
+    )
 
 
 def _last_seen(session: Session, crossing_id: int) -> dt.datetime | None:
@@ -115,8 +130,8 @@ def evaluate_crossing(
     r_silent = rules.silent_rule(
         pd.Timestamp(last_seen) if last_seen else None,
         pd.Timestamp(network_now),
-        prev.get("silent", "ok"),
-        cfg,  # type: ignore[arg-type]
+        prev.get("silent", "ok"),  # type: ignore[arg-type]
+        _silent_config(session, crossing.id, cfg),
     )
     return q.apply_evaluation(
         session,
@@ -144,8 +159,11 @@ def check_silence(
         last = _last_seen(session, crossing.id)
         prev = states[crossing.id].level if crossing.id in states else "ok"
         r = rules.silent_rule(
-            pd.Timestamp(last) if last else None, pd.Timestamp(network_now), prev, cfg
-        )  # type: ignore[arg-type]
+            pd.Timestamp(last) if last else None,
+            pd.Timestamp(network_now),
+            prev,  # type: ignore[arg-type]
+            _silent_config(session, crossing.id, cfg),
+        )
         if r.level != prev:
             q.apply_evaluation(session, crossing.id, [r], data_time=network_now)
 

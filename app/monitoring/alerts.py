@@ -186,11 +186,33 @@ def band_rms_rule(
     )
 
 
+SILENT_TRAFFIC_FACTOR = 9.2  # ln(1e4): a Poisson gap this many mean gaps long has p < 1e-4
+
+
+def silent_threshold_h(
+    recent_times: Sequence[pd.Timestamp] | pd.Series,
+    base_h: float,
+    factor: float = SILENT_TRAFFIC_FACTOR,
+) -> float:
+    """Hours of quiet after which a sensor counts as silent, adapted to its own traffic.
+
+    ``max(base_h, factor x mean gap)`` with the mean gap between the given recent passages:
+    at 110 trains a day (13 min apart) the base (24 h) rules; on a line with two trains a day a
+    24 h gap is ordinary (p = e^-2 per day) and would raise false alerts, so the threshold grows
+    to ~110 h. Fewer than 3 passages: ``base_h``.
+    """
+    t = pd.to_datetime(pd.Series(list(recent_times)), utc=True).sort_values()
+    if t.size < 3:
+        return float(base_h)
+    mean_gap_h = (t.iloc[-1] - t.iloc[0]).total_seconds() / 3600.0 / (t.size - 1)
+    return float(max(base_h, factor * mean_gap_h))
+
+
 def silent_rule(
     last_seen: pd.Timestamp | None, now: pd.Timestamp, previous: Level, config: AlertConfig
 ) -> RuleResult:
-    """Warning when no passage arrived for ``silent_after_h`` hours (no hysteresis needed:
-    one passage proves the sensor alive)."""
+    """Warning when no passage arrived for ``config.silent_after_h`` hours (no hysteresis
+    needed: one passage proves the sensor alive). See :func:`silent_threshold_h`."""
     if last_seen is None:
         return RuleResult("silent", previous, None, config.silent_after_h, "no passage yet", {})
     age_h = (pd.Timestamp(now) - pd.Timestamp(last_seen)).total_seconds() / 3600.0

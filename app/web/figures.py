@@ -366,7 +366,7 @@ def band_passed_figure(label: str, sig: np.ndarray, grid_m: np.ndarray, *, title
 
 
 def sparkline_svg(
-    values: np.ndarray, *, width: int = 120, height: int = 28, limit: float | None = None
+    values: np.ndarray, *, width: int = 100, height: int = 28, limit: float | None = None
 ) -> str:
     """A tiny inline SVG polyline of ``values`` (daily medians), scaled to [0, max(limit, v)]."""
     v = np.asarray(values, dtype=float)

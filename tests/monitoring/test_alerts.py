@@ -17,6 +17,7 @@ from app.monitoring.alerts import (
     reconcile,
     robust_statistic,
     silent_rule,
+    silent_threshold_h,
     transition,
 )
 from app.monitoring.forecast import project_limit
@@ -136,3 +137,12 @@ def test_crossing_status_priority():
     assert crossing_status({"band_rms": "warning"}) == "warning"
     assert crossing_status({"silent": "warning", "band_rms": "warning"}) == "silent"
     assert crossing_status({"silent": "warning", "displacement": "alarm"}) == "alarm"
+
+
+def test_silent_threshold_adapts_to_traffic():
+    t0 = pd.Timestamp("2024-01-01T00:00Z")
+    busy = [t0 + pd.Timedelta(minutes=13 * i) for i in range(50)]
+    assert silent_threshold_h(busy, 24.0) == 24.0
+    sparse = [t0 + pd.Timedelta(hours=12 * i) for i in range(50)]  # two a day
+    assert silent_threshold_h(sparse, 24.0) == pytest.approx(9.2 * 12.0)
+    assert silent_threshold_h(sparse[:2], 24.0) == 24.0
