@@ -26,9 +26,7 @@ from starlette.convertors import Convertor, register_url_convertor
 
 from app.api.problems import ProblemError
 from app.config import Settings
-from app.db import crossings as crossings_repo
 from app.db import gateway_keys as keys_repo
-from app.db.models import Crossing, GatewayKey
 from app.storage import FileStore
 
 
@@ -141,20 +139,20 @@ class GatewayContext:
 
 def _authorise_upload(request: Request, code: str, token: str) -> GatewayContext:
     with request.app.state.read_session_factory() as session:
-        key: GatewayKey | None = keys_repo.authenticate(session, token)
-        if key is None:
-            raise ProblemError(
-                401, "invalid_credentials", "unknown or revoked gateway key", headers=_WWW_AUTH
-            )
-        crossing: Crossing | None = crossings_repo.get_by_code(session, code)
-        if crossing is None:
-            raise ProblemError(404, "unknown_crossing", f"no crossing with code {code!r}")
-        if not keys_repo.is_scoped_to(key, crossing):
-            raise ProblemError(
-                403, "key_not_scoped", f"this gateway key may not upload to crossing {code!r}"
-            )
-        # The session ends here: the body is read and parsed before any write.
-        return GatewayContext(key.id, key.name, key.last_used_at, crossing.id, crossing.code)
+        grant = keys_repo.check_upload_key(session, token, code)
+    if grant is None:
+        raise ProblemError(
+            401, "invalid_credentials", "unknown or revoked gateway key", headers=_WWW_AUTH
+        )
+    if grant.crossing_id is None or grant.crossing_code is None:
+        raise ProblemError(404, "unknown_crossing", f"no crossing with code {code!r}")
+    if not grant.scoped:
+        raise ProblemError(
+            403, "key_not_scoped", f"this gateway key may not upload to crossing {code!r}"
+        )
+    return GatewayContext(
+        grant.key_id, grant.key_name, grant.last_used_at, grant.crossing_id, grant.crossing_code
+    )
 
 
 async def require_gateway_for_crossing(

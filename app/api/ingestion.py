@@ -166,7 +166,7 @@ def ingest_bytes(
         raise too_large(settings.max_upload_bytes, "passage file")
     sha = content_key(data)
     with read_session_factory() as rs:
-        existing = ingest.find_duplicate(rs, crossing_id, sha)
+        existing = ingest.find_stored(rs, crossing_id, sha)
         if existing is not None:
             return _outcome(existing, True)
 
@@ -207,7 +207,7 @@ def ingest_bytes(
         except IntegrityError:
             # Lost the race against a concurrent upload of the same content: theirs stands.
             session.rollback()
-            existing = ingest.find_duplicate(session, crossing_id, sha)
+            existing = ingest.find_stored(session, crossing_id, sha)
             session.rollback()
             if existing is None:
                 raise

@@ -15,11 +15,12 @@ import hashlib
 import hmac
 import secrets
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from app.db.models import Crossing, Gateway, GatewayKey, utcnow
+from app.db.models import Crossing, Gateway, GatewayKey, gateway_key_crossings, utcnow
 
 KEY_SCHEME = "cmk"
 _N, _R, _P = 2**10, 8, 1
@@ -95,16 +96,79 @@ def authenticate(session: Session, plaintext: str) -> GatewayKey | None:
     key = session.scalars(select(GatewayKey).where(GatewayKey.prefix == prefix)).one_or_none()
     if key is None or key.revoked_at is not None:
         return None
+    return key if _verified(plaintext, secret, key.key_hash) else None
+
+
+def _verified(plaintext: str, secret: str, key_hash: str) -> bool:
     fingerprint = hashlib.sha256(plaintext.encode()).hexdigest()
     cached = _VERIFIED.get(fingerprint)
-    if cached is not None and hmac.compare_digest(cached, key.key_hash):
-        return key
-    if not _verify_secret(secret, key.key_hash):
-        return None
+    if cached is not None and hmac.compare_digest(cached, key_hash):
+        return True
+    if not _verify_secret(secret, key_hash):
+        return False
     if len(_VERIFIED) >= _VERIFIED_MAX:
         _VERIFIED.clear()
-    _VERIFIED[fingerprint] = key.key_hash
-    return key
+    _VERIFIED[fingerprint] = key_hash
+    return True
+
+
+@dataclass(frozen=True)
+class UploadGrant:
+    """What an upload needs to know about its key and target crossing (plain values)."""
+
+    key_id: int
+    key_name: str
+    last_used_at: dt.datetime | None
+    crossing_id: int | None  # None: no crossing with that code
+    crossing_code: str | None
+    scoped: bool  # the key may upload to that crossing
+
+
+def check_upload_key(session: Session, plaintext: str, code: str) -> UploadGrant | None:
+    """The grant of an active key ``plaintext`` for crossing ``code``, else None (bad key).
+
+    One Core round trip (key, crossing and scope together): this runs on every upload, where
+    ORM loading of the key and its crossing list cost more than the rest of the request.
+    """
+    parts = split_key(plaintext)
+    if parts is None:
+        return None
+    prefix, secret = parts
+    scoped = (
+        select(gateway_key_crossings.c.crossing_id)
+        .where(
+            gateway_key_crossings.c.gateway_key_id == GatewayKey.id,
+            gateway_key_crossings.c.crossing_id == Crossing.id,
+        )
+        .exists()
+    )
+    row = session.execute(
+        select(
+            GatewayKey.id,
+            GatewayKey.name,
+            GatewayKey.key_hash,
+            GatewayKey.revoked_at,
+            GatewayKey.last_used_at,
+            Crossing.id.label("crossing_id"),
+            Crossing.code,
+            scoped.label("scoped"),
+        )
+        .select_from(GatewayKey)
+        .outerjoin(Crossing, Crossing.code == code)
+        .where(GatewayKey.prefix == prefix)
+    ).first()
+    if row is None or row.revoked_at is not None:
+        return None
+    if not _verified(plaintext, secret, row.key_hash):
+        return None
+    return UploadGrant(
+        key_id=row.id,
+        key_name=row.name,
+        last_used_at=row.last_used_at,
+        crossing_id=row.crossing_id,
+        crossing_code=row.code,
+        scoped=bool(row.scoped) and row.crossing_id is not None,
+    )
 
 
 def is_scoped_to(key: GatewayKey, crossing: Crossing) -> bool:

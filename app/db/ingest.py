@@ -11,7 +11,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from sqlalchemy import and_, exists, func, or_, select
+from sqlalchemy import and_, exists, func, insert, or_, select
 from sqlalchemy.orm import Session
 
 from app.db import queue
@@ -25,6 +25,25 @@ def find_duplicate(session: Session, crossing_id: int, sha256: str) -> Passage |
     return session.scalars(
         select(Passage).where(Passage.crossing_id == crossing_id, Passage.sha256 == sha256)
     ).one_or_none()
+
+
+@dataclass(frozen=True)
+class StoredPassage:
+    """Id, status and hash of a stored passage (what an upload answers with)."""
+
+    id: int
+    status: str
+    sha256: str
+
+
+def find_stored(session: Session, crossing_id: int, sha256: str) -> StoredPassage | None:
+    """Like :func:`find_duplicate` without loading the ORM object (upload hot path)."""
+    row = session.execute(
+        select(Passage.id, Passage.status, Passage.sha256).where(
+            Passage.crossing_id == crossing_id, Passage.sha256 == sha256
+        )
+    ).first()
+    return StoredPassage(row.id, row.status, row.sha256) if row is not None else None
 
 
 def known_hashes(session: Session, crossing_id: int) -> set[str]:
@@ -45,31 +64,34 @@ def add_passage(
     duration_s: float | None,
     metadata: dict[str, Any] | None,
     max_attempts: int = queue.DEFAULT_MAX_ATTEMPTS,
-) -> tuple[Passage, Job]:
+) -> tuple[StoredPassage, Job]:
     """Insert a queued passage and its analysis job (flush only).
 
     A concurrent insert of the same (crossing, sha256) raises ``IntegrityError`` at the flush
     or the commit: the UNIQUE constraint is the arbiter, the caller maps it to "duplicate".
     """
     now = utcnow()
-    passage = Passage(
-        crossing_id=crossing_id,
-        recorded_at=recorded_at,
-        received_at=now,
-        sha256=sha256,
-        size_bytes=size_bytes,
-        format=format,
-        storage_key=storage_key,
-        status="queued",
-        fs_hz=fs_hz,
-        duration_s=duration_s,
-        file_metadata=metadata or None,
-        updated_at=now,
-    )
-    session.add(passage)
-    session.flush()
-    job = queue.enqueue(session, passage.id, max_attempts=max_attempts)
-    return passage, job
+    # Core INSERT ... RETURNING: one statement, no ORM unit of work (upload hot path).
+    passage_id = session.execute(
+        insert(Passage)
+        .values(
+            crossing_id=crossing_id,
+            recorded_at=recorded_at,
+            received_at=now,
+            sha256=sha256,
+            size_bytes=size_bytes,
+            format=format,
+            storage_key=storage_key,
+            status="queued",
+            fs_hz=fs_hz,
+            duration_s=duration_s,
+            file_metadata=metadata or None,
+            updated_at=now,
+        )
+        .returning(Passage.id)
+    ).scalar_one()
+    job = queue.enqueue(session, passage_id, max_attempts=max_attempts)
+    return StoredPassage(passage_id, "queued", sha256), job
 
 
 def get_passage(session: Session, passage_id: int) -> Passage | None:

@@ -38,6 +38,8 @@ def test_upload_accepted_then_duplicate(api):
     assert status.status_code == 200
     assert status.json()["status"] == "queued"
     assert status.json()["crossing_code"] == CODE
+    assert status.json()["metadata"] == {"fs_hz": "2000"}
+    assert status.json()["fs_hz"] == 2000.0 and status.json()["duration_s"] == 1.5
     raw = api.client.get(f"{body['status_url']}/raw")
     assert raw.content == data
 
