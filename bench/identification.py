@@ -155,7 +155,7 @@ def accuracy(args: argparse.Namespace) -> None:
           f" 4 types x {args.refs_per_type} references, passages "
           f"{min(durations):.1f}-{max(durations):.1f} s)")
     print(f"wake-up transients: {wakeups}; the {cut} cut removed less than half of "
-          f"{short_cuts} of them (identification's own onset guard handles the rest)")
+          f"{short_cuts} of them (what identification's onset guard is for)")
 
     classes = ["X2/X31", "freight", "regional"]
     preds = [*classes, "none"]

@@ -17,19 +17,25 @@ acceleration). Identification follows the paper, section 5 and Eqs. (12)-(14):
 The normalisation is local: at every lag the product sum is divided by the norm of the
 reference and by the norm of the part of the unknown under the reference
 (``sum r u / (|r| |u_window|)``, a Cauchy-Schwarz bound of 1). So a perfect match with one of
-the stacked references gives 1, the unknown's own first and last bogies and its wake-up
-transient (outside the window) do not dilute it, and the seams between stacked references never
-contribute. "Stacking" is therefore evaluated as one batch of references whose best member wins.
+the stacked references gives 1, the unknown's own first and last bogies and anything outside
+the window do not dilute it, and the seams between stacked references never contribute.
+"Stacking" is therefore evaluated as one batch of references whose best member wins.
+Additions to the paper, each a parameter of :class:`IdentificationParams` (docs/identification.md
+has the reasons and figures): a running-median detrend, a coverage floor (a short reference
+fitting one part of a longer train is penalised by what it leaves unexplained), an onset guard
+against wake-up remains, and a wheelbase check on the wheel impacts (X2 and X31 are near
+speed-scaled copies; the check rejects a match at the scaled, wrong speed).
 
 Speed of the batched correlation (the whole speed grid in a handful of transforms):
 the filtered signals have no content above ~25 Hz, so the correlation itself is evaluated at
-``fs_hz / corr_decimation`` (200 Hz): each reference is gathered at every grid speed directly on
+``fs_hz / corr_decimation`` (100 Hz): each reference is gathered at every grid speed directly on
 that rate (linear interpolation of the 1 kHz reference), the 2-D array of scaled references is
 transformed with one batched ``rfft`` per reference (cached in the reference set, as the set is
 fixed for a crossing), multiplied by one ``rfft`` of the unknown, and brought back with one
-batched ``irfft`` of the spectrum truncated at 50 Hz (lags every 10 ms, band-limited exact), the
-peak refined by parabolic interpolation. :func:`identify_loop` is the plain per-speed loop at
-1 kHz, kept as the executable specification the batched path is tested against.
+batched ``irfft`` (lags every 10 ms), the peak value refined by parabolic interpolation at every
+local maximum. The few grid speeds next to each type's optimum are then re-evaluated exactly at
+1 kHz. :func:`identify_loop` is the plain per-speed loop at 1 kHz, kept as the executable
+specification the batched path is tested against.
 """
 
 from __future__ import annotations
@@ -47,6 +53,7 @@ from typing import Any
 import numpy as np
 from scipy import fft as sp_fft
 from scipy import signal
+from scipy.ndimage import uniform_filter1d
 
 # X2 and X31 have similar axle layouts once the first and last bogie are dropped, so the
 # paper identifies them together (section 5). Types not listed form a class of their own.
@@ -237,7 +244,7 @@ class ReferenceSet:
     params: IdentificationParams = DEFAULT_PARAMS
     version: str = ""
     skipped: list[tuple[str, str]] = field(default_factory=list)
-    _cache: dict[Any, Any] = field(default_factory=dict, repr=False, compare=False)
+    _cache: dict[Any, Any] = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         computed = _content_version(self.segments, self.classes, self.separable, self.params)
@@ -490,8 +497,8 @@ def find_bogie_centres(
     sos = signal.butter(4, hp_hz, btype="highpass", fs=fs_hz, output="sos")
     hp = signal.sosfiltfilt(sos, a - np.mean(a))
     win = max(1, round(params.bogie_window_m / speed_mps * fs_hz))
-    box = np.ones(win) / win
-    env = np.convolve(np.convolve(hp * hp, box, mode="same"), box, mode="same")
+    env = uniform_filter1d(uniform_filter1d(hp * hp, win, mode="constant"), win,
+                           mode="constant")
     floor = float(np.percentile(env, 10))
     dist = max(1, round(params.min_bogie_spacing_m / speed_mps * fs_hz))
     height = max(params.bogie_rel_height * float(env.max()), 10.0 * floor)
@@ -843,7 +850,7 @@ def _coverage_ratio(u: np.ndarray, fs_hz: float) -> float:
     trains, against a reference that explains the train.
     """
     w = max(1, round(0.25 * fs_hz))
-    e = np.convolve(u * u, np.ones(w) / w, mode="same")
+    e = uniform_filter1d(u * u, w, mode="constant")
     skip = int(min(fs_hz, u.size / 3))
     body = e[skip:] if e.size - skip > w else e
     cap = 2.0 * float(np.percentile(body, 95))
@@ -862,7 +869,7 @@ def _onset_guard(u: np.ndarray, fs_hz: float) -> int:
     train level and is left alone.
     """
     w = max(1, round(0.05 * fs_hz))
-    e = np.convolve(u * u, np.ones(w) / w, mode="same")
+    e = uniform_filter1d(u * u, w, mode="constant")
     skip = int(min(fs_hz, u.size / 3))
     if e.size - skip <= w:
         return 0
@@ -1074,6 +1081,17 @@ def identify(
     return identify_prepared(u, references, impacts_s)
 
 
+def _prepare_unknown(u: np.ndarray, p: IdentificationParams) -> tuple[np.ndarray, float]:
+    """Onset guard, RMS normalisation and the coverage share of a preprocessed unknown."""
+    if p.onset_guard:
+        cut = _onset_guard(u, p.fs_hz)
+        if cut:
+            u = u.copy()
+            u[:cut] = 0.0
+    u = _rms_normalise(u) if np.any(u) else u
+    return u, _coverage_ratio(u, p.fs_hz)
+
+
 def identify_prepared(
     u: np.ndarray, references: ReferenceSet, impacts_s: np.ndarray | None = None
 ) -> Identification:
@@ -1082,13 +1100,7 @@ def identify_prepared(
     ``impacts_s``: wheel impact times of the unknown (s) for the wheelbase check, if any.
     """
     p = references.params
-    if p.onset_guard:
-        cut = _onset_guard(u, p.fs_hz)
-        if cut:
-            u = u.copy()
-            u[:cut] = 0.0
-    u = _rms_normalise(u) if np.any(u) else u
-    coverage = _coverage_ratio(u, p.fs_hz)
+    u, coverage = _prepare_unknown(u, p)
     scores = _segment_scores(u, references, coverage=coverage)
     speeds = p.speed_grid()
     csum = np.concatenate(([0.0], np.cumsum(u * u)))
@@ -1115,10 +1127,9 @@ def similarity_curves(
 
     Returns a dict with ``"speed_mps"`` (grid) and one array per train type.
     """
-    u = preprocess(acc_g, fs_hz, references.params)
-    u = _rms_normalise(u) if np.any(u) else u
-    scores = _segment_scores(u, references,
-                             coverage=_coverage_ratio(u, references.params.fs_hz))
+    u, coverage = _prepare_unknown(preprocess(acc_g, fs_hz, references.params),
+                                   references.params)
+    scores = _segment_scores(u, references, coverage=coverage)
     out: dict[str, np.ndarray] = {"speed_mps": references.params.speed_grid()}
     for seg, (_, _, _, curve, _) in zip(references.segments, scores, strict=True):
         prev = out.get(seg.train_type)
@@ -1133,11 +1144,9 @@ def identify_loop(acc_g: np.ndarray, fs_hz: float, references: ReferenceSet) -> 
     batching, the reduced correlation rate or the caching; for tests and the benchmark only.
     """
     p = references.params
-    u = preprocess(acc_g, fs_hz, p)
-    u = _rms_normalise(u) if np.any(u) else u
+    u, coverage = _prepare_unknown(preprocess(acc_g, fs_hz, p), p)
     n = u.size
     csum = np.concatenate(([0.0], np.cumsum(u * u)))
-    coverage = _coverage_ratio(u, p.fs_hz)
     speeds = p.speed_grid()
     per_type: dict[str, tuple[float, float, float]] = {}
     for seg in references.segments:
