@@ -11,7 +11,11 @@ from __future__ import annotations
 import argparse
 import gzip
 import io
+import os
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
 
 import numpy as np
@@ -51,13 +55,43 @@ def build() -> dict[str, tuple[bytes, dict]]:
     }
 
 
+# VmHWM (peak RSS of this process image; ru_maxrss survives exec on Linux, VmHWM does not)
+_CHILD = """
+import sys
+def hwm():
+    for line in open("/proc/self/status"):
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024
+from app.processing.passage_file import read_passage
+data = open(sys.argv[1], "rb").read()
+kw = {"fs_hz": 20000.0} if sys.argv[2] == "npy" else {}
+before = hwm()
+read_passage(data, **kw)
+print(hwm() - before, len(data) / 1e6)
+"""
+
+
+def peak_memory_mb(name: str, data: bytes) -> float:
+    """Extra peak RSS of one parse in a fresh process (file bytes already loaded), MiB."""
+    with tempfile.NamedTemporaryFile(delete=False) as f:
+        f.write(data)
+    try:
+        out = subprocess.run(
+            [sys.executable, "-c", _CHILD, f.name, name.split()[0]],
+            capture_output=True, text=True, check=True,
+        ).stdout.split()
+    finally:
+        os.unlink(f.name)
+    return float(out[0])
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args()
     files = build()
     print(f"read_passage, {DURATION_S:g} s x {FS_HZ:g} Hz = {int(DURATION_S * FS_HZ)} samples")
-    print(f"{'format':22s} {'size MB':>9s} {'median s':>9s} {'min s':>7s}")
+    print(f"{'format':22s} {'size MB':>9s} {'median s':>9s} {'min s':>7s} {'+peak RSS MiB':>14s}")
     for name, (data, kwargs) in files.items():
         times = []
         for _ in range(args.repeat):
@@ -65,8 +99,9 @@ def main() -> None:
             rec = read_passage(data, **kwargs)
             times.append(time.perf_counter() - t0)
         assert rec.acc_g.size == int(DURATION_S * FS_HZ), name
+        mem = peak_memory_mb(name, data)
         print(f"{name:22s} {len(data) / 1e6:9.1f} {statistics.median(times):9.3f} "
-              f"{min(times):7.3f}")
+              f"{min(times):7.3f} {mem:14.0f}")
 
 
 if __name__ == "__main__":

@@ -712,11 +712,17 @@ _TIME_COLUMNS = {"t_s": 1.0, "time_s": 1.0, "t_ms": 1e-3, "time_ms": 1e-3}
 _ACC_COLUMNS = {"acc_g": "g", "acc_mps2": "mps2", "acc": None, "acceleration": None}
 
 
-def _decode_text(data: bytes) -> str:
+def _check_text(data: bytes) -> bytes:
+    """Validate UTF-8 text without control characters; returns it without a BOM.
+
+    The text stays bytes: numpy parses bytes directly, and a str copy of a large file (and
+    worse, io.StringIO's 4-byte-per-character buffer) would multiply the memory.
+    """
     if data.startswith(b"\xef\xbb\xbf"):
         data = data[3:]
     try:
-        text = data.decode("utf-8")
+        if not data.isascii():  # ASCII (the usual case) is valid UTF-8: no decoded copy
+            data.decode("utf-8")  # validation only; the decoded copy is dropped at once
     except UnicodeDecodeError as e:
         sample = data[:4096]
         printable = sum(32 <= b < 127 or b in (9, 10, 13) for b in sample)
@@ -739,13 +745,13 @@ def _decode_text(data: bytes) -> str:
             f"the file contains binary control characters (0x{data[i]:02x} at byte {i}); "
             "expected CSV/TSV text, .npy, .npz, or one of these gzip-compressed",
         )
-    return text
+    return data
 
 
 def _read_text_passage(data: bytes, limits: _Limits) -> _Parsed:
-    text = _decode_text(data)
-    if "\r" in text:
-        text = text.replace("\r\n", "\n").replace("\r", "\n")
+    text = _check_text(data)
+    if b"\r" in text:
+        text = text.replace(b"\r\n", b"\n").replace(b"\r", b"\n")
 
     # Metadata block and header: walk lines one by one until the header row.
     metadata: dict[str, str] = {}
@@ -757,10 +763,13 @@ def _read_text_passage(data: bytes, limits: _Limits) -> _Parsed:
     meta_lines = 0
     while pos < len(text):
         line_pos = pos
-        end = text.find("\n", pos)
+        # UTF-8 has at most 4 bytes per character: never scan further than that for a line end
+        reach = pos + 4 * _MAX_LINE_CHARS + 4
+        end = text.find(b"\n", pos, reach)
         if end < 0:
-            end = len(text)
-        line = text[pos:end]
+            end = len(text) if len(text) <= reach else reach
+        # a cut inside a character only happens in a too long line, which is refused below
+        line = text[pos:end].decode("utf-8", "ignore")
         lineno += 1
         pos = end + 1
         if len(line) > _MAX_LINE_CHARS:
@@ -794,11 +803,10 @@ def _read_text_passage(data: bytes, limits: _Limits) -> _Parsed:
     # Header-less files: the first row is already data.
     body_start = pos if has_header else header_pos
     first_data_lineno = header_lineno + 1 if has_header else header_lineno
-    body = text[body_start:]
 
     # Refuse absurd row counts before parsing anything.
-    if body.count("\n") + 1 > limits.samples:
-        rows = _count_data_rows(body)
+    if text.count(b"\n", body_start) + 1 > limits.samples:
+        rows = _count_data_rows(text[body_start:])
         if rows > limits.samples:
             raise limits.too_many(rows)
 
@@ -818,7 +826,7 @@ def _read_text_passage(data: bytes, limits: _Limits) -> _Parsed:
         unit = unit_col or "g"
     _validate_metadata(metadata, "the metadata")
 
-    table = _loadtxt(body, delimiter, ncols, first_data_lineno)
+    table = _loadtxt(text, first_data_lineno - 1, delimiter, ncols)
     if table.shape[0] == 0:
         raise PassageFileError(
             "no_data", f"the file has a header row (line {header_lineno}) but no sample rows"
@@ -827,7 +835,7 @@ def _read_text_passage(data: bytes, limits: _Limits) -> _Parsed:
         raise limits.too_many(table.shape[0])
 
     def line_of(i: int) -> str:
-        return f"line {_data_line_number(body, i, first_data_lineno)}"
+        return f"line {_data_line_number(text[body_start:], i, first_data_lineno)}"
 
     acc = np.ascontiguousarray(table[:, roles["acc"]])
     col = names[roles["acc"]] if has_header else f"column {roles['acc'] + 1}"
@@ -848,9 +856,9 @@ def _read_text_passage(data: bytes, limits: _Limits) -> _Parsed:
     return _Parsed(acc=acc, unit=unit, metadata=metadata, fs_sources=fs_sources, fmt=fmt)
 
 
-def _count_data_rows(body: str) -> int:
+def _count_data_rows(body: bytes) -> int:
     """Rows numpy will parse: non-empty lines (slow path, only near the limit)."""
-    return sum(1 for line in body.split("\n") if line.split("#", 1)[0].strip())
+    return sum(1 for line in body.split(b"\n") if line.split(b"#", 1)[0].strip())
 
 
 def _metadata_line(stripped: str, lineno: int, metadata: dict[str, str]) -> None:
@@ -941,29 +949,42 @@ def _column_roles(names: list[str], lineno: int, has_header: bool) -> dict:
     return roles
 
 
-def _loadtxt(body: str, delimiter: str, ncols: int, first_lineno: int) -> np.ndarray:
-    """Parse the numeric body with numpy; on failure find the first bad line ourselves."""
+def _loadtxt(text: bytes, skip_lines: int, delimiter: str, ncols: int) -> np.ndarray:
+    """Parse the rows after ``skip_lines`` lines with numpy; on failure find the bad line.
+
+    The whole text goes to numpy with skiprows: io.BytesIO shares a bytes object's buffer, so
+    the body is never copied.
+    """
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # "input contained no data" for an empty body
             table = np.loadtxt(
-                io.StringIO(body), delimiter=delimiter, dtype=np.float64, ndmin=2,
-                comments="#",
+                io.BytesIO(text), delimiter=delimiter, dtype=np.float64, ndmin=2,
+                comments="#", encoding="utf-8", skiprows=skip_lines,
             )
     except ValueError as e:
-        _raise_first_bad_line(body, delimiter, ncols, first_lineno, e)
+        _raise_first_bad_line(_after_lines(text, skip_lines), delimiter, ncols,
+                              skip_lines + 1, e)
     if table.size == 0:
         return np.empty((0, ncols))
     if table.shape[1] != ncols:
-        _raise_first_bad_line(body, delimiter, ncols, first_lineno, None)
+        _raise_first_bad_line(_after_lines(text, skip_lines), delimiter, ncols,
+                              skip_lines + 1, None)
     return table
 
 
+def _after_lines(text: bytes, n: int) -> bytes:
+    pos = 0
+    for _ in range(n):
+        pos = text.index(b"\n", pos) + 1
+    return text[pos:]
+
+
 def _raise_first_bad_line(
-    body: str, delimiter: str, ncols: int, first_lineno: int, err: Exception | None
+    body: bytes, delimiter: str, ncols: int, first_lineno: int, err: Exception | None
 ) -> None:
     sep = "a tab" if delimiter == "\t" else "','"
-    for k, raw in enumerate(body.split("\n")):
+    for k, raw in enumerate(body.decode("utf-8").split("\n")):
         lineno = first_lineno + k
         line = raw.split("#", 1)[0]
         if not line:
@@ -991,11 +1012,11 @@ def _raise_first_bad_line(
     )
 
 
-def _data_line_number(body: str, row: int, first_lineno: int) -> int:
+def _data_line_number(body: bytes, row: int, first_lineno: int) -> int:
     """Line number (1-based, in the file) of parsed data row ``row`` (error path only)."""
     seen = -1
-    for k, raw in enumerate(body.split("\n")):
-        if raw.split("#", 1)[0]:
+    for k, raw in enumerate(body.split(b"\n")):
+        if raw.split(b"#", 1)[0]:
             seen += 1
             if seen == row:
                 return first_lineno + k
