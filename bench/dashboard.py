@@ -53,10 +53,20 @@ def fill(url: str, n_passages: int, days: int = 110, seed: int = 0) -> None:
     with engine.begin() as conn:
         ids = []
         for code in CODES:
-            r = conn.execute(insert(Crossing).returning(Crossing.id), [{
-                "code": code, "name": code, "design": "EV-60E", "rail_pad": "soft",
-                "direction": "facing", "disp_limit_mm": 3.0,
-                "created_at": start}])
+            r = conn.execute(
+                insert(Crossing).returning(Crossing.id),
+                [
+                    {
+                        "code": code,
+                        "name": code,
+                        "design": "EV-60E",
+                        "rail_pad": "soft",
+                        "direction": "facing",
+                        "disp_limit_mm": 3.0,
+                        "created_at": start,
+                    }
+                ],
+            )
             ids.append(r.scalar_one())
     pid = 0
     now = dt.datetime.now(dt.UTC)
@@ -73,27 +83,51 @@ def fill(url: str, n_passages: int, days: int = 110, seed: int = 0) -> None:
                 t = start + dt.timedelta(seconds=float(secs[i]))
                 h = hashlib.sha256(f"{code}-{i}".encode()).hexdigest()
                 status = "rejected" if rejected[i] else "done"
-                prow.append({
-                    "id": pid, "crossing_id": cid, "recorded_at": t, "received_at": now,
-                    "sha256": h, "size_bytes": 800_000, "format": "npz", "storage_key": h,
-                    "status": status, "reject_reason": "clipped: 50 g" if rejected[i] else None,
-                    "algorithm_version": "bench", "fs_hz": 20000.0, "duration_s": 6.0,
-                    "updated_at": now,
-                })
+                prow.append(
+                    {
+                        "id": pid,
+                        "crossing_id": cid,
+                        "recorded_at": t,
+                        "received_at": now,
+                        "sha256": h,
+                        "size_bytes": 800_000,
+                        "format": "npz",
+                        "storage_key": h,
+                        "status": status,
+                        "reject_reason": "clipped: 50 g" if rejected[i] else None,
+                        "algorithm_version": "bench",
+                        "fs_hz": 20000.0,
+                        "duration_s": 6.0,
+                        "updated_at": now,
+                    }
+                )
                 ok = not rejected[i]
                 sig = (base_sig * disp[i] / 1.0).astype("<f4").tobytes() if ok else None
-                rrow.append({
-                    "passage_id": pid, "algorithm_version": "bench", "is_current": True,
-                    "created_at": now, "status": "ok" if ok else "rejected",
-                    "reject_reason": None if ok else "clipped: 50 g", "fs_hz": 20000.0,
-                    "duration_s": 6.0, "peak_acc_g": float(10 + 5 * rng.random()),
-                    "speed_mps": float(rng.uniform(20, 50)),
-                    "train_type": types[i % 5] if ok else None,
-                    "max_disp_mm": float(disp[i]) if ok else None,
-                    "band_rms_mm": float(0.03 + 0.005 * rng.random()) if ok else None,
-                    "cutoff_hz": 0.8, "axle_count": 8, "bogie_count": 4, "flags": [],
-                    "params": {}, "axles": [], "bogies": [], "last_bogie_signature": sig,
-                })
+                rrow.append(
+                    {
+                        "passage_id": pid,
+                        "algorithm_version": "bench",
+                        "is_current": True,
+                        "created_at": now,
+                        "status": "ok" if ok else "rejected",
+                        "reject_reason": None if ok else "clipped: 50 g",
+                        "fs_hz": 20000.0,
+                        "duration_s": 6.0,
+                        "peak_acc_g": float(10 + 5 * rng.random()),
+                        "speed_mps": float(rng.uniform(20, 50)),
+                        "train_type": types[i % 5] if ok else None,
+                        "max_disp_mm": float(disp[i]) if ok else None,
+                        "band_rms_mm": float(0.03 + 0.005 * rng.random()) if ok else None,
+                        "cutoff_hz": 0.8,
+                        "axle_count": 8,
+                        "bogie_count": 4,
+                        "flags": [],
+                        "params": {},
+                        "axles": [],
+                        "bogies": [],
+                        "last_bogie_signature": sig,
+                    }
+                )
             with engine.begin() as conn:
                 conn.execute(insert(Passage), prow)
                 conn.execute(insert(PassageResult), rrow)
@@ -106,7 +140,12 @@ def fill(url: str, n_passages: int, days: int = 110, seed: int = 0) -> None:
     engine.dispose()
 
 
-def time_endpoints(url: str, repeat: int, data_dir: Path) -> dict[str, list[float]]:
+def time_endpoints(
+    url: str, repeat: int, data_dir: Path
+) -> tuple[dict[str, list[float]], dict[str, list[float]]]:
+    """Wall-clock and CPU milliseconds per request (CPU of this process: app + client; on
+    PostgreSQL the server's own CPU is not in it). On a busy shared machine the wall clock
+    measures the machine, the CPU time measures the code."""
     from fastapi.testclient import TestClient
 
     from app.config import Settings
@@ -136,29 +175,49 @@ def time_endpoints(url: str, repeat: int, data_dir: Path) -> dict[str, list[floa
         "overview": "/",
     }
     out: dict[str, list[float]] = {k: [] for k in urls}
+    cpu: dict[str, list[float]] = {k: [] for k in urls}
     with TestClient(app) as client:
         for u in urls.values():
             r = client.get(u)  # warm-up (imports, plans, caches)
             assert r.status_code == 200, (u, r.status_code, r.text[:300])
         for _ in range(repeat):
             for k, u in urls.items():
-                t0 = time.perf_counter()
+                c0, t0 = time.process_time(), time.perf_counter()
                 r = client.get(u)
                 out[k].append((time.perf_counter() - t0) * 1000.0)
+                cpu[k].append((time.process_time() - c0) * 1000.0)
                 assert r.status_code == 200
-    return out
+    return out, cpu
 
 
-def report(backend: str, n: int, fill_s: float, res: dict[str, list[float]]) -> None:
+def _p95(v: list[float]) -> float:
+    v = sorted(v)
+    return v[min(len(v) - 1, round(0.95 * (len(v) - 1)))]
+
+
+def report(
+    backend: str, n: int, fill_s: float, res: dict[str, list[float]], cpu: dict[str, list[float]]
+) -> None:
+    import os
+
     targets = {"trend": 300.0, "band": 500.0}
-    print(f"\n{backend}: {n} passages (filled in {fill_s:.0f} s)")
-    print(f"  {'endpoint':9s} {'p50 ms':>8s} {'p95 ms':>8s} {'max ms':>8s}  target")
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(
+        f"\n{backend}: {n} passages (filled in {fill_s:.0f} s), load average {load:.1f}, "
+        f"{os.cpu_count()} CPUs"
+    )
+    print(
+        f"  {'endpoint':9s} {'wall p50':>9s} {'wall p95':>9s} {'wall max':>9s} "
+        f"{'cpu p50':>8s} {'cpu p95':>8s}  target (wall p95)"
+    )
     for k, v in res.items():
-        v = sorted(v)
-        p95 = v[min(len(v) - 1, round(0.95 * (len(v) - 1)))]
+        p95 = _p95(v)
         t = targets.get(k)
-        verdict = "" if t is None else (f"p95 < {t:.0f}: " + ("met" if p95 < t else "MISSED"))
-        print(f"  {k:9s} {statistics.median(v):8.1f} {p95:8.1f} {v[-1]:8.1f}  {verdict}")
+        verdict = "" if t is None else (f"< {t:.0f} ms: " + ("met" if p95 < t else "MISSED"))
+        print(
+            f"  {k:9s} {statistics.median(v):9.1f} {p95:9.1f} {max(v):9.1f} "
+            f"{statistics.median(cpu[k]):8.1f} {_p95(cpu[k]):8.1f}  {verdict}"
+        )
 
 
 def main() -> None:
@@ -188,13 +247,14 @@ def main() -> None:
                 def drop(name: str = name, dsn: str = dsn) -> None:
                     with psycopg.connect(dsn, autocommit=True) as c:
                         c.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+
             try:
                 upgrade_to_head(url)
                 t0 = time.perf_counter()
                 fill(url, args.passages)
                 fill_s = time.perf_counter() - t0
-                res = time_endpoints(url, args.repeat, Path(tmp) / backend)
-                report(backend, args.passages, fill_s, res)
+                res, cpu = time_endpoints(url, args.repeat, Path(tmp) / backend)
+                report(backend, args.passages, fill_s, res, cpu)
             finally:
                 if drop is not None:
                     drop()
