@@ -10,8 +10,8 @@ impacts in the acceleration, which mark every wheel crossing the transition:
 2. merge impacts closer than ``merge_m`` of travel into one wheel event (multiple impacts of
    one wheel at a worn crossing);
 3. keep events that pair with a neighbour at a plausible wheelbase; a lone event counts if
-   the sleeper is loaded under it, or if it is at the recording's edge (its partner outside)
-   and hits like the paired wheels; noise impacts in the at-rest gaps are dropped;
+   the sleeper is loaded under it or, at the recording's edge (partner outside it), if it hits
+   like the paired wheels next to the train; noise impacts in the at-rest gaps are dropped;
 4. estimate the constant lag between a wheel's impact and its passage over the sensor sleeper
    (the sensor is not exactly at the transition) from the displacement under all wheels;
 5. if many wheels are still without a partner (several bursts per wheel), choose one burst per
@@ -405,9 +405,9 @@ def find_axles_and_bogies(
         displacement under it reaches this fraction of the 90th percentile of the paired
         events (rejects impacts in the unloaded gaps).
     strong_fraction, max_axle_gap_m : float
-        ... or, within a wheelbase of the recording's ends, if its strength reaches this
-        fraction of the paired events' median and another event is within ``max_axle_gap_m``
-        (longest axle gap inside a train, m).
+        Within a wheelbase of the recording's ends (with ``impact_strength``) a lone event
+        counts instead if its strength reaches this fraction of the paired events' median and
+        another event is within ``max_axle_gap_m`` (longest axle gap inside a train, m).
     axle_window_m : float
         Half-window in which an axle's displacement maximum is searched, m.
     lag_search_m : float
@@ -462,14 +462,16 @@ def find_axles_and_bogies(
         if strength is not None and np.any(in_pair):
             # A lone wheel at the recording's edge whose partner would be outside it (e.g. cut
             # with the wake-up transient) counts if it hits like the paired wheels and the
-            # train follows within one car's axle gap: the displacement is least reliable there.
+            # train follows within one car's axle gap. The displacement is least reliable at
+            # the edges, so there this rule replaces the load test.
             reach_s = wheelbase_range_m[1] / speed_mps
             at_edge = (events < reach_s) | (events > duration_s - reach_s)
             gaps = np.abs(events[:, None] - events[None, :])
             np.fill_diagonal(gaps, np.inf)
             in_train = gaps.min(axis=1) <= max_axle_gap_m / speed_mps
             strong = strength >= strong_fraction * float(np.median(strength[in_pair]))
-            loaded |= strong & at_edge & in_train
+            edge_ok = strong & in_train
+            loaded = np.where(at_edge & ~in_pair, edge_ok, loaded)
         if np.any(~loaded):
             flags.append("impacts_without_load")
         events = events[loaded]

@@ -227,3 +227,9 @@ def test_lone_strong_wheel_at_the_start_is_kept() -> None:
         disp2, FS_HZ, v, impact_times_s=early, impact_strength=np.ones(early.size)
     )
     assert det2.n_axles == wheels.size - 1  # the early burst and the lone wheel (now inside)
+    # ... even when the reconstruction leaves a spurious bump at the recording's start.
+    disp2[: int(0.1 * FS_HZ)] = 0.8
+    det3 = find_axles_and_bogies(
+        disp2, FS_HZ, v, impact_times_s=early, impact_strength=np.ones(early.size)
+    )
+    assert det3.n_axles == wheels.size - 1
