@@ -251,7 +251,11 @@ class Worker:
                     raise
                 if deadline is None and self.stopping.is_set():
                     raise
-                self._sleep(delay * random.uniform(0.5, 1.0))
+                pause = delay * random.uniform(0.5, 1.0)
+                if deadline is None:
+                    self._sleep(pause)  # idle: a stop request cuts the wait short
+                else:
+                    time.sleep(pause)  # finishing a job: keep the backoff even when stopping
                 delay = min(self.config.db_retry_max_s, delay * 2)
                 continue
             if self._db_down_since is not None:

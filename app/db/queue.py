@@ -206,7 +206,13 @@ def _claim_one(
 ) -> ClaimedJob | None:
     now = _now(conn)
     if expired:  # reclaim a lease a lost worker left behind
-        cond = and_(Job.status == "running", Job.lease_expires_at <= now)
+        # attempts < max: a lease that expired on the last attempt is buried, never re-run
+        # (also when it expired between the bury statement and this one).
+        cond = and_(
+            Job.status == "running",
+            Job.lease_expires_at <= now,
+            Job.attempts < Job.max_attempts,
+        )
         order = (Job.lease_expires_at, Job.id)
     else:
         cond = and_(Job.status == "queued", Job.run_after <= now)

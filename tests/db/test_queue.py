@@ -197,3 +197,15 @@ def test_backoff_is_capped_with_jitter():
     assert all(0.5 <= d <= 8 for d in delays)
     assert all(4 <= d <= 8 for d in delays[3:])  # capped at 8, equal jitter >= half
     assert len({round(d, 6) for d in delays}) == len(delays)  # jittered, not constant
+
+
+def test_expired_last_attempt_is_never_reclaimed(engine, session_factory, passage_factory):
+    # Even if the bury step did not see it (its lease expired just after), the takeover
+    # statement itself refuses a job that has no attempt left.
+    passage_factory(1, max_attempts=1)
+    job = queue.claim(engine, "w1", lease_s=30)
+    _expire_lease(engine, job.id)
+    with engine.begin() as conn:
+        assert queue._claim_one(conn, "w2", 30, expired=True) is None
+    assert queue.claim(engine, "w2") is None  # the sweep buries it instead
+    assert _job(session_factory, job.id).status == "dead"
