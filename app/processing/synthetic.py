@@ -262,7 +262,8 @@ class TrackParams:
     direction : {"facing", "trailing"}
         Facing move: impact on the crossing nose; trailing: on the wing rail.
     voided_sleepers : int
-        Number of consecutive voided sleepers centred on the sensor sleeper (0-5).
+        Number of consecutive voided sleepers centred on the sensor sleeper (0-9; an even
+        number extends one further in the direction of travel).
     void_gap_mm : float
         Gap between voided sleepers and ballast, mm; 0 means fully voided (no contact at all,
         the paper's 100 mm case).
@@ -270,7 +271,9 @@ class TrackParams:
         Total kinematic dip angle of the wheel at the transition, mrad; None: nominal crossing
         (4.0 facing, 4.6 trailing).
     geometry_factor : float
-        Degradation factor multiplying the dip (1.0 nominal; ~1.8 gives a worn crossing).
+        Degradation factor multiplying the dip and the transition-zone irregularity (1.0
+        nominal; crossing B of paper 6.2 is the irregularity of A with factor 1.8, see
+        :data:`CROSSING_GEOMETRIES`).
     pad_stiffness_mn_m : float or None
         Overrides the stiffness implied by ``pad``.
     rail_ei_mnm2 : float
@@ -278,7 +281,7 @@ class TrackParams:
     irregularity_rms_mm : float or None
         RMS of the vertical wheel-trajectory irregularity over the transition zone (wavelengths
         0.1-1.0 m, +-1.5 m around the impact point), mm, before ``geometry_factor``; None: the
-        calibrated nominal value.
+        smooth nominal design (0.05 mm); crossing A (good condition) is 0.2 mm.
     crossing_seed : int
         Seed of the irregularity shape: it belongs to the crossing, so every passage over the same
         crossing (same seed) meets the same geometry, whatever the passage seed.
