@@ -216,7 +216,11 @@ def analyse_passage(
     source: SpeedSource
     uncertainty: float | None = None
     if references is not None:
-        ident = _identify(a, fs, references)
+        try:
+            ident = _identify(a, fs, references)
+        except (ValueError, FloatingPointError) as err:
+            # Identification is an aid: without it the passage is still analysed.
+            flags.append(f"identification_failed: {' '.join(str(err).split())}")
     if speed_mps is not None:
         v, source = float(speed_mps), "given"
     elif ident is not None and ident.train_type is not None and ident.speed_mps is not None:

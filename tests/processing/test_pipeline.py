@@ -181,6 +181,16 @@ def test_unidentified_passage_falls_back_to_estimate(x2, monkeypatch) -> None:
     assert r.similarity == 0.3
 
 
+def test_failing_identification_is_a_flag_not_an_error(x2, monkeypatch) -> None:
+    def boom(*a):
+        raise ValueError("passage shorter than every reference")
+
+    monkeypatch.setattr(pipeline, "_identify", boom)
+    r = analyse_passage(as_recording(x2.acc_g), references=object(), speed_mps=40.0)
+    assert r.status == "ok" and r.train_type is None
+    assert "identification_failed: passage shorter than every reference" in r.flags
+
+
 def test_processing_failure_is_a_rejection(x2, monkeypatch) -> None:
     def boom(*a, **k):
         raise ValueError("no at-rest samples")
