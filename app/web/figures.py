@@ -321,6 +321,7 @@ def spectrum_figure(
     fig.update_yaxes(
         title_text="amplitude (mm)",
         type="log",
+        exponentformat="power",  # 10⁻⁴ rather than "100µ", which reads as a unit
         range=[np.log10(lo), np.log10(top) + 0.3] if top > 0 else None,
     )
     return _layout(fig, title)
