@@ -385,7 +385,7 @@ def _check_finite(acc: np.ndarray, where: str, line_of: object = None) -> None:
 
 def _gunzip(data: bytes, limit: int) -> bytes:
     """Decompress gzip in bounded chunks; refuse more than ``limit`` bytes of output."""
-    out: list[bytes] = []
+    out = io.BytesIO()  # getvalue() hands over its buffer: no second copy as b"".join makes
     total = 0
     buf = data
     while True:  # one iteration per gzip member (concatenated members are valid gzip)
@@ -404,7 +404,7 @@ def _gunzip(data: bytes, limit: int) -> bytes:
                     f"the gzip file expands to more than {limit} bytes, more than the sample "
                     "limit allows; it is refused (possible gzip bomb)",
                 )
-            out.append(chunk)
+            out.write(chunk)
             buf = d.unconsumed_tail
             if not buf and not chunk and not d.eof:
                 raise PassageFileError(
@@ -421,7 +421,7 @@ def _gunzip(data: bytes, limit: int) -> bytes:
                 f"the gzip file has {len(rest)} unexpected bytes after the compressed stream",
             )
         buf = rest
-    return b"".join(out)
+    return out.getvalue()
 
 
 # --------------------------------------------------------------------------------------------
