@@ -840,23 +840,31 @@ def simulate_passage(
     model = _track_model(track)
     reach = _INFLUENCE_TAPER_M[1]
     m_half = math.ceil(reach / v * fs_hz) + 1
-    n_fft = sfft.next_fast_len(n_full + 2 * m_half + int(0.2 * fs_hz), real=True)
+    # voided sleepers: the contact sets are resolved on a decimated grid (>= 4 kHz; the
+    # quasi-static response has no content near its Nyquist), n_fft a multiple of the factor
+    dec = max(1, int(fs_hz // 4000.0)) if len(model.sets) > 1 else 1
+    n_need = n_full + 2 * m_half + int(0.2 * fs_hz)
+    n_fft = dec * sfft.next_fast_len(math.ceil(n_need / dec), real=True)
     f = sfft.rfftfreq(n_fft, 1.0 / fs_hz)
     offset = _IMPACT_OFFSET_M[track.direction]
-    rows_all = np.concatenate([rows for _, rows, _ in model.sets], axis=0)  # (R, rail dofs)
-    t_rel = np.arange(-m_half, m_half + 1) / fs_hz
-    infl = _influence(model, rows_all, v * t_rel)  # (R, 2 m_half + 1), m/N
-    buf = np.zeros((rows_all.shape[0], n_fft))
-    buf[:, : m_half + 1] = infl[:, m_half:]
-    buf[:, -m_half:] = infl[:, :m_half]  # negative times wrap around (circular convolution)
-    infl_spec = sfft.rfft(buf, axis=1)
-    del buf
+
+    def influence_spectra(rows: np.ndarray, rate_hz: float, n: int) -> np.ndarray:
+        """rfft of the time-scaled influence lines sampled at ``rate_hz`` on a circular
+        buffer of ``n`` samples (negative times wrap around), shape (rows, n // 2 + 1)."""
+        m = math.ceil(reach / v * rate_hz) + 1
+        vals = _influence(model, rows, v * np.arange(-m, m + 1) / rate_hz)  # m/N
+        buf = np.zeros((rows.shape[0], n))
+        buf[:, : m + 1] = vals[:, m:]
+        buf[:, -m:] = vals[:, :m]
+        return sfft.rfft(buf, axis=1)
+
     # dynamic amplitudes are drawn here so that the random stream does not depend on voids
     p2_wheel = rng.lognormal(0.0, 0.1, axle_x.size)
     p1_passage = rng.lognormal(0.0, 0.15)  # wheel/rail condition, temperature of the day
     p1_wheel = rng.lognormal(0.0, 0.3, axle_x.size)  # wheel by wheel
     # the impacts use the same exponentials: t_imp = t_axle + offset / v (a phase shift)
-    lin_rows = model.sets[-1][1]
+    lin_set = model.sets[-1]  # all voided sleepers in contact (or no voids): linear, smooth
+    lin_rows = lin_set[1]
     receptance = float(_influence(model, lin_rows[:1], np.array([offset]))[0, 0])  # m/N
     amp2, amp1, (f2, f1), spec2, spec1 = _impact_parameters(
         track, layout, model, v, f, fs_hz, receptance, p2_wheel, p1_passage, p1_wheel
@@ -870,31 +878,38 @@ def simulate_passage(
     shift = np.exp(-2j * np.pi * f * (offset / v))
     # keep the whole circular buffer: parts of the passage before t = 0 (a short lead-in) wrap
     # to its end, and the derivative below must see them
-    per_out = sfft.irfft(infl_spec * load_sum, n_fft, axis=1)
-    n_out = 1 + len(model.voided_idx)
-    per_set = per_out.reshape(len(model.sets), n_out, n_fft)
-    for s_i, (_, _, gap_disp) in enumerate(model.sets):
-        per_set[s_i] += gap_disp[:, None]
-    if len(model.sets) == 1:
-        qs_m = per_set[0, 0].copy()
-    else:
+    qs_m = sfft.irfft(influence_spectra(lin_rows[:1], fs_hz, n_fft)[0] * load_sum, n_fft)
+    qs_m += lin_set[2][0]
+    if len(model.sets) > 1:
+        n_low = n_fft // dec
+        nf_low = n_low // 2 + 1
+        rows_all = np.concatenate([rows for _, rows, _ in model.sets], axis=0)  # (R, dofs)
+        spec_all = influence_spectra(rows_all, fs_hz / dec, n_low)
+        per_out = sfft.irfft(spec_all * load_sum[:nf_low], n_low, axis=1)
+        n_out = 1 + len(model.voided_idx)
+        per_set = per_out.reshape(len(model.sets), n_out, n_low)
+        for s_i, (_, _, gap_disp) in enumerate(model.sets):
+            per_set[s_i] += gap_disp[:, None]
         # active set: each voided sleeper is in contact exactly where its displacement >= gap
-        viol = np.zeros((len(model.sets), n_fft))
+        viol = np.zeros((len(model.sets), n_low))
         for s_i, (active, _, _) in enumerate(model.sets):
             for j in range(len(model.voided_idx)):
                 z = per_set[s_i, 1 + j] - model.gap_m
                 viol[s_i] += np.maximum(-z, 0.0) if j in active else np.maximum(z, 0.0)
         best = np.argmin(viol, axis=0)
-        qs_sel = per_set[best, 0, np.arange(n_fft)]
+        corr = per_set[best, 0, np.arange(n_low)] - per_set[-1, 0]
         # A hard bilinear contact puts a slope kink (an acceleration delta, as large as the
         # sample rate allows) where a gap closes or opens. The sleeper's inertia on the ballast
         # spreads that over about a millisecond: smooth the nonlinear part of the response with a
         # 1 ms Gaussian, which leaves a "slap" of ~1-2 g per closing (the multiple impacts of
-        # voided sleepers) and the smooth quasi-static shape untouched.
-        qs_lin = per_set[-1, 0]  # all voided sleepers in contact: linear, smooth
-        corr_spec = sfft.rfft(qs_sel - qs_lin) * np.exp(-0.5 * (2 * np.pi * f * _VOID_SLAP_S) ** 2)
-        qs_m = qs_lin + sfft.irfft(corr_spec, n_fft)
-    del per_out, per_set
+        # voided sleepers) and the smooth quasi-static shape untouched. The smoothed correction
+        # has nothing left near the decimated Nyquist, so it is brought to the full rate exactly
+        # by zero-padding its spectrum.
+        corr_spec = sfft.rfft(corr) * np.exp(-0.5 * (2 * np.pi * f[:nf_low] * _VOID_SLAP_S) ** 2)
+        full = np.zeros(f.size, dtype=complex)
+        full[:nf_low] = corr_spec * dec
+        qs_m = qs_m + sfft.irfft(full, n_fft)
+        del per_out, per_set, viol
 
     # ---- dynamic impact responses ---------------------------------------------------------------
     # irfft of a sampled continuous spectrum needs the factor fs (df = fs / n_fft)
