@@ -11,7 +11,7 @@ from app.cli import main
 from app.processing import identification as ident
 from app.processing import synthetic as syn
 
-FS_HZ = 4000.0  # the identification works on 20 Hz content; a lower rate keeps tests fast
+FS_HZ = 2000.0  # the identification works on 20 Hz content; a lower rate keeps tests fast
 SOFT = syn.TrackParams(pad="soft")
 STIFF = syn.TrackParams(pad="stiff")
 
@@ -109,7 +109,9 @@ def test_pipeline_falls_back_to_estimated_speed_without_a_match(refs):
     pipeline = pytest.importorskip("app.processing.pipeline")
     from app.processing.passage_file import Recording
 
-    p = syn.simulate_passage("regional", 38.0, track=SOFT, noise=syn.NoiseParams(), seed=31)
+    fs = 5000.0  # the pipeline's reconstruction wants more than the identification
+    p = syn.simulate_passage("regional", 38.0, track=SOFT, noise=syn.NoiseParams(), seed=31,
+                             fs_hz=fs)
     rec = Recording(acc_g=p.acc_g, fs_hz=p.fs_hz, format="npy")
     result = pipeline.analyse_passage(rec, references=refs)
     assert result.status == "ok", result.reject_reason
@@ -118,7 +120,7 @@ def test_pipeline_falls_back_to_estimated_speed_without_a_match(refs):
     assert result.speed_mps is not None and result.speed_mps > 0
     assert result.reference_set_version == refs.version
     # ... and a matching passage takes the identified speed.
-    q = syn.simulate_passage("X2", 38.0, track=SOFT, noise=syn.NoiseParams(), seed=32)
+    q = syn.simulate_passage("X2", 38.0, track=SOFT, noise=syn.NoiseParams(), seed=32, fs_hz=fs)
     matched = pipeline.analyse_passage(Recording(acc_g=q.acc_g, fs_hz=q.fs_hz, format="npy"),
                                        references=refs)
     assert matched.speed_source == "identified"
