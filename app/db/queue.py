@@ -223,6 +223,7 @@ def _claim_one(
         "attempts": Job.attempts + 1,
         "lease_owner": worker_id,
         "lease_expires_at": _later(conn, lease_s),
+        "started_at": now,
         "updated_at": now,
     }
     if expired:

@@ -52,6 +52,7 @@ def test_claim_complete_roundtrip(engine, session_factory, passage_factory):
     row = _job(session_factory, job.id)
     assert row.status == "running" and row.lease_owner == "w1" and row.attempts == 1
     assert row.lease_expires_at > dt.datetime.now(dt.UTC)
+    assert row.started_at is not None and row.started_at <= row.lease_expires_at
     with session_factory() as s:
         assert s.get(Passage, pid).status == "processing"
     assert queue.heartbeat(engine, job, lease_s=30)
@@ -59,6 +60,7 @@ def test_claim_complete_roundtrip(engine, session_factory, passage_factory):
         queue.complete(s, job)
     row = _job(session_factory, job.id)
     assert (row.status, row.lease_owner, row.finished_at is not None) == ("done", None, True)
+    assert row.started_at <= row.finished_at
     assert queue.claim(engine, "w1") is None
 
 
