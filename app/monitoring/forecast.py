@@ -76,6 +76,7 @@ def project_limit(
     min_days: int = 7,
     confidence: float = 0.90,
     horizon_days: float = 3650.0,
+    daily: pd.DataFrame | None = None,
 ) -> LimitProjection | None:
     """Project the date at which the robust trend of ``values_mm`` reaches ``limit_mm``.
 
@@ -95,6 +96,8 @@ def project_limit(
         Two-sided confidence of the slope interval.
     horizon_days : float
         Dates further than this beyond ``now`` are reported as None (not a useful forecast).
+    daily : DataFrame, optional
+        :func:`app.monitoring.trends.daily_stats` of the same values, if already computed.
 
     Returns
     -------
@@ -102,7 +105,7 @@ def project_limit(
         If the fitted level at ``now`` is already above the limit, ``date`` is the (past)
         date the line crossed it.
     """
-    d = daily_stats(recorded_at, values_mm)
+    d = daily if daily is not None else daily_stats(recorded_at, values_mm)
     if d.empty:
         return None
     now_ts = pd.Timestamp(now) if now is not None else pd.Timestamp(d.index.max())

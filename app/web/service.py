@@ -220,6 +220,7 @@ def trend_figure(
                 cfg.limit_mm,
                 now=tf["recorded_at"].iloc[-1],
                 window_days=cfg.trend_window_days,
+                daily=daily,
             )
         kw = {
             "limit": cfg.limit_mm,
