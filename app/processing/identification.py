@@ -915,7 +915,7 @@ def _segment_scores(
         energy = cext[(lags + off)[None, :] + sp["lengths"][:, None]]
         energy -= c_lo[None, :]
         # Coverage floor (see IdentificationParams.coverage_tolerance); also keeps 0/0 away.
-        floor = max(p.coverage_tolerance * sp["kappa"], 1e-3) * total
+        floor = max(max(p.coverage_tolerance * sp["kappa"], 1e-3) * total, 1e-30)
         np.maximum(energy, np.float32(floor), out=energy)
         np.sqrt(energy, out=energy)
         sim = c
@@ -1101,6 +1101,11 @@ def identify_prepared(
     """
     p = references.params
     u, coverage = _prepare_unknown(u, p)
+    # Too short to hold a bogie pattern at the correlation rate, or no energy at all (an
+    # all-zero record): nothing can match; no NaNs.
+    if u.size < 0.5 * p.fs_hz or not np.any(u):
+        zeros = dict.fromkeys(references.train_types, 0.0)
+        return Identification(None, None, 0.0, zeros, None, references.version, None, {})
     scores = _segment_scores(u, references, coverage=coverage)
     speeds = p.speed_grid()
     csum = np.concatenate(([0.0], np.cumsum(u * u)))

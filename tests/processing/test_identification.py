@@ -105,6 +105,14 @@ def test_no_matching_type_returns_no_type_and_no_speed(refs):
     assert res.best_type in {"X2", "X31", "freight"}
 
 
+@pytest.mark.parametrize("acc", [np.zeros(20000), np.ones(20000), np.arange(300.0)])
+def test_degenerate_input_identifies_nothing_without_nans(refs, acc):
+    res = ident.identify(acc, 20000.0, refs)
+    assert res.train_type is None and res.speed_mps is None
+    assert np.isfinite(res.similarity)
+    assert all(np.isfinite(v) for v in res.similarities.values())
+
+
 def test_pipeline_falls_back_to_estimated_speed_without_a_match(refs):
     pipeline = pytest.importorskip("app.processing.pipeline")
     from app.processing.passage_file import Recording
