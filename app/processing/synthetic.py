@@ -1416,7 +1416,11 @@ def passage_file_bytes(
     values = passage.acc_g if unit == "g" else passage.acc_g * G_MPS2
     col = "acc_g" if unit == "g" else "acc_mps2"
     meta = {"fs_hz": f"{passage.fs_hz:g}", "unit": unit}
-    meta.update({str(k).lower(): str(val) for k, val in (metadata or {}).items()})
+    for k, val in (metadata or {}).items():
+        key = str(k).strip().lower()
+        if key in meta and str(val) != meta[key]:
+            raise ValueError(f"metadata {key}={val!r} contradicts the passage ({meta[key]})")
+        meta[key] = str(val)
     if fmt in ("csv", "tsv"):
         sep = "," if fmt == "csv" else "\t"
         lines = [f"# {k}: {val}" for k, val in meta.items()]

@@ -433,3 +433,10 @@ def test_cli_validation_set_with_manifest(tmp_path) -> None:
         assert rec["track"]["pad"] == spec["track"].pad
         assert len(rec["true_axle_max_disp_mm"]) == rec["n_axles"] == len(rec["axle_times_s"])
         assert rec["mean_true_axle_max_disp_mm"] > 0.3
+
+
+def test_metadata_cannot_contradict_the_passage(small: syn.SyntheticPassage) -> None:
+    with pytest.raises(ValueError, match="fs_hz"):
+        syn.passage_file_bytes(small, "csv", metadata={"fs_hz": "20000"})
+    data = syn.passage_file_bytes(small, "csv", metadata={"FS_HZ": "5000", "Crossing": "X"})
+    assert data.decode().count("# fs_hz:") == 1 and "# crossing: X\n" in data.decode()
