@@ -328,14 +328,15 @@ class Identification:
         Separated subtype (``"X2"`` or ``"X31"``) when the class is separable at this crossing
         and exactly one member reaches ``subtype_threshold``.
     similarity : float
-        Best similarity over all candidate types (also when nothing is identified).
+        Similarity of ``best_type`` (also when nothing is identified).
     similarities : dict
         Best similarity per candidate train type (as labelled), each at its own best speed.
     speed_mps : float or None
         Speed of the identified class's best match, m/s; ``None`` when not identified.
     reference_set_version : str
     best_type : str or None
-        Train type (label) of the best match, whether or not it passed the threshold.
+        Train type (label) with the highest similarity among those passing the wheelbase check
+        (among all when none passes), whether or not it reaches the threshold.
     candidate_speeds_mps : dict
         Best speed per candidate train type, m/s.
     offset_s : float or None
