@@ -118,23 +118,16 @@ def analyse(ctx: JobContext) -> StoreFn:
         recording = read_passage(data, fs_hz=row.fs_hz, max_duration_s=settings.max_duration_s)
     except PassageFileError as exc:  # it was accepted at upload: a parser change, not bad luck
         raise PermanentJobError(f"{exc.code}: {exc}") from exc
-    speed_mps = _given_speed(recording.metadata)
-    result = analyse_passage(recording, speed_mps=speed_mps, references=_references(ctx, row.code))
+    # Like `crossmon analyze FILE`: the same file gives the same result through the service.
+    # (A speed in the file's metadata is not taken as "given"; labelled reference files carry
+    # their true speed there, which would bypass identification.)
+    result = analyse_passage(recording, references=_references(ctx, row.code))
 
     def store(session: Session) -> None:
         stored = store_result(session, job.passage_id, result, job_id=job.id)
         after_result(session, job.passage_id, stored)
 
     return store
-
-
-def _given_speed(metadata: dict[str, str]) -> float | None:
-    """A speed measured by the gateway (``speed_mps`` in the file's metadata), if valid."""
-    try:
-        value = float(metadata.get("speed_mps", ""))
-    except ValueError:
-        return None
-    return value if 0.0 < value < 200.0 else None
 
 
 def warm_up() -> None:
