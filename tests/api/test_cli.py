@@ -119,7 +119,7 @@ def test_import_is_resumable_and_reports_refusals(env, tmp_path, capsys):
 
 
 def test_import_through_the_api(tmp_path, capsys):
-    from tests.api.server import cli, serve
+    from tests.api.server import serve
 
     data_dir = tmp_path / "data"
     src = tmp_path / "in"
@@ -128,21 +128,24 @@ def test_import_through_the_api(tmp_path, capsys):
         (src / f"p{i}.csv").write_bytes(passage_csv(seed=40 + i))
     (src / "bad.csv").write_bytes(b"acc_g\n1\n")
     with serve(data_dir, workers=0) as (base, _proc):
-        cli("crossings", "add", "HOR-22A", "--data-dir", str(data_dir))
-        key = (
-            cli(
-                "keys",
-                "create",
-                "--name",
-                "gw",
-                "--crossing",
-                "HOR-22A",
-                "--data-dir",
-                str(data_dir),
+        # In-process CLI (the subprocess path is covered by tests/e2e): faster.
+        assert main(["crossings", "add", "HOR-22A", "--data-dir", str(data_dir)]) == 0
+        assert (
+            main(
+                [
+                    "keys",
+                    "create",
+                    "--name",
+                    "gw",
+                    "--crossing",
+                    "HOR-22A",
+                    "--data-dir",
+                    str(data_dir),
+                ]
             )
-            .strip()
-            .splitlines()[-1]
+            == 0
         )
+        key = capsys.readouterr().out.strip().splitlines()[-1]
         args = [
             "import",
             str(src),

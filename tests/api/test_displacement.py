@@ -27,6 +27,8 @@ def synthetic_file() -> bytes:
     return passage_file_bytes(simulate_passage("X2", 40.0, seed=5), fmt="npz")
 
 
+# The recomputation does not touch the database beyond one read: SQLite is enough.
+@pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
 def test_displacement_json_and_csv_match_the_pipeline(api, synthetic_file):
     analyse_passage = _pipeline_or_skip()
     from app.processing.passage_file import read_passage
@@ -63,6 +65,7 @@ def test_displacement_json_and_csv_match_the_pipeline(api, synthetic_file):
     assert api.client.get(f"{url}/raw").content == synthetic_file
 
 
+@pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
 def test_displacement_of_a_screened_out_passage_is_409(api):
     _pipeline_or_skip()
     # Sensor noise only: a valid file for the parser, rejected by screening (too weak).
