@@ -24,7 +24,7 @@ from app.processing.passage_file import Recording
 from app.processing.result import Axle, Bogie, PassageResult, SpeedSource
 
 # Bump the suffix on ANY change that alters results (stored results are keyed by it).
-ALGORITHM_VERSION = "crossmon-0.1.0+robust-4"
+ALGORITHM_VERSION = "crossmon-0.1.0+robust-5"
 
 
 @dataclass(frozen=True)
@@ -56,9 +56,11 @@ class ProcessingParams:
     disp_limit_mm : float
         Flag ``"max_disp_above_limit"`` above this per-passage maximum, mm (maintenance: 3 mm).
     speed_range_mps : (float, float)
-        Plausible train speeds; outside it the passage is flagged ``"speed_implausible"``,
-        and an estimate outside it is retried on the main impacts only (weak secondary bursts
-        dropped, flag ``"speed_from_main_impacts"``).
+        Plausible train speeds; outside it the passage is flagged ``"speed_implausible"``.
+    speed_retry_range_mps : (float, float)
+        Usual speeds at a crossing (the paper: 80-180 km/h; identification grid 20-60 m/s):
+        an estimate outside is retried on the main impacts only (weak secondary bursts
+        dropped) and replaced if the retry falls inside (flag ``"speed_from_main_impacts"``).
     speed_restart_mps : float
         Speed assumed for the first weak-burst pass of that retry, m/s (slowest typical).
     max_speed_rel_uncertainty : float
@@ -83,6 +85,7 @@ class ProcessingParams:
     axle_window_m: float = 1.25
     disp_limit_mm: float = 3.0
     speed_range_mps: tuple[float, float] = (10.0, 90.0)
+    speed_retry_range_mps: tuple[float, float] = (15.0, 65.0)
     speed_restart_mps: float = 20.0
     max_speed_rel_uncertainty: float = 0.05
     identified_speed_rel_uncertainty: float = 0.005
@@ -242,7 +245,7 @@ def analyse_passage(
                 flags=flags,
                 transient_end_s=scr.transient_end_s,
             )
-        lo, hi = p.speed_range_mps
+        lo, hi = p.speed_retry_range_mps
         if not lo <= est.speed_mps <= hi and impact_times.size >= 4:
             # Secondary bursts (a wheel hitting wing rail and nose, a void closing) make the
             # shortest recurring impact interval intra-wheel: speeds of 100-180 m/s. Retry

@@ -85,7 +85,7 @@ def test_estimated_speed_has_source_and_uncertainty(x2) -> None:
     # The reference-free estimate is used as is when plausible, else retried on the main
     # impacts (this soft-pad passage has a weak second burst 0.6 m after every wheel).
     est = pipeline.speed.estimate_speed(x2.acc_g, x2.fs_hz)
-    lo, hi = ProcessingParams().speed_range_mps
+    lo, hi = ProcessingParams().speed_retry_range_mps
     if lo <= est.speed_mps <= hi:
         assert r.speed_mps == pytest.approx(est.speed_mps)
         assert r.speed_uncertainty_mps == pytest.approx(est.uncertainty_mps)
