@@ -10,6 +10,7 @@ import os
 import signal
 import time
 
+import pytest
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 from workerkit import wait_for
@@ -32,6 +33,13 @@ def _running_job_of(factory, pid: int) -> Job | None:
 def _process_state(pid: int) -> str:
     with open(f"/proc/{pid}/stat") as f:
         return f.read().rsplit(")", 1)[1].split()[0]
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return _process_state(pid) not in ("Z", "X")
+    except FileNotFoundError:
+        return False
 
 
 def _all_finished(factory) -> bool:
@@ -174,3 +182,24 @@ def test_second_sigterm_releases_current_job(
     assert (job.status, job.attempts, job.lease_owner) == ("queued", 0, None)
     assert a.job_events(job_id=job.id, status="released")
     assert executions() == []
+
+
+@pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)  # DB-independent
+def test_pool_children_exit_when_the_pool_is_killed(
+    database_url, session_factory, passage_factory, spawn_worker, executions
+):
+    """kill -9 of the ``--concurrency`` parent leaves no orphan workers running."""
+    passage_factory(6)
+    pool = spawn_worker(
+        database_url, "sleepy", lease_s=10, concurrency=2, env={"XM_TEST_SLEEP_S": "0.5"}
+    )
+    started = wait_for(
+        lambda: [e for e in pool.events() if e.get("event") == "pool_started"], 30, "the pool"
+    )
+    children = started[0]["pids"]
+    wait_for(lambda: _running_job_of(session_factory, children[0]), 30, "a child at work")
+    pool.proc.kill()
+    pool.proc.wait()
+    wait_for(lambda: not any(_alive(pid) for pid in children), 20, "the children to exit")
+    # They finished the job in hand before leaving: nothing is left running.
+    assert {j.status for j in _jobs(session_factory)} <= {"done", "queued"}
