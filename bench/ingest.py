@@ -107,7 +107,7 @@ def cli(env: dict[str, str], *args: str) -> str:
 
 
 @contextlib.contextmanager
-def serve(data_dir: Path, workers: int, env: dict[str, str]) -> Iterator[str]:
+def serve(data_dir: Path, workers: int, env: dict[str, str], api_workers: int = 1) -> Iterator[str]:
     port = free_port()
     log = open(data_dir.parent / "serve.log", "ab")  # noqa: SIM115 - closed below
     proc = subprocess.Popen(
@@ -122,6 +122,8 @@ def serve(data_dir: Path, workers: int, env: dict[str, str]) -> Iterator[str]:
             str(data_dir),
             "--workers",
             str(workers),
+            "--api-workers",
+            str(api_workers),
             "--no-access-log",
             "--log-level",
             "warning",
@@ -256,7 +258,8 @@ def passage_counts(base: str) -> dict[str, int]:
 
 def latency_phase(args: argparse.Namespace, bases: list[tuple[np.ndarray, float]]) -> None:
     print(
-        f"\n== upload latency, crossmon serve --workers 0, backend {args.latency_backend}, "
+        f"\n== upload latency, crossmon serve --workers 0 --api-workers {args.api_workers}, "
+        f"backend {args.latency_backend}, "
         f"load average {load()}"
     )
     print(
@@ -266,7 +269,7 @@ def latency_phase(args: argparse.Namespace, bases: list[tuple[np.ndarray, float]
     seq = 0
     with tempfile.TemporaryDirectory() as tmp, database(args.latency_backend, Path(tmp)) as env:
         data_dir = Path(tmp) / "data"
-        with serve(data_dir, 0, env) as base:
+        with serve(data_dir, 0, env, args.api_workers) as base:
             key = setup_crossing(env, data_dir)
             for fmt in args.formats:
                 for conc in args.concurrency:
@@ -302,7 +305,7 @@ def throughput_phase(
     files = [make_file(bases[i % len(bases)], 10_000_000 + i, args.formats[0]) for i in range(n)]
     with tempfile.TemporaryDirectory() as tmp, database(backend, Path(tmp)) as env:
         data_dir = Path(tmp) / "data"
-        with serve(data_dir, args.workers, env) as base:
+        with serve(data_dir, args.workers, env, args.api_workers) as base:
             key = setup_crossing(env, data_dir)
             t0 = time.perf_counter()
             lat, wall, codes = asyncio.run(
@@ -387,6 +390,7 @@ def main() -> int:
     ap.add_argument("--requests", type=int, default=200, help="uploads per latency level")
     ap.add_argument("--passages", type=int, default=2000)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--api-workers", type=int, default=1, help="crossmon serve --api-workers")
     ap.add_argument("--upload-clients", type=int, default=4)
     ap.add_argument("--timeout-s", type=float, default=1800)
     args = ap.parse_args()

@@ -34,6 +34,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
         metavar="N",
         help="worker processes running the analysis (default 1; 0 = API only)",
     )
+    parser.add_argument(
+        "--api-workers",
+        type=int,
+        default=1,
+        metavar="N",
+        help="API (uvicorn) processes (default 1; more use more cores for uploads)",
+    )
     parser.add_argument("--log-level", default="info", help="uvicorn log level (default info)")
     parser.add_argument(
         "--access-log",
@@ -92,17 +99,21 @@ def run(args: argparse.Namespace) -> int:
 
     settings = settings_from_args(args)  # migrations applied here
     os.environ.setdefault("CROSSMON_DATA_DIR", str(settings.data_dir))
-    app = create_app(settings)
+    # Several API processes need an import string: each builds its app from the environment
+    # (CROSSMON_DATA_DIR was exported above, CROSSMON_DATABASE_URL is inherited).
+    app: Any = create_app(settings) if args.api_workers <= 1 else "app.main:create_app"
     workers = start_workers(settings, args.workers)
     print(
-        f"crossmon: API on http://{args.host}:{args.port} (docs /docs), {args.workers} worker(s),"
-        f" data in {settings.data_dir.resolve()}",
+        f"crossmon: API on http://{args.host}:{args.port} (docs /docs, {args.api_workers} API "
+        f"process(es)), {args.workers} worker(s), data in {settings.data_dir.resolve()}",
         file=sys.stderr,
         flush=True,
     )
     try:
         uvicorn.run(
             app,
+            factory=args.api_workers > 1,
+            workers=args.api_workers if args.api_workers > 1 else None,
             host=args.host,
             port=args.port,
             log_level=args.log_level,
