@@ -95,14 +95,19 @@ def timing(repeats: int = 7) -> None:
     rec = Recording(acc_g=acc, fs_hz=p.fs_hz, format="npy")
     for mode, v in (("given", 44.0), ("estimated", None)):
         analyse_passage(rec, speed_mps=v)
-        ts = []
+        wall, cpu = [], []
         for _ in range(repeats):
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             analyse_passage(rec, speed_mps=v)
-            ts.append(time.perf_counter() - t)
+            wall.append(time.perf_counter() - t)
+            cpu.append(time.process_time() - c)
+        # CPU time of this (single-threaded) process is the figure that survives a loaded
+        # machine; wall time is printed too.
         print(
-            f"analyse_passage 5 s / 20 kHz, speed {mode}: median {1000 * np.median(ts):.1f} ms "
-            f"(min {1000 * np.min(ts):.1f}, {repeats} runs)"
+            f"analyse_passage 5 s / 20 kHz, speed {mode}: "
+            f"median CPU {1000 * np.median(cpu):.1f} ms,"
+            f" wall {1000 * np.median(wall):.1f} ms (min wall {1000 * np.min(wall):.1f}, "
+            f"{repeats} runs, load average {os.getloadavg()[0]:.1f})"
         )
 
 

@@ -262,9 +262,10 @@ def impact_lag(
     displacement under all lagged impacts: unlike a per-axle argmax this stays centred when the
     two basins of a short bogie merge into one.
     """
-    t = np.arange(disp_mm.size) / fs_hz
     lags_s = np.arange(-search_m, search_m + 0.5 * step_m, step_m) / speed_mps
-    score = [np.sum(np.interp(events_s + lag, t, disp_mm, left=0.0, right=0.0)) for lag in lags_s]
+    # Displacement at every (lag, event) pair at once; sample positions, linear interpolation.
+    pos = (np.asarray(events_s)[None, :] + lags_s[:, None]) * fs_hz
+    score = np.interp(pos, np.arange(disp_mm.size), disp_mm, left=0.0, right=0.0).sum(axis=1)
     return float(lags_s[int(np.argmax(score))])
 
 
