@@ -8,6 +8,7 @@ a person understands. ``type`` is a relative URI under ``/problems/`` naming the
 
 from __future__ import annotations
 
+import re
 from http import HTTPStatus
 from typing import Any
 
@@ -16,7 +17,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ConfigDict, Field
 from starlette.exceptions import HTTPException as StarletteHTTPException
-from starlette.routing import Match
+from starlette.routing import compile_path
 
 PROBLEM_MEDIA_TYPE = "application/problem+json"
 
@@ -126,14 +127,31 @@ _HTTP_CODES = {
 }
 
 
+def _route_table(app: Any) -> list[tuple[re.Pattern[str], set[str]]]:
+    """(path regex, methods) of every route, prefixes included (cached on ``app.state``)."""
+    table = getattr(app.state, "_allow_table", None)
+    if table is None:
+        try:  # FastAPI >= 0.16x keeps included routers nested
+            from fastapi.routing import iter_route_contexts
+
+            items = [(c.path, c.methods) for c in iter_route_contexts(app.routes)]
+        except ImportError:  # older FastAPI flattens them into app.routes
+            items = [(getattr(r, "path", None), getattr(r, "methods", None)) for r in app.routes]
+        table = [
+            (compile_path(path)[0], set(methods)) for path, methods in items if path and methods
+        ]
+        app.state._allow_table = table
+    return table
+
+
 def _allowed_methods(request: Request) -> list[str]:
     """Every method of every route matching the path (Starlette lists only the first route's,
     and FastAPI makes one route per method)."""
+    path = request.url.path
     methods: set[str] = set()
-    for route in request.app.routes:
-        match, _ = route.matches({**request.scope, "method": "__none__"})
-        if match != Match.NONE:
-            methods |= set(getattr(route, "methods", None) or ())
+    for regex, route_methods in _route_table(request.app):
+        if regex.match(path):
+            methods |= route_methods
     return sorted(methods)
 
 

@@ -255,3 +255,13 @@ def test_openapi_document(client):
     assert {"202", "200", "401", "403", "404", "413", "415", "422"} <= set(upload["responses"])
     assert "/api/v1/crossings/{code}/passages:batch" in spec["paths"]
     assert client.get("/docs").status_code == 200
+
+
+def test_wrong_methods_are_405_with_the_full_allow_header(client):
+    r = client.delete("/api/v1/crossings")
+    assert r.status_code == 405 and r.json()["code"] == "method_not_allowed"
+    assert r.headers["allow"] == "GET, POST"
+    r = client.patch("/api/v1/crossings/HOR-22A:reprocess", json={})
+    assert r.status_code == 405 and r.headers["allow"] == "POST"
+    r = client.put("/api/v1/crossings/HOR-22A")
+    assert r.status_code == 405 and r.headers["allow"] == "GET, PATCH"
