@@ -91,17 +91,20 @@ def main() -> None:
     args = ap.parse_args()
     files = build()
     print(f"read_passage, {DURATION_S:g} s x {FS_HZ:g} Hz = {int(DURATION_S * FS_HZ)} samples")
-    print(f"{'format':22s} {'size MB':>9s} {'median s':>9s} {'min s':>7s} {'+peak RSS MiB':>14s}")
+    # CPU time as well: on a loaded machine the wall time says more about the neighbours
+    print(f"{'format':22s} {'size MB':>9s} {'median s':>9s} {'min s':>7s} {'min CPU s':>10s} "
+          f"{'+peak RSS MiB':>14s}")
     for name, (data, kwargs) in files.items():
-        times = []
+        times, cpu = [], []
         for _ in range(args.repeat):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             rec = read_passage(data, **kwargs)
             times.append(time.perf_counter() - t0)
+            cpu.append(time.process_time() - c0)
         assert rec.acc_g.size == int(DURATION_S * FS_HZ), name
         mem = peak_memory_mb(name, data)
         print(f"{name:22s} {len(data) / 1e6:9.1f} {statistics.median(times):9.3f} "
-              f"{min(times):7.3f} {mem:14.0f}")
+              f"{min(times):7.3f} {min(cpu):10.3f} {mem:14.0f}")
 
 
 if __name__ == "__main__":
