@@ -2,7 +2,7 @@
 
 Every 4xx/5xx of the API has the body ``{"type", "title", "status", "detail", "code", ...}``:
 ``code`` is a stable slug a gateway can switch on (for a refused passage file it is the
-``PassageFileError.code`` of the parser: ``"nan"``, ``"too_short"``, ...), ``detail`` a sentence
+``PassageFileError.code`` of the parser: ``"non_finite"``, ``"too_short"``, ...), ``detail`` a sentence
 a person understands. ``type`` is a relative URI under ``/problems/`` naming the code.
 """
 
@@ -33,7 +33,7 @@ class Problem(BaseModel):
     title: str = Field(description="Short summary of the problem type")
     status: int = Field(description="The HTTP status code")
     detail: str = Field(description="What is wrong with this request, for a person")
-    code: str = Field(description="Stable machine-readable slug", examples=["nan"])
+    code: str = Field(description="Stable machine-readable slug", examples=["non_finite"])
     instance: str | None = Field(default=None, description="The request path")
 
 

@@ -94,7 +94,7 @@ ERROR_CODES: dict[str, str] = {
 class PassageFileError(ValueError):
     """A passage file that cannot be accepted.
 
-    ``code`` is a stable machine-readable slug (e.g. ``"empty"``, ``"nan"``, ``"missing_fs"``,
+    ``code`` is a stable machine-readable slug (e.g. ``"empty"``, ``"non_finite"``, ``"missing_fs"``,
     ``"too_short"``); ``str(err)`` is a sentence a gateway integrator understands.
     """
 
