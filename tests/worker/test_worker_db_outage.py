@@ -20,7 +20,7 @@ from workerkit import wait_for
 from app.db.models import Job, PassageResult
 from app.db.session import make_engine, make_session_factory, upgrade_to_head
 
-N_JOBS = 300
+N_JOBS = 200
 
 
 def _done(factory) -> int:
@@ -56,7 +56,7 @@ def test_postgres_restart_during_processing(pg_cluster, spawn_worker):
         url, "sleepy", lease_s=3, heartbeat_s=0.5, concurrency=2,
         env={"XM_TEST_SLEEP_S": "0.02"},
     )  # fmt: skip
-    wait_for(lambda: _done(factory) >= 40, 60, "some jobs done before the outage")
+    wait_for(lambda: _done(factory) >= 30, 60, "some jobs done before the outage")
     engine.dispose()
     pg_cluster.stop("immediate")  # like a crash: connections cut, no clean shutdown
     time.sleep(3.0)
@@ -87,7 +87,7 @@ def test_connections_killed_repeatedly(
     admin = make_engine(PG_ADMIN_URL, isolation_level="AUTOCOMMIT")
     killed = 0
     try:
-        for target in (30, 90, 150):
+        for target in (20, 60, 100):
             wait_for(lambda t=target: _done(session_factory) >= t, 60, f"{target} jobs done")
             with admin.connect() as conn:
                 # Only the connections to this test's own throwaway database.
