@@ -86,6 +86,31 @@ def run(n: int, seed: int) -> None:
         print("\n".join(misses))
 
 
+def y25(n: int = 12, seed: int = 7) -> None:
+    """Freight with Y25 bogies (1.8 m wheelbase; not in ``TRAINS``), paper noise."""
+    rng = np.random.default_rng(seed)
+    counts = {"given": [0, 0], "estimated": [0, 0]}
+    for i in range(n):
+        track = syn.TrackParams(
+            ballast_stiffness_mn_m2=float(rng.uniform(10, 45)),
+            pad=str(rng.choice(["soft", "nominal", "stiff"])),  # type: ignore[arg-type]
+            direction=str(rng.choice(["facing", "trailing"])),  # type: ignore[arg-type]
+        )
+        p = syn.simulate_passage(
+            "freight_y25", float(rng.uniform(20, 60)), cars=6, track=track,
+            noise=syn.paper_noise(), seed=seed * 100 + i,
+        )  # fmt: skip
+        rec = Recording(acc_g=p.acc_g, fs_hz=p.fs_hz, format="npy")
+        for mode in counts:
+            r = analyse_passage(rec, speed_mps=p.speed_mps if mode == "given" else None)
+            if r.status != "ok":
+                continue
+            counts[mode][1] += 1
+            counts[mode][0] += len(r.axles) == p.n_axles
+    for mode, (ex, cnt) in counts.items():
+        print(f"Y25 freight (1.8 m bogies), speed {mode}: {ex}/{cnt} exact")
+
+
 def timing(repeats: int = 7) -> None:
     p = syn.simulate_passage(
         "X2", 44.0, noise=syn.paper_noise(), seed=5, lead_in_s=0.6, lead_out_s=0.6
@@ -115,4 +140,5 @@ if __name__ == "__main__":
     n_arg = int(sys.argv[1]) if len(sys.argv) > 1 else 100
     seed_arg = int(sys.argv[2]) if len(sys.argv) > 2 else 1
     run(n_arg, seed_arg)
+    y25()
     timing()
