@@ -186,6 +186,13 @@ def test_readable_summary(capsys, files) -> None:
     assert "axles" in text and "speed 35.00 m/s (given)" in text and "band RMS" in text
 
 
+def test_speed_must_be_positive(capsys, files) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(["analyze", str(files["good"]), "--speed-mps", "-3"])
+    assert exc.value.code == 2
+    assert "--speed-mps" in capsys.readouterr().err
+
+
 def test_references_dir_that_does_not_exist(capsys, files, tmp_path) -> None:
     code, out, err = run_cli(capsys, str(files["good"]), "--references", str(tmp_path / "none"))
     assert code == 2 and out == []

@@ -44,18 +44,29 @@ JSON_KEYS = (
 )
 
 
+def _positive(text: str) -> float:
+    """argparse type: a finite number > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (value > 0 and value < float("inf")):
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
+    return value
+
+
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("files", nargs="+", metavar="FILE", help="passage files (any format)")
     parser.add_argument(
         "--fs-hz",
-        type=float,
+        type=_positive,
         default=None,
         metavar="HZ",
         help="sample rate when the file does not say, Hz",
     )
     parser.add_argument(
         "--speed-mps",
-        type=float,
+        type=_positive,
         default=None,
         metavar="V",
         help="known train speed, m/s (else identified or estimated)",

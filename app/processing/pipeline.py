@@ -214,7 +214,10 @@ def analyse_passage(
     idx = np.clip(np.round(impact_times * fs).astype(int), 0, a.size - 1)
     impact_strength = envelope[idx]
 
-    # Speed: given > identified > estimated.
+    # Speed: given > identified > estimated. A given speed that is no speed is ignored.
+    if speed_mps is not None and not (np.isfinite(speed_mps) and speed_mps > 0):
+        flags.append(f"given_speed_invalid: {speed_mps!r}")
+        speed_mps = None
     ident = None
     source: SpeedSource
     uncertainty: float | None = None

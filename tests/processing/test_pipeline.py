@@ -77,6 +77,13 @@ def test_given_speed_axles_bogies_and_indicators(x2) -> None:
     json.dumps(r.to_json(), allow_nan=False)
 
 
+@pytest.mark.parametrize("bad", [0.0, -40.0, float("nan")])
+def test_invalid_given_speed_is_ignored_and_flagged(x2, bad: float) -> None:
+    r = analyse_passage(as_recording(x2.acc_g), speed_mps=bad)
+    assert r.status == "ok" and r.speed_source == "estimated"
+    assert any(f.startswith("given_speed_invalid") for f in r.flags)
+
+
 def test_estimated_speed_has_source_and_uncertainty(x2) -> None:
     r = analyse_passage(as_recording(x2.acc_g))
     assert r.status == "ok"
