@@ -173,7 +173,9 @@ def _short(exc: BaseException) -> str:
 
 
 def _engine_options(config: WorkerConfig) -> dict[str, Any]:
-    """PostgreSQL: a worker session left idle inside a transaction (process paused or stuck
+    """Engine options of a worker.
+
+    PostgreSQL: a worker session left idle inside a transaction (process paused or stuck
     mid-transaction) is ended by the server after one lease, so the job's row lock cannot
     outlive the lease and block the takeover. The worker's own transactions last ms."""
     from sqlalchemy.engine import make_url
@@ -181,7 +183,12 @@ def _engine_options(config: WorkerConfig) -> dict[str, Any]:
     if make_url(config.database_url).get_backend_name() != "postgresql":
         return {}
     timeout_ms = int(max(1.0, config.lease_s) * 1000)
-    return {"connect_args": {"options": f"-c idle_in_transaction_session_timeout={timeout_ms}"}}
+    return {
+        "connect_args": {"options": f"-c idle_in_transaction_session_timeout={timeout_ms}"},
+        # No pre-ping round trip per transaction (two per job): every database call of the
+        # worker is retried anyway, and a dead connection invalidates the pool on first use.
+        "pool_pre_ping": False,
+    }
 
 
 class Worker:
