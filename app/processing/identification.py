@@ -310,7 +310,9 @@ class ReferenceSet:
             segments=segs,
             classes=dict(meta["classes"]),
             separable={k: bool(v) for k, v in meta["separable"].items()},
-            params=IdentificationParams(**meta["params"]),
+            params=IdentificationParams(
+                **{k: tuple(v) if isinstance(v, list) else v for k, v in meta["params"].items()}
+            ),
             version=meta["version"],
         )
 
