@@ -43,7 +43,7 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from sqlalchemy import Engine
-from sqlalchemy.exc import DBAPIError, IntegrityError
+from sqlalchemy.exc import DBAPIError, InterfaceError, OperationalError
 from sqlalchemy.orm import Session, sessionmaker
 
 from app.db import queue
@@ -168,6 +168,11 @@ class _Heartbeat(threading.Thread):
             self.join(timeout=5)
 
 
+def is_transient(exc: DBAPIError) -> bool:
+    """An outage (connection lost or refused, server restarting, SQLite busy), not a bug."""
+    return bool(exc.connection_invalidated) or isinstance(exc, OperationalError | InterfaceError)
+
+
 def _short(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"[:500]
 
@@ -241,15 +246,16 @@ class Worker:
 
         Gives up (re-raises) once ``time.monotonic()`` passes ``deadline()`` (the end of our
         lease: after it the fence refuses us anyway) or, without a deadline, when stopping.
-        Integrity errors are not retried (they are bugs or conflicts, not outages).
+        Only outages are retried (:func:`is_transient`); other database errors (a constraint,
+        a value too long) are raised at once and fail the attempt.
         """
         delay = 0.1
         while True:
             try:
                 value = fn()
-            except IntegrityError:
-                raise
             except DBAPIError as exc:
+                if not is_transient(exc):
+                    raise
                 now = time.monotonic()
                 if self._db_down_since is None:
                     self._db_down_since = now
@@ -296,8 +302,13 @@ class Worker:
                             self.engine, self.worker_id, cfg.lease_s, reclaim=sweep
                         ),
                     )
-                except DBAPIError:
-                    break  # stopping while the database is away
+                except DBAPIError as exc:
+                    if is_transient(exc):
+                        break  # stopping while the database is away
+                    # Not an outage (schema missing or behind, permissions): exit non-zero
+                    # so the supervisor shows it, rather than spinning on it.
+                    _log("fatal", worker=self.worker_id, during="claim", error=_short(exc))
+                    raise
                 idle = job is None
                 if job is None:
                     if cfg.exit_when_idle and sweep:
@@ -377,10 +388,10 @@ class Worker:
             self._db("complete", txn, deadline=lambda: beat.valid_until)
         except queue.LeaseLostError:
             return {"status": "lease_lost"}
-        except IntegrityError as exc:
-            return self._record_failure(job, exc, beat)
         except DBAPIError as exc:
-            return {"status": "abandoned", "error": _short(exc)}
+            if is_transient(exc):  # the database stayed away past our lease
+                return {"status": "abandoned", "error": _short(exc)}
+            return self._record_failure(job, exc, beat)
         except Exception as exc:  # store() raised: a failed attempt like any other
             return self._record_failure(job, exc, beat)
         return {"status": "done"}

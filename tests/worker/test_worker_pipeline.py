@@ -111,3 +111,35 @@ def test_unknown_job_kind_is_dead_at_once(database_url, session_factory, tmp_pat
         job = s.scalar(select(Job))
         assert (job.status, job.attempts) == ("dead", 1)
         assert "unknown job kind 'frobnicate'" in job.last_error
+
+
+@pytest.mark.postgres
+@pytest.mark.parametrize("database_url", ["postgresql"], indirect=True)  # SQLite: no VARCHAR limit
+def test_non_transient_store_error_fails_the_attempt(
+    database_url, session_factory, tmp_path, caplog, monkeypatch
+):
+    """A database error that is not an outage (here a value too long for its column) is a
+    failed attempt with the error kept, not an endless retry."""
+    import worker.jobs as jobs
+    from app.processing.result import PassageResult
+
+    store = FilesystemStore(tmp_path / "store")
+    _ingest(session_factory, store, b"x")
+
+    def bad(ctx):
+        res = PassageResult(
+            status="ok", reject_reason=None, fs_hz=1.0, duration_s=1.0, peak_acc_g=1.0,
+            algorithm_version="v" * 500, params={},
+        )  # fmt: skip
+
+        def store_fn(session) -> None:
+            results_mod.store_result(session, ctx.job.passage_id, res, job_id=ctx.job.id)
+
+        return store_fn
+
+    monkeypatch.setitem(jobs.HANDLERS, "analyse", bad)
+    _run_worker(database_url, tmp_path / "store", caplog)
+    with session_factory() as s:
+        job = s.scalar(select(Job))
+    assert job.status == "queued" and job.attempts == 1  # retried later with backoff
+    assert "StringDataRightTruncation" in job.last_error or "too long" in job.last_error
