@@ -33,6 +33,7 @@ def run(n: int, seed: int) -> None:
     tally: dict[tuple[str, str], list[int]] = defaultdict(lambda: [0, 0, 0])  # exact, n, rej
     per_class: dict[tuple[str, str], list[int]] = defaultdict(lambda: [0, 0])
     misses: list[str] = []
+    reasons: dict[str, int] = defaultdict(int)
     for k, spec in enumerate(syn.validation_specs(n, seed)):
         missing = int(rng.integers(1, 3)) if rng.random() < 0.25 else 0
         noise_name = "paper" if k % 2 == 0 else "sensor"
@@ -43,6 +44,8 @@ def run(n: int, seed: int) -> None:
             cell = tally[(noise_name, mode)]
             if r.status != "ok":
                 cell[2] += 1
+                if mode == "given":
+                    reasons[(r.reject_reason or "?").split(":")[0]] += 1
                 continue
             t0 = r.duration_s - r.displacement_mm.size / r.fs_hz
             n_true = int(np.sum(p.axle_times_s >= t0))
@@ -78,6 +81,7 @@ def run(n: int, seed: int) -> None:
             f"  speed given, all noise: {total_exact}/{total_n} = "
             f"{100 * total_exact / total_n:.1f} %"
         )
+    print("Rejections (speed given), by reason:", dict(reasons))
     print("Per class (speed given): exact/n")
     for (cls, noise_name), (ex, cnt) in sorted(per_class.items()):
         print(f"  {cls:32s} {noise_name:6s} {ex}/{cnt}")
