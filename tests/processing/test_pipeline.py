@@ -222,3 +222,22 @@ def test_params_as_dict_is_json_and_complete() -> None:
     ):
         assert key in d
     np.testing.assert_allclose(ProcessingParams().grid_m(), SIGNATURE_GRID_M)
+
+
+@pytest.mark.parametrize("case", ["noise", "spike", "sine", "ramp", "one_second"])
+def test_odd_recordings_never_raise(case: str) -> None:
+    rng = np.random.default_rng(1)
+    fs, n = 20000.0, 60000
+    acc = {
+        "noise": 5.0 * rng.standard_normal(n),
+        "spike": np.r_[np.zeros(n // 2), [20.0], np.zeros(n // 2)],
+        "sine": 3.0 * np.sin(2 * np.pi * 50.0 * np.arange(n) / fs),
+        "ramp": np.linspace(-5.0, 5.0, n),
+        "one_second": 3.0 * rng.standard_normal(int(fs)),
+    }[case]
+    r = analyse_passage(as_recording(acc, fs))
+    assert r.status in ("ok", "rejected")
+    json.dumps(r.to_json(), allow_nan=False)
+    if r.status == "ok":
+        # No train: no loaded wheel impacts, so no axles from impacts.
+        assert "axles_from_displacement" in r.flags or "no_axles" in r.flags
