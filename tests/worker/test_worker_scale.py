@@ -1,4 +1,5 @@
-"""Many worker processes on PostgreSQL: no job completed twice, none lost (acceptance 2)."""
+"""Many worker processes: no job completed twice, none lost (acceptance 2 on PostgreSQL;
+the same on SQLite with fewer processes)."""
 
 from __future__ import annotations
 
@@ -43,3 +44,22 @@ def test_8_workers_1000_jobs_exactly_once(
     print(
         f"\n{N_JOBS} jobs, {len(workers)} workers: {elapsed:.1f} s, {N_JOBS / elapsed:.0f} jobs/s"
     )
+
+
+@pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
+def test_sqlite_4_workers_exactly_once(
+    database_url, session_factory, passage_factory, spawn_worker, executions
+):
+    """The embedded default (``crossmon serve --workers N`` on SQLite): several processes
+    claiming under BEGIN IMMEDIATE never share a job and lose none."""
+    n_jobs = 300
+    passage_factory(n_jobs, max_attempts=3)
+    pool = spawn_worker(database_url, "fast", lease_s=30, concurrency=4, extra=["--exit-when-idle"])
+    assert pool.proc.wait(120) == 0
+    rows = executions()
+    completed = [r.job_id for r in rows]
+    assert len(completed) == len(set(completed)) == n_jobs
+    with session_factory() as s:
+        assert s.scalar(select(func.count()).where(Job.status == "done")) == n_jobs
+        assert s.scalar(select(func.max(Job.attempts))) == 1
+    assert len({r.worker for r in rows}) >= 2
