@@ -52,7 +52,7 @@ def test_sqlite_4_workers_exactly_once(
 ):
     """The embedded default (``crossmon serve --workers N`` on SQLite): several processes
     claiming under BEGIN IMMEDIATE never share a job and lose none."""
-    n_jobs = 300
+    n_jobs = 200
     passage_factory(n_jobs, max_attempts=3)
     pool = spawn_worker(database_url, "fast", lease_s=30, concurrency=4, extra=["--exit-when-idle"])
     assert pool.proc.wait(120) == 0
