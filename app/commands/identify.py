@@ -46,6 +46,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="tell subtypes of a class apart at --subtype-threshold: auto decides from the "
              "references (leave-one-out), default auto",
     )
+    parser.add_argument(
+        "--subtype-rule", choices=("similarity", "wheelbase"), default="similarity",
+        help="separate subtypes by --subtype-threshold (paper, default) or by the only member "
+             "whose wheelbase matches the wheel impacts",
+    )
     parser.add_argument("--threshold", type=float, default=0.80,
                         help="similarity that identifies a class (default 0.80)")
     parser.add_argument("--subtype-threshold", type=float, default=0.95,
@@ -70,6 +75,7 @@ def run(args: argparse.Namespace) -> int:
     params = ident.IdentificationParams(
         speed_min_mps=lo, speed_max_mps=hi, speed_step_mps=step,
         type_threshold=args.threshold, subtype_threshold=args.subtype_threshold,
+        subtype_rule=args.subtype_rule,
     )
     sep = {"auto": None, "yes": True, "no": False}[args.separate_subtypes]
     try:

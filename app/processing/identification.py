@@ -116,6 +116,11 @@ class IdentificationParams:
         ``None`` disables it.
     wheelbase_range_m : (float, float)
         Axle spacings counted as within one bogie, m.
+    subtype_rule : {"similarity", "wheelbase"}
+        ``"similarity"`` (paper): a subtype is separated when exactly one member reaches
+        ``subtype_threshold`` and the set is separable. ``"wheelbase"`` (not in the paper):
+        when exactly one member of the identified class passes the wheelbase check (all
+        members checked), whatever the similarity level and the set's separability.
     onset_guard : bool
         Treat as missing the start of the unknown while its 50 ms energy is four times above
         anything in the rest of the record (95th percentile): the remains of a wake-up
@@ -140,6 +145,7 @@ class IdentificationParams:
     bogie_rel_height: float = 0.02
     refine_speed: bool = True
     onset_guard: bool = True
+    subtype_rule: str = "similarity"
     wheelbase_tolerance: float | None = 0.05
     wheelbase_range_m: tuple[float, float] = (1.4, 3.6)
 
@@ -1045,7 +1051,12 @@ def _decide(
     cls = refs.class_of(best_type)
     members = refs.members(cls)
     subtype = None
-    if len(members) > 1 and refs.separable.get(cls, False):
+    if len(members) > 1 and p.subtype_rule == "wheelbase":
+        checked = [t for t in members if mismatch.get(t) is not None]
+        passing = [t for t in checked if consistent(t)]
+        if len(checked) == len(members) and len(passing) == 1:
+            subtype = passing[0]
+    elif len(members) > 1 and refs.separable.get(cls, False):
         above = [t for t in members if per_type[t][0] >= p.subtype_threshold and consistent(t)]
         if len(above) == 1:
             subtype = above[0]

@@ -172,6 +172,21 @@ def test_subtypes_separate_only_where_allowed(ref_passages, refs):
         assert auto.train_subtype == "X31"
 
 
+def test_subtype_from_the_wheelbase_check(ref_passages):
+    labelled = [_labelled(q, f"ref{i}") for i, q in enumerate(ref_passages)]
+    refs = ident.build_reference_set(
+        labelled, cut_transients=False, separate_subtypes=False,
+        params=ident.IdentificationParams(subtype_rule="wheelbase"),
+    )
+    for train, v, seed in (("X2", 29.0, 101), ("X31", 52.5, 102)):
+        p = _passage(train, v, seed)
+        res = ident.identify(p.acc_g, p.fs_hz, refs)
+        assert res.train_type == "X2/X31"
+        assert res.train_subtype == train, res
+        other = "X31" if train == "X2" else "X2"
+        assert abs(res.wheelbase_mismatch[train]) <= 0.05 < abs(res.wheelbase_mismatch[other])
+
+
 def test_batched_correlation_matches_the_plain_loop(ref_passages):
     # A coarser grid keeps the plain loop (one correlation per speed) fast enough for the suite.
     params = ident.IdentificationParams(speed_step_mps=0.4)
