@@ -193,13 +193,12 @@ def accuracy(args: argparse.Namespace) -> None:
     tol = refs["soft"].params.wheelbase_tolerance or 0.0
     for spec, res, _ in rows:
         if spec["train"] in ("X2", "X31") and res.train_type == "X2/X31":
-            ok = [t for t in ("X2", "X31")
-                  if res.wheelbase_mismatch.get(t) is not None
-                  and abs(res.wheelbase_mismatch[t]) <= tol]
-            wb[(spec["train"], ok[0] if len(ok) == 1 else "none")] += 1
+            # The rule of IdentificationParams(subtype_rule="wheelbase"), applied afterwards.
+            checked = [t for t in ("X2", "X31") if res.wheelbase_mismatch.get(t) is not None]
+            ok = [t for t in checked if abs(res.wheelbase_mismatch[t]) <= tol]
+            wb[(spec["train"], ok[0] if len(checked) == 2 and len(ok) == 1 else "none")] += 1
     cells = ", ".join(f"{a}->{b}: {k}" for (a, b), k in sorted(wb.items()))
-    print(f"  informative, not used: subtype = the only member passing the wheelbase check "
-          f"(both crossings): {cells}")
+    print(f"  with subtype_rule='wheelbase' (not the default; both crossings): {cells}")
 
     err_id, err_ok, err_est = [], [], []
     by = defaultdict(list)
