@@ -44,14 +44,6 @@ def _class(t: str | None) -> str:
     return ident.DEFAULT_CLASSES.get(t, t)
 
 
-def _screening_available() -> bool:
-    try:
-        from app.processing import screening  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
 def _cut(p: syn.SyntheticPassage, how: str) -> int:
     if how == "screening":
         return ident.transient_cut_index(p.acc_g, p.fs_hz)
@@ -110,9 +102,6 @@ def _pct(x, q) -> str:
 
 def accuracy(args: argparse.Namespace) -> None:
     cut = args.cut
-    if cut == "screening" and not _screening_available():
-        print("NOTE: app.processing.screening is not importable: no transient cut (--cut none)")
-        cut = "none"
     t0 = time.perf_counter()
     refs = {pad: build_references(pad, args.refs_per_type, args.seed + 100 + j, cut)
             for j, pad in enumerate(CROSSINGS)}

@@ -696,10 +696,8 @@ def transient_cut_index(acc_g: np.ndarray, fs_hz: float) -> int:
     reference it would dominate the 20 Hz signal and the bogie search, so references and the
     CLI's unknowns are cut the way the pipeline cuts them.
     """
-    try:
-        from app.processing import screening
-    except ImportError:  # pragma: no cover - screening lands with the parser's work
-        return 0
+    from app.processing import screening
+
     return int(screening.screen(np.asarray(acc_g, float), float(fs_hz)).start_index)
 
 
