@@ -46,6 +46,7 @@ def test_8_workers_1000_jobs_exactly_once(
     )
 
 
+@pytest.mark.slow  # ~10-20 s; the default run keeps the PostgreSQL acceptance test
 @pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
 def test_sqlite_4_workers_exactly_once(
     database_url, session_factory, passage_factory, spawn_worker, executions
