@@ -14,7 +14,7 @@ What it does, in order:
    and analysed passages.
 4. Keeps serving the dashboard until Ctrl-C (``--no-serve`` exits when the queue is empty).
 
-Scenarios: HOR-22A's ballast settles (stiffness 30 -> 9 MN/m/m and three sleepers loosening)
+Scenarios: HOR-22A's ballast settles (stiffness 30 -> 7.5 MN/m/m, three sleepers loosening)
 so its robust displacement approaches the 3 mm limit; STE-21A's crossing geometry degrades
 (dip factor 1 -> 2.2 from day 30: band RMS rises against its own baseline); HOR-21B's sensor
 stops 150 h before the end (silent: at two trains a day the silent threshold adapts to
@@ -237,10 +237,10 @@ def track_for(c: dict[str, Any], day: float, days: float) -> Any:
     if c.get("scenario") == "ballast":
         # settlement accelerates slightly: stiffness falls, three sleepers loosen
         s = u**1.3
-        kw["ballast_stiffness_mn_m2"] = 30.0 - 21.0 * s
-        if s > 0.15:
+        kw["ballast_stiffness_mn_m2"] = 30.0 - 22.5 * s
+        if s > 0.12:
             kw["voided_sleepers"] = 3
-            kw["void_gap_mm"] = 0.15 + 1.1 * (s - 0.15) / 0.85
+            kw["void_gap_mm"] = 0.15 + 1.35 * (s - 0.12) / 0.88
     elif c.get("scenario") == "geometry":
         g = max(0.0, (day - 30.0) / max(days - 30.0, 1.0))
         kw["geometry_factor"] = 1.0 + 1.2 * min(g, 1.0)

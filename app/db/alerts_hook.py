@@ -35,7 +35,7 @@ from app.monitoring.forecast import project_limit
 
 log = logging.getLogger(__name__)
 
-BASELINE_MIN_PASSAGES = 50
+BASELINE_MIN_PASSAGES = 20
 DEFAULT_CONFIG = rules.AlertConfig()
 
 
@@ -117,12 +117,21 @@ def evaluate_crossing(
     baseline = base_state.baseline if base_state is not None else None
     fixed = base_state is not None and (base_state.details or {}).get("baseline_fixed")
     if not fixed:
-        first = q.first_valid_values(
-            session, crossing.id, "band_rms_mm", cfg.band_baseline_passages
+        # Baseline: the first 200 valid passages, but only from the crossing's first 30 days
+        # (at thin traffic 200 passages would reach into the period being judged).
+        first, t_first = q.first_valid_values(
+            session,
+            crossing.id,
+            "band_rms_mm",
+            cfg.band_baseline_passages,
+            days=cfg.band_baseline_days,
         )
         b = rules.band_baseline(first, cfg.band_baseline_passages, BASELINE_MIN_PASSAGES)
         baseline = None if not np.isfinite(b) else b
-        fixed = first.size >= cfg.band_baseline_passages
+        period_over = t_first is not None and pd.Timestamp(data_now) >= pd.Timestamp(
+            t_first
+        ) + pd.Timedelta(days=cfg.band_baseline_days)
+        fixed = baseline is not None and (first.size >= cfg.band_baseline_passages or period_over)
     band = q.last_valid_values(session, crossing.id, "band_rms_mm", cfg.window_passages)
     r_band = rules.band_rms_rule(band, baseline, prev.get("band_rms", "ok"), cfg)  # type: ignore[arg-type]
     r_band = dataclasses.replace(r_band, details={**r_band.details, "baseline_fixed": bool(fixed)})

@@ -351,18 +351,35 @@ def last_valid_values(session: Session, crossing_id: int, column: str, n: int) -
     return np.array(list(session.scalars(stmt))[::-1], dtype=float)
 
 
-def first_valid_values(session: Session, crossing_id: int, column: str, n: int) -> np.ndarray:
-    """The first ``n`` finite values (oldest first): the crossing's own baseline period."""
+def first_valid_values(
+    session: Session, crossing_id: int, column: str, n: int, days: float | None = None
+) -> tuple[np.ndarray, dt.datetime | None]:
+    """The crossing's baseline period: the first ``n`` finite values (oldest first), only from
+    the first ``days`` after its first valid passage when given. Returns (values, first time).
+    """
     col = getattr(PassageResult, column)
+    valid = (Passage.crossing_id == crossing_id, PassageResult.status == "ok", col.is_not(None))
+    first = session.scalar(
+        select(func.min(Passage.recorded_at))
+        .select_from(Passage)
+        .join(PassageResult, _current_join())
+        .where(*valid)
+    )
+    if first is None:
+        return np.array([], dtype=float), None
+    if isinstance(first, str):  # aggregate over SQLite's text column
+        first = pd.Timestamp(first, tz="UTC").to_pydatetime()
     stmt = (
         select(col)
         .select_from(Passage)
         .join(PassageResult, _current_join())
-        .where(Passage.crossing_id == crossing_id, PassageResult.status == "ok", col.is_not(None))
+        .where(*valid)
         .order_by(Passage.recorded_at, Passage.id)
         .limit(n)
     )
-    return np.array(list(session.scalars(stmt)), dtype=float)
+    if days is not None:
+        stmt = stmt.where(Passage.recorded_at < first + dt.timedelta(days=days))
+    return np.array(list(session.scalars(stmt)), dtype=float), first
 
 
 # ----------------------------------------------------------------------------------- alerts

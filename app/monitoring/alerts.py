@@ -6,7 +6,8 @@ Rules (each gives a level ``ok`` < ``warning`` < ``alarm`` for one crossing):
   one noisy passage) against the crossing's limit (default 3 mm): warning from 80 % of it.
 - ``band_rms``: the median of the last 25 valid ``band_rms_mm`` (0.1-1.0 m wavelengths, the
   crossing-geometry indicator, paper section 6.2) against the crossing's *own* baseline (the
-  median of its first valid passages): warning above 1.5x, alarm above 2x. The worn crossing of
+  median of its first 200 valid passages within its first 30 days): warning above 1.5x,
+  alarm above 2x. The worn crossing of
   the paper's simulation gives +78 %, so 1.5x sits between a good and a worn crossing.
 - ``silent``: no passage for ``silent_after_h`` hours (warning: a sensor or telecom problem,
   not a track condition).
@@ -51,6 +52,7 @@ class AlertConfig:
     band_rms_factor: float = 1.5
     band_rms_alarm_factor: float = 2.0
     band_baseline_passages: int = 200
+    band_baseline_days: float = 30.0
     silent_after_h: float = 24.0
     trend_window_days: float = 60.0
 

@@ -109,3 +109,23 @@ def test_silent_sensor_on_network_clock(session_factory):
         cid = s.scalar(select(Crossing.id).where(Crossing.code == "HOR-21B"))
         ((a, _),) = q.list_alerts(s, crossing_id=cid)
         assert a.kind == "silent" and a.state == "open"
+
+
+def test_band_baseline_is_the_first_30_days(session_factory):
+    # two passages a day: 0.03 mm for 30 days, then the geometry degrades to 0.06 mm.
+    # The baseline must come from the first 30 days only (ratio 2 -> alarm); the first 200
+    # passages would span the whole period and dilute the rise (ratio 1.33 -> ok).
+    add_results(
+        session_factory,
+        "STE-21A",
+        120,
+        band_fn=lambda i: 0.03 if i < 60 else 0.06,
+        every=dt.timedelta(hours=12),
+    )
+    with session_factory() as s, s.begin():
+        on_result_stored(s, 120)
+    with session_factory() as s:
+        st = {r.kind: r for r in q.rule_states(s)}["band_rms"]
+        assert st.baseline == pytest.approx(0.03)
+        assert st.level == "alarm" and st.value == pytest.approx(2.0)
+        assert st.details["baseline_fixed"] is True
