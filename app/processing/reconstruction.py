@@ -39,6 +39,7 @@ from app.processing.at_rest import (
     quadratic_detrend,
     segments,
 )
+from app.processing.basin import basin_spectrum, fit_basins
 
 G0_MPS2 = 9.80665  # standard gravity, m/s^2 per g
 
@@ -212,6 +213,13 @@ class PaperBaseline:
         return signal.sosfiltfilt(self.sos, pli, axis=-1)
 
 
+class _ZeroBaseline:
+    """No baseline (the identity's complement): used when pins are switched off."""
+
+    def apply(self, m: np.ndarray) -> np.ndarray:
+        return np.zeros_like(m)
+
+
 class SplineBaseline:
     """Smoothing spline through the at-rest samples (discrete, second-difference penalty).
 
@@ -304,6 +312,64 @@ def heldout_mask(rest: np.ndarray, fs_hz: float, gap_s: float, pin_s: float) -> 
     return held
 
 
+def _rest_noise_psd(acc_g: np.ndarray, fs_hz: float, rest: np.ndarray) -> float:
+    """One-sided PSD of the acceleration noise at 20-200 Hz on the at-rest samples, (mm/s^2)^2/Hz.
+
+    At rest the sleeper carries no load, so what the sensor sees there is the noise floor.
+    """
+    segs = segments(rest)
+    if segs.size == 0:
+        return 0.0
+    nper = int(min(2 ** np.floor(np.log2(max(16, 0.1 * fs_hz))), 4096))
+    pieces = [acc_g[a:b] for a, b in segs if b - a >= nper]
+    if not pieces:
+        return 0.0
+    psd = []
+    for x in pieces:
+        f, pxx = signal.welch(x * (G0_MPS2 * 1000.0), fs=fs_hz, nperseg=nper)
+        band = (f >= 20.0) & (f <= 200.0)
+        if band.any():
+            psd.append(pxx[band])
+    return float(np.median(np.concatenate(psd))) if psd else 0.0
+
+
+def _restoration_bias(
+    spec: np.ndarray,
+    model: np.ndarray,
+    n_fft: int,
+    n: int,
+    fs_hz: float,
+    acc_g: np.ndarray,
+    rest: np.ndarray,
+    p_max: int,
+) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """Expected mean-square error (mm^2 over the record) added by restoring each bin 1..p_max.
+
+    The relative misfit of the basin model is measured where the measurement is trustworthy
+    (3-15 Hz: misfit energy minus the expected noise energy, over the model energy) and assumed
+    to hold in the restored bins; the noise expectation per bin comes from the at-rest PSD.
+    """
+    psd = _rest_noise_psd(acc_g, fs_hz, rest)
+    k = np.arange(1, spec.size)
+    om = 2.0 * np.pi * fs_hz / n_fft * k
+    noise_k = n * fs_hz * 0.5 * psd / om**4  # E|D_k|^2 of white acceleration noise, mm^2
+    k0 = int(np.ceil(3.0 * n_fft / fs_hz))
+    k1 = min(model.size - 1, int(np.floor(15.0 * n_fft / fs_hz)))
+    rho = 0.0
+    if k1 > k0:
+        sl = slice(k0, k1 + 1)
+        mis = np.sum(np.abs(spec[sl] - model[sl]) ** 2) - np.sum(noise_k[k0 - 1 : k1])
+        rho = float(max(mis, 0.0) / max(np.sum(np.abs(model[sl]) ** 2), 1e-300))
+    scale = 2.0 / (n_fft * n)  # |X_k|^2 -> mean square over the record
+    bias_k = rho * np.abs(model[1 : p_max + 1]) ** 2 * scale
+    # Noise left above f_p, up to 15 Hz (beyond, 1/omega^4 makes it negligible):
+    # noise_k[j] is bin j+1, so tail[p] = sum(noise_k[p:]) covers the bins > p.
+    upto = max(p_max + 1, k1)
+    rev = np.cumsum((noise_k[:upto] * scale)[::-1])[::-1]
+    tail = np.append(rev, 0.0)[: p_max + 1]
+    return bias_k, tail, rho, psd
+
+
 # --------------------------------------------------------------------------------------------
 # Cut-off search
 # --------------------------------------------------------------------------------------------
@@ -329,7 +395,9 @@ class CutoffProblem:
     baseline : PaperBaseline | SplineBaseline
         Operator used inside the criterion.
     score : callable
-        d_bd (K, Tc) -> criterion (K,), lower is better.
+        (d_bd (K, Tc), bins (K,)) -> criterion (K,), lower is better.
+    low_spec : ndarray, complex, shape (p_max,), optional
+        Values that replace bins 1..p for candidate p (default zeros: brick-wall high-pass).
     """
 
     def __init__(
@@ -342,8 +410,13 @@ class CutoffProblem:
         p_max: int,
         baseline: Any,
         score: Any,
+        low_spec: np.ndarray | None = None,
     ) -> None:
         self.spec = spec
+        # Candidate p replaces bins 1..p by low_spec[0..p-1] (zeros: the brick-wall high-pass;
+        # a model spectrum: the basin restoration). delta is what each bin's removal subtracts.
+        self.low = np.zeros(p_max, dtype=complex) if low_spec is None else np.asarray(low_spec)
+        self.delta = spec[1 : p_max + 1] - self.low
         self.n_fft = n_fft
         self.n = n_samples
         self.fs = fs_hz
@@ -366,11 +439,14 @@ class CutoffProblem:
 
     def low_sinusoids(self) -> np.ndarray:
         """c_k on the coarse grid: the time-domain contribution of bin k = 1..p_max, mm."""
-        amp = (2.0 / self.n_fft) * self.spec[1 : self.p_max + 1]
+        amp = (2.0 / self.n_fft) * self.delta
         return (amp[:, None] * self._unit_phasors(self.nc)).real
 
-    def exhaustive(self) -> tuple[np.ndarray, np.ndarray]:
+    def exhaustive(self, chunk: int = 64) -> tuple[np.ndarray, np.ndarray]:
         """Score every bin 1..p_max from one inverse FFT.
+
+        Candidates are built on the coarse grid as the full-band result minus cumulative sums of
+        the low-bin sinusoids, ``chunk`` bins at a time (bounded memory for 120 s recordings).
 
         Returns
         -------
@@ -378,18 +454,34 @@ class CutoffProblem:
             scores[p-1] is the criterion for f_p = p fs / N; d_full the full-band displacement.
         """
         d_full = self.full_band()
-        cand = d_full[self.nc][None, :] - np.cumsum(self.low_sinusoids(), axis=0)
-        d_bd = cand - self.baseline.apply(cand)
-        return self.score(d_bd), d_full
+        run = d_full[self.nc]
+        scores = np.empty(self.p_max)
+        amp = (2.0 / self.n_fft) * self.delta
+        theta = 2.0 * np.pi / self.n_fft * self.nc
+        z1 = np.exp(1j * theta)
+        for k0 in range(0, self.p_max, chunk):
+            m = min(chunk, self.p_max - k0)
+            start = np.exp(1j * theta * (k0 + 1))  # exact phasor of bin k0+1
+            ph = np.empty((m, self.nc.size), dtype=complex)
+            ph[0] = start
+            if m > 1:
+                ph[1:] = z1
+                np.cumprod(ph, axis=0, out=ph)
+            cand = run[None, :] - np.cumsum((amp[k0 : k0 + m, None] * ph).real, axis=0)
+            ps = np.arange(k0 + 1, k0 + m + 1)
+            scores[k0 : k0 + m] = self.score(cand - self.baseline.apply(cand), ps)
+            run = cand[-1]
+        return scores, d_full
 
     def candidate(self, p: int) -> tuple[float, np.ndarray]:
         """Brute force: one full inverse FFT for bin p, scored on the same coarse samples."""
         s = self.spec.copy()
-        s[: p + 1] = 0.0
+        s[1 : p + 1] = self.low[:p]
         self.irffts += 1
         d = sfft.irfft(s, n=self.n_fft, workers=1)[: self.n]
         dc = d[self.nc]
-        return float(self.score((dc - self.baseline.apply(dc))[None, :])[0]), d
+        score = self.score((dc - self.baseline.apply(dc))[None, :], np.array([p]))
+        return float(score[0]), d
 
     def two_stage(self, coarse_step_hz: float = 0.2) -> tuple[int, float, np.ndarray, dict]:
         """Paper scan: every coarse_step_hz, then every bin within one step of the best."""
@@ -424,7 +516,7 @@ class CutoffProblem:
         if p <= 0:
             return np.zeros(self.n)
         q = self.q
-        amp = (2.0 / self.n_fft) * self.spec[1 : p + 1]
+        amp = (2.0 / self.n_fft) * self.delta[:p]
         outer = amp[:, None] * self._unit_phasors(self.nc)[:p]  # (p, Tc)
         r = np.arange(q)
         inner = np.cumprod(
@@ -450,9 +542,12 @@ def reconstruct_displacement(
     *,
     method: Method = "robust",
     cutoff_search: Search = "exhaustive",
-    fmax_hz: float = 2.0,
+    fmax_hz: float | None = None,
     axle_times_s: np.ndarray | None = None,
-    basin_half_length_m: float = 4.0,
+    basin_half_length_m: float = 5.0,
+    basin_restore: bool = True,
+    basin_band_hz: tuple[float, float] = (1.0, 15.0),
+    pin_baseline: bool = True,
     baseline_wavelength_m: float = 10.0,
     coarse_hz: float = 500.0,
     max_resolution_hz: float = 0.04,
@@ -472,12 +567,20 @@ def reconstruct_displacement(
         "robust" (default, see module docstring) or the literal paper reference.
     cutoff_search : {"exhaustive", "two_stage"}
         Every bin in (0, fmax] from one inverse FFT, or the paper's two-stage scan.
-    fmax_hz : float
-        Upper end of the cut-off search range, Hz (paper: f0 = 2 Hz).
+    fmax_hz : float, optional
+        Upper end of the cut-off search range, Hz. Default: 2 Hz (paper f0) for "paper", 4 Hz
+        for "robust" (its restored low band lets it cut more of the integrated noise).
     axle_times_s : ndarray, optional
         Axle times for the robust mask, s; default: :func:`find_wheel_impacts` on ``acc_g``.
     basin_half_length_m : float
-        Robust mask: loaded within this distance of an axle, m.
+        Robust mask: loaded within this distance of an axle, m (the synthetic influence lines
+        are within 0.2 % of their peak beyond 5 m; at 4 m the uplift lobe is still ~3 %).
+    basin_restore : bool
+        Robust: replace the removed bins by the fitted Winkler basins (:mod:`.basin`).
+    basin_band_hz : (float, float)
+        Robust: band of the basin fit, Hz.
+    pin_baseline : bool
+        Robust: subtract the smoothing-spline baseline through the at-rest samples.
     baseline_wavelength_m : float
         Baseline smoothing wavelength, m (cut-off speed / wavelength; paper: 10 m).
     coarse_hz : float
@@ -497,6 +600,9 @@ def reconstruct_displacement(
     if not (fs_hz > 0 and speed_mps > 0):
         raise ValueError("fs_hz and speed_mps must be positive")
     n = acc_g.size
+    if fmax_hz is None:
+        fmax_hz = 2.0 if method == "paper" else 4.0
+    low_spec: np.ndarray | None = None
     n_fft = fft_length(n, fs_hz, max_resolution_hz)
     q = _decimation(fs_hz, coarse_hz)
     fs_c = fs_hz / q
@@ -518,7 +624,7 @@ def reconstruct_displacement(
         rest_c = rest[::q]
         final_op = PaperBaseline(rest_c, fs_c, base_cut_hz)
         crit_op = final_op
-        score = lambda d: eq11_objective(d, q)  # noqa: E731
+        score = lambda d, ps: eq11_objective(d, q)  # noqa: E731
         params.update(mask="envelope_2m_2pct", baseline="pli_lowpass", criterion="eq11")
     elif method == "robust":
         if axle_times_s is None:
@@ -535,41 +641,70 @@ def reconstruct_displacement(
             rest = paper_at_rest_mask(acc_g, fs_hz, speed_mps)
             params["mask"] = "envelope_2m_2pct (no impacts found)"
         rest_c = rest[::q]
-        final_op = SplineBaseline(rest_c, fs_c, base_cut_hz)
+        if basin_restore and axle_times_s.size:
+            fit = fit_basins(spec, n_fft, fs_hz, speed_mps, axle_times_s, band_hz=basin_band_hz)
+            k15 = max(p_max, int(np.floor(15.0 * n_fft / fs_hz)))
+            model = basin_spectrum(fit, np.arange(k15 + 1), n_fft, fs_hz, speed_mps, axle_times_s)
+            bias_k, tail_k, rho, noise_psd = _restoration_bias(
+                spec, model, n_fft, n, fs_hz, acc_g, rest, p_max
+            )
+            spec[0] = model[0]  # the DC the integration cannot see
+            low_spec = model[1 : p_max + 1]
+            params.update(
+                restoration="winkler_basins",
+                basin_beta_per_m=fit.beta_per_m,
+                basin_delta_m=fit.delta_m,
+                basin_residual=fit.residual,
+                basin_band_hz=list(basin_band_hz),
+                basin_relative_error=rho,
+                noise_psd_mm2_s4_hz=noise_psd,
+            )
+        else:
+            bias_k = np.zeros(p_max)
+            tail_k = np.zeros(p_max + 1)
+            params["restoration"] = "none"
+        final_op = SplineBaseline(rest_c, fs_c, base_cut_hz) if pin_baseline else _ZeroBaseline()
         loaded = segments(~rest_c)
         gap_s = float(np.median(loaded[:, 1] - loaded[:, 0])) / fs_c if loaded.size else 0.3
         gap_s = float(np.clip(gap_s, 0.05, 1.0))
         held = heldout_mask(rest_c, fs_c, gap_s, pin_s=max(0.05, 0.5 * gap_s))
         params.update(
-            baseline="smoothing_spline",
+            baseline="smoothing_spline" if pin_baseline else "none",
             n_axles_mask=int(axle_times_s.size),
             basin_half_length_m=basin_half_length_m,
             heldout_gap_s=gap_s,
             heldout_samples=int(held.sum()),
         )
+        # Criterion: expected mean-square error of the result, in mm^2:
+        #   measured residual on held-out at-rest pieces (what the pins leave)
+        # + restoration bias of the bins 1..p (basin misfit, see _restoration_bias)
+        # + integrated noise left above f_p (at-rest noise PSD / omega^4, unpinned).
+        bias = np.concatenate([[0.0], np.cumsum(bias_k)])
+        tail = tail_k
         if held.any():
-            crit_op = SplineBaseline(rest_c & ~held, fs_c, base_cut_hz)
-            score = lambda d: heldout_objective(d, held)  # noqa: E731
-            params["criterion"] = "heldout_rest"
+            crit_op = (
+                SplineBaseline(rest_c & ~held, fs_c, base_cut_hz) if pin_baseline else final_op
+            )
+            score = lambda d, ps: (  # noqa: E731
+                heldout_objective(d, held) + bias[ps] + tail[ps]
+            )
+            params["criterion"] = "heldout_rest + restoration_bias + noise_tail"
         else:
             crit_op = final_op
-            score = lambda d: eq11_objective(d, q)  # noqa: E731
-            params["criterion"] = "eq11 (no held-out rest)"
+            score = lambda d, ps: bias[ps] + tail[ps]  # noqa: E731
+            params["criterion"] = "restoration_bias + noise_tail (no held-out rest)"
     else:
         raise ValueError(f"unknown method {method!r}")
 
-    prob = CutoffProblem(spec, n_fft, n, fs_hz, q, p_max, crit_op, score)
+    prob = CutoffProblem(spec, n_fft, n, fs_hz, q, p_max, crit_op, score, low_spec)
     if cutoff_hz is not None:
         p_opt = max(0, int(np.floor(cutoff_hz * n_fft / fs_hz + 1e-9)))
-        d_full = prob.full_band()
-        d_int = d_full - prob.sinusoid_sum(p_opt)
-        dc = d_int[prob.nc]
-        objective = float(score((dc - crit_op.apply(dc))[None, :])[0])
+        objective, d_int = prob.candidate(p_opt)
     elif cutoff_search == "exhaustive":
-        scores, d_full = prob.exhaustive()
+        scores, _ = prob.exhaustive()
         p_opt = int(np.argmin(scores)) + 1
         objective = float(scores[p_opt - 1])
-        d_int = d_full - prob.sinusoid_sum(p_opt)
+        d_int = prob.candidate(p_opt)[1]
     elif cutoff_search == "two_stage":
         p_opt, objective, d_int, info = prob.two_stage()
         params["visited"] = info["visited"]
@@ -589,3 +724,51 @@ def reconstruct_displacement(
         method=method,
         params=params,
     )
+
+
+def axle_window_maxima(
+    disp_mm: np.ndarray,
+    fs_hz: float,
+    speed_mps: float,
+    axle_times_s: np.ndarray,
+    *,
+    max_half_window_m: float = 1.25,
+) -> np.ndarray:
+    """Maximum displacement in a window around each given axle time (validation metric).
+
+    The window is +- half the distance to the nearest other axle, capped at
+    ``max_half_window_m`` of travel: the definition of the synthetic truth
+    (``SyntheticPassage.true_axle_max_disp_mm``), so that the validation compares like with like
+    and does not depend on an axle finder.
+
+    Parameters
+    ----------
+    disp_mm : ndarray, shape (T,)
+        Displacement, mm.
+    fs_hz : float
+        Sampling rate, Hz.
+    speed_mps : float
+        Train speed, m/s.
+    axle_times_s : ndarray
+        Axle times, s, increasing.
+    max_half_window_m : float
+        Cap of the half window, m.
+
+    Returns
+    -------
+    ndarray, shape (n_axles,)
+        Per-axle maxima, mm (NaN for an empty window).
+    """
+    t = np.asarray(axle_times_s, dtype=np.float64)
+    if t.size == 0:
+        return np.zeros(0)
+    gaps = np.diff(t) * speed_mps
+    near = np.minimum(np.r_[np.inf, gaps], np.r_[gaps, np.inf])
+    half_s = np.minimum(0.5 * near, max_half_window_m) / speed_mps
+    out = np.full(t.size, np.nan)
+    for i, (tk, wk) in enumerate(zip(t, half_s, strict=True)):
+        a = max(0, int(np.ceil((tk - wk) * fs_hz)))
+        b = min(disp_mm.size, int(np.floor((tk + wk) * fs_hz)) + 1)
+        if b > a:
+            out[i] = float(np.max(disp_mm[a:b]))
+    return out

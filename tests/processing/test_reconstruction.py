@@ -103,11 +103,20 @@ def test_exhaustive_equals_brute_force(method: str) -> None:
     rest = axle_at_rest_mask(t.size, FS, 40.0, axles, basin_half_length_m=4.0)[::q]
     if method == "paper":
         op = PaperBaseline(rest, FS / q, 4.0)
-        prob = CutoffProblem(spec, n_fft, t.size, FS, q, p_max, op, lambda x: eq11_objective(x, q))
+        prob = CutoffProblem(
+            spec, n_fft, t.size, FS, q, p_max, op, lambda x, ps: eq11_objective(x, q)
+        )
     else:
         op = SplineBaseline(rest, FS / q, 4.0)
         prob = CutoffProblem(
-            spec, n_fft, t.size, FS, q, p_max, op, lambda x: np.mean(x[..., rest] ** 2, axis=-1)
+            spec,
+            n_fft,
+            t.size,
+            FS,
+            q,
+            p_max,
+            op,
+            lambda x, ps: np.mean(x[..., rest] ** 2, axis=-1) + 1e-4 * ps,
         )
     scores, d_full = prob.exhaustive()
     brute = np.array([prob.candidate(p)[0] for p in range(1, p_max + 1)])

@@ -1,0 +1,251 @@
+"""Benchmark of the displacement reconstruction (issue 2 acceptance). Prints figures.
+
+    python bench/reconstruction.py            # full run (~ several minutes)
+    python bench/reconstruction.py --n 12     # quicker
+
+1. Error table on the same passages for: the robust default, the literal paper method, the
+   robust method without the basin restoration (ablation), and the paper's time-domain peers
+   (Trifunac-Lee, Converse BAP, Chiu; Butterworth high-pass orders 4/6/8 at 0.8 Hz, Simpson).
+   Metric: relative error of the mean per-axle maximum (windows around the TRUE axle times) vs
+   the truth. Sets: tuning set (seed 11, paper noise), held-out set (seed 2027, paper noise,
+   never used for tuning), clean set (seed 11 without noise).
+2. Per-class figures of the default on the noisy sets.
+3. Exhaustive vs two-stage cut-off search on the same criterion: optimum never worse.
+4. Timing (single-threaded): median ms per 5 s / 20 kHz passage, exhaustive vs two-stage.
+5. Peak memory for a 120 s / 20 kHz recording, in a subprocess.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")  # single-threaded BLAS, as the targets are stated
+
+import argparse  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from collections import defaultdict  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from app.processing import synthetic as syn  # noqa: E402
+from app.processing.peers import PEERS, peer_displacement  # noqa: E402
+from app.processing.reconstruction import (  # noqa: E402
+    axle_window_maxima,
+    reconstruct_displacement,
+)
+
+TUNE_SEED = 11
+HELDOUT_SEED = 2027
+
+
+def rel_error(p: syn.SyntheticPassage, disp_mm: np.ndarray) -> float:
+    """Relative error of the mean per-axle maximum (reconstruction vs truth)."""
+    rec = float(np.nanmean(axle_window_maxima(disp_mm, p.fs_hz, p.speed_mps, p.axle_times_s)))
+    tru = p.mean_true_axle_max_disp_mm
+    return (rec - tru) / tru
+
+
+def methods() -> dict[str, object]:
+    out: dict[str, object] = {
+        "robust (default, exhaustive)": lambda p: (
+            reconstruct_displacement(p.acc_g, p.fs_hz, p.speed_mps).disp_mm
+        ),
+        "paper (literal, two-stage)": lambda p: (
+            reconstruct_displacement(
+                p.acc_g, p.fs_hz, p.speed_mps, method="paper", cutoff_search="two_stage"
+            ).disp_mm
+        ),
+        "robust w/o basin restoration": lambda p: (
+            reconstruct_displacement(
+                p.acc_g, p.fs_hz, p.speed_mps, basin_restore=False, fmax_hz=2.0
+            ).disp_mm
+        ),
+    }
+    for peer in PEERS:
+        for order in (4, 6, 8):
+            out[f"{peer} (Butterworth {order}, 0.8 Hz)"] = lambda p, peer=peer, order=order: (
+                peer_displacement(p.acc_g, p.fs_hz, peer, order=order)
+            )
+    return out
+
+
+def summary(errs: list[float]) -> str:
+    a = np.abs(np.asarray(errs)) * 100
+    if a.size == 0:
+        return "   (none)"
+    return (
+        f"{np.median(a):8.2f} {np.percentile(a, 90):8.2f} {100 * np.mean(errs):+9.2f} {a.size:4d}"
+    )
+
+
+def accuracy(n: int, all_methods: bool) -> dict[str, list]:
+    meths = methods()
+    if not all_methods:
+        meths = {k: v for k, v in meths.items() if not k.startswith(PEERS)}
+    sets = {
+        "tuning (seed 11, paper noise)": (TUNE_SEED, True),
+        "held-out (seed 2027, paper noise)": (HELDOUT_SEED, True),
+        "clean (seed 11, no noise)": (TUNE_SEED, False),
+    }
+    per_class: dict[str, list] = defaultdict(list)
+    for set_name, (seed, noise) in sets.items():
+        errs: dict[str, list[float]] = defaultdict(list)
+        t0 = time.perf_counter()
+        for p in syn.iter_validation_set(n, seed=seed, noise=noise):
+            for name, fn in meths.items():
+                if not noise and name.startswith(PEERS):
+                    continue
+                e = rel_error(p, fn(p))  # type: ignore[operator]
+                errs[name].append(e)
+                if name.startswith("robust (default") and noise:
+                    tr = p.track
+                    per_class[f"pad={tr.pad}"].append(e)
+                    per_class[f"voided={'yes' if tr.voided_sleepers else 'no'}"].append(e)
+                    per_class[f"train={p.train}"].append(e)
+                    per_class[f"direction={tr.direction}"].append(e)
+                    band = (
+                        "20-33"
+                        if p.speed_mps < 33.3
+                        else "33-47"
+                        if p.speed_mps < 46.7
+                        else "47-60"
+                    )
+                    per_class[f"speed={band} m/s"].append(e)
+                    kb = tr.ballast_stiffness_mn_m2
+                    per_class[
+                        f"ballast={'10-20' if kb < 20 else '20-32' if kb < 32 else '32-45'}"
+                    ].append(e)
+        print(f"\n== {set_name}: {n} passages ({time.perf_counter() - t0:.0f} s)")
+        print(f"{'method':40s} {'median%':>8s} {'p90%':>8s} {'mean±%':>9s} {'n':>4s}")
+        for name in meths:
+            if errs[name]:
+                print(f"{name:40s} {summary(errs[name])}")
+    print("\n== default method per class (both noisy sets pooled)")
+    print(f"{'class':24s} {'median%':>8s} {'p90%':>8s} {'mean±%':>9s} {'n':>4s}")
+    for cls in sorted(per_class):
+        print(f"{cls:24s} {summary(per_class[cls])}")
+    return per_class
+
+
+def five_second(p: syn.SyntheticPassage) -> np.ndarray:
+    n = int(5.0 * p.fs_hz)
+    a = p.acc_g[:n]
+    return np.pad(a, (0, n - a.size)) if a.size < n else a
+
+
+def timing(repeats: int) -> None:
+    specs = syn.validation_specs(8, seed=99)
+    passages = [syn.simulate_passage(noise=syn.NoiseParams(), **s) for s in specs]
+    rows: dict[str, list[float]] = defaultdict(list)
+    worse = 0
+    checks = 0
+    visited = []
+    for p in passages:
+        acc = five_second(p)
+        axles = p.axle_times_s[p.axle_times_s < 5.0]
+        for method in ("robust", "paper"):
+            for search in ("exhaustive", "two_stage"):
+                ts = []
+                for _ in range(repeats):
+                    t0 = time.perf_counter()
+                    r = reconstruct_displacement(
+                        acc, p.fs_hz, p.speed_mps, method=method, cutoff_search=search
+                    )
+                    ts.append(time.perf_counter() - t0)
+                rows[f"{method:6s} {search}"].append(float(np.median(ts)) * 1e3)
+                if search == "exhaustive":
+                    j_exh = r.objective
+                else:
+                    visited.append(r.params.get("visited", 0))
+                    checks += 1
+                    worse += int(j_exh > r.objective * (1 + 1e-9) + 1e-15)
+        del axles
+    print("\n== timing: median ms per 5 s / 20 kHz passage (single-threaded), 8 passages")
+    for k, v in rows.items():
+        print(
+            f"{k:24s} median {np.median(v):7.1f} ms   (min {np.min(v):6.1f}, max {np.max(v):6.1f})"
+        )
+    for m in ("robust", "paper"):
+        ex = np.median(rows[f"{m:6s} exhaustive"])
+        two = np.median(rows[f"{m:6s} two_stage"])
+        print(f"{m}: two-stage / exhaustive = {two / ex:.1f}x")
+    print(
+        f"two-stage scan visited a median {np.median(visited):.0f} candidates (1 inverse FFT each)"
+    )
+    print(
+        f"exhaustive optimum worse than two-stage on the same criterion: {worse} of {checks} "
+        "(must be 0)"
+    )
+    try:
+        load = os.getloadavg()
+        print(f"machine load average while timing: {load[0]:.1f} ({os.cpu_count()} CPUs)")
+    except OSError:
+        pass
+
+
+MEM_CHILD = r"""
+import sys, resource, tracemalloc, time
+import numpy as np
+from app.processing.reconstruction import reconstruct_displacement
+acc = np.load(sys.argv[1]); fs = float(sys.argv[2]); v = float(sys.argv[3])
+base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+tracemalloc.start()
+t0 = time.perf_counter()
+r = reconstruct_displacement(acc, fs, v)
+dt = time.perf_counter() - t0
+cur, peak = tracemalloc.get_traced_memory()
+rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+print(f"{peak/2**20:.1f} {rss/1024:.1f} {base/1024:.1f} {dt:.2f} {r.params['n_fft']}")
+"""
+
+
+def memory() -> None:
+    v = 20.0
+    p = syn.simulate_passage(
+        "freight", v, noise=syn.NoiseParams(), seed=5, lead_in_s=30.0, lead_out_s=30.0, cars=25
+    )
+    n = int(120.0 * p.fs_hz)
+    acc = np.pad(p.acc_g, (0, max(0, n - p.acc_g.size)))[:n]
+    with tempfile.TemporaryDirectory() as d:
+        f = Path(d) / "acc.npy"
+        np.save(f, acc)
+        out = subprocess.run(
+            [sys.executable, "-c", MEM_CHILD, str(f), str(p.fs_hz), str(v)],
+            capture_output=True,
+            text=True,
+            check=True,
+            cwd=Path(__file__).resolve().parents[1],
+        ).stdout.split()
+    peak, rss, base, dt, nfft = out
+    print("\n== memory: 120 s recording at 20 kHz (default method, subprocess)")
+    print(
+        f"tracemalloc peak {peak} MB (numpy buffers), max RSS {rss} MB "
+        f"(process after imports: {base} MB), N = {nfft}, {dt} s; target < 300 MB"
+    )
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--n", type=int, default=40, help="passages per accuracy set")
+    ap.add_argument("--repeats", type=int, default=5, help="timing repeats per passage")
+    ap.add_argument("--no-peers", action="store_true", help="skip the time-domain peers")
+    ap.add_argument("--skip", default="", help="comma list of: accuracy,timing,memory")
+    args = ap.parse_args()
+    skip = set(args.skip.split(",")) - {""}
+    if "accuracy" not in skip:
+        accuracy(args.n, not args.no_peers)
+    if "timing" not in skip:
+        timing(args.repeats)
+    if "memory" not in skip:
+        memory()
+
+
+if __name__ == "__main__":
+    main()
