@@ -10,12 +10,13 @@ import datetime as dt
 import io
 from typing import Annotated
 
-from fastapi import APIRouter, Query, Request, Response
+from fastapi import APIRouter, Path, Query, Request, Response
 from pydantic import BaseModel, ConfigDict, Field
 
 from app.api.principals import AdminRoleDep, current_principal
-from app.api.problems import ProblemError
+from app.api.problems import ProblemError, problem_responses
 from app.api.ratelimit import SlidingWindowLimiter, retry_after_header
+from app.api.schemas import IsoDatetime
 from app.db import users as repo
 from app.db.auth_models import ROLES, User
 
@@ -25,7 +26,7 @@ UsernameField = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-
 
 
 class TokenRequest(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)
     username: UsernameField
     password: Annotated[str, Field(min_length=1, max_length=1024)]
     name: Annotated[str, Field(max_length=128)] = "api"
@@ -61,14 +62,14 @@ class UserOut(BaseModel):
 
 
 class UserCreate(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)
     username: UsernameField
     password: Annotated[str, Field(min_length=repo.MIN_PASSWORD_LENGTH, max_length=1024)]
     role: Annotated[str, Field(pattern="^(" + "|".join(ROLES) + ")$")]
 
 
 class UserPatch(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)
     role: Annotated[str | None, Field(pattern="^(" + "|".join(ROLES) + ")$")] = None
     disabled: bool | None = None
     password: Annotated[
@@ -130,8 +131,7 @@ def sign_in(
 @router.post(
     "/auth/token", response_model=TokenOut, status_code=201,
     summary="Exchange a username and password for an API bearer token",
-    responses={401: {"description": "Wrong username or password"},
-               429: {"description": "Too many attempts (Retry-After)"}},
+    responses=problem_responses(400, 401, 422, 429),
 )
 def create_token(body: TokenRequest, request: Request) -> TokenOut:
     user, token, expires_at = sign_in(
@@ -156,7 +156,7 @@ def list_users(request: Request, _admin: AdminRoleDep) -> list[UserOut]:
 
 
 @router.post("/users", response_model=UserOut, status_code=201, summary="Create a user (admin)",
-             responses={409: {"description": "The username exists"}})
+             responses=problem_responses(400, 409, 422))
 def create_user(body: UserCreate, request: Request, admin: AdminRoleDep) -> UserOut:
     with request.app.state.session_factory() as session:
         if repo.get_user(session, body.username) is not None:
@@ -169,8 +169,11 @@ def create_user(body: UserCreate, request: Request, admin: AdminRoleDep) -> User
 
 
 @router.patch("/users/{username}", response_model=UserOut, summary="Change a user (admin)",
-              responses={404: {"description": "No such user"}})
-def patch_user(username: str, body: UserPatch, request: Request, admin: AdminRoleDep) -> UserOut:
+              responses=problem_responses(400, 404, 422))
+def patch_user(
+    username: Annotated[str, Path(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.@-]+$")],
+    body: UserPatch, request: Request, admin: AdminRoleDep,
+) -> UserOut:
     from app.db.models import utcnow
 
     with request.app.state.session_factory() as session:
@@ -201,11 +204,12 @@ def _audit_rows(request: Request, since: dt.datetime | None, limit: int) -> list
         ]
 
 
-SinceQ = Annotated[dt.datetime | None, Query(description="Only events at or after (ISO 8601)")]
+SinceQ = Annotated[IsoDatetime | None, Query(description="Only events at or after (ISO 8601)")]
 LimitQ = Annotated[int, Query(ge=1, le=100_000)]
 
 
-@router.get("/audit", response_model=list[AuditOut], summary="The audit log, newest first (admin)")
+@router.get("/audit", response_model=list[AuditOut], summary="The audit log, newest first (admin)",
+            responses=problem_responses(422))
 def audit_log(
     request: Request, admin: AdminRoleDep, since: SinceQ = None, limit: LimitQ = 1000
 ) -> list[AuditOut]:
@@ -214,7 +218,7 @@ def audit_log(
 
 @router.get(
     "/audit.csv", summary="The audit log as CSV (admin)",
-    responses={200: {"content": {"text/csv": {}}}},
+    responses={200: {"content": {"text/csv": {}}}, **problem_responses(422)},
 )
 def audit_csv(
     request: Request, admin: AdminRoleDep, since: SinceQ = None, limit: LimitQ = 100_000
@@ -229,3 +233,23 @@ def audit_csv(
     frame.to_csv(buffer, index=False)
     return Response(buffer.getvalue(), media_type="text/csv",
                     headers={"Content-Disposition": 'attachment; filename="audit.csv"'})
+
+
+async def audit_export(request: Request) -> None:
+    """Dependency of the CSV export routes: who exported what (path and query), before the
+    stream starts. Viewer at least (the read policy); the principal is cached per request."""
+    from starlette.concurrency import run_in_threadpool
+
+    from app.api.principals import require_role
+
+    principal = await require_role("viewer")(request)
+
+    def write() -> None:
+        with request.app.state.session_factory() as session:
+            repo.audit(
+                session, principal.actor, "export", target=request.url.path,
+                ip=client_ip(request), details=dict(request.query_params.multi_items()) or None,
+            )
+            session.commit()
+
+    await run_in_threadpool(write)

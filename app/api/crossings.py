@@ -7,10 +7,12 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from app.api.deps import AdminDep, CodePath, ReadSessionDep, SessionDep, SettingsDep
+from app.api.principals import EngineerDep
 from app.api.problems import ProblemError, problem_responses
 from app.api.schemas import CrossingCreate, CrossingOut, CrossingPatch, ReprocessOut
 from app.db import crossings as crossings_repo
 from app.db import ingest
+from app.db import users as users_repo
 from app.db.models import Crossing
 
 router = APIRouter(prefix="/crossings", tags=["crossings"])
@@ -83,11 +85,11 @@ def patch_crossing(
     "/{code:code}:reprocess",
     status_code=202,
     response_model=ReprocessOut,
-    summary="Queue every passage of the crossing for analysis again (admin)",
+    summary="Queue every passage of the crossing for analysis again (engineer)",
     responses=problem_responses(401, 403, 404, 422),
 )
 def reprocess(
-    code: CodePath, session: SessionDep, settings: SettingsDep, _admin: AdminDep
+    code: CodePath, session: SessionDep, settings: SettingsDep, who: EngineerDep
 ) -> ReprocessOut:
     """After a parameter or algorithm change. The current results stay readable until the
     worker has stored the new ones."""
@@ -95,5 +97,7 @@ def reprocess(
     enqueued, skipped = ingest.reprocess_crossing(
         session, crossing.id, max_attempts=settings.job_max_attempts
     )
+    users_repo.audit(session, who.actor, "reprocess", target=crossing.code,
+                     details={"enqueued": enqueued, "skipped": skipped})
     session.commit()
     return ReprocessOut(crossing_code=crossing.code, enqueued=enqueued, skipped=skipped)

@@ -13,7 +13,6 @@ and commit once.
 from __future__ import annotations
 
 import datetime as dt
-import hmac
 from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Annotated
@@ -24,8 +23,11 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy.orm import Session
 from starlette.convertors import Convertor, register_url_convertor
 
+from app.api.principals import SESSION_COOKIE, Principal, require_role
 from app.api.problems import ProblemError
+from app.api.ratelimit import check_upload_rate
 from app.config import Settings
+from app.db import crossings as crossings_repo
 from app.db import gateway_keys as keys_repo
 from app.storage import FileStore
 
@@ -96,28 +98,17 @@ def _token(credentials: HTTPAuthorizationCredentials | None) -> str:
     return credentials.credentials
 
 
-@dataclass(frozen=True)
-class Principal:
-    """Who is calling. ``kind`` is "admin" for now; issue 6 adds users with roles."""
-
-    kind: str
-    name: str
+_admin_role = require_role("admin")
+_engineer_role = require_role("engineer")
 
 
-def require_admin(settings: SettingsDep, credentials: BearerDep) -> Principal:
-    """The admin token (``CROSSMON_ADMIN_TOKEN``) as Bearer; stands in for an admin user."""
-    token = _token(credentials)
-    if not settings.admin_token:
-        raise ProblemError(
-            403,
-            "admin_disabled",
-            "admin endpoints are disabled: set CROSSMON_ADMIN_TOKEN on the server",
-        )
-    if not hmac.compare_digest(token.encode(), settings.admin_token.encode()):
-        if keys_repo.split_key(token) is not None:
-            raise ProblemError(403, "forbidden", "a gateway key cannot use admin endpoints")
-        raise ProblemError(401, "invalid_credentials", "invalid admin token", headers=_WWW_AUTH)
-    return Principal(kind="admin", name="admin")
+async def require_admin(request: Request) -> Principal:
+    """A user with the admin role, or ``CROSSMON_ADMIN_TOKEN`` as Bearer (an admin principal).
+
+    401 when anonymous or the token is unknown, 403 for a gateway key or a lesser role (see
+    :mod:`app.api.principals`).
+    """
+    return await _admin_role(request)
 
 
 AdminDep = Annotated[Principal, Depends(require_admin)]
@@ -130,7 +121,7 @@ class GatewayContext:
     Plain values, not ORM objects: the upload continues in another thread and session.
     """
 
-    key_id: int
+    key_id: int | None  # None: an engineer user uploaded (browser or API token)
     key_name: str
     key_last_used_at: dt.datetime | None
     crossing_id: int
@@ -155,18 +146,39 @@ def _authorise_upload(request: Request, code: str, token: str) -> GatewayContext
     )
 
 
+def _authorise_user_upload(request: Request, code: str, who: str) -> GatewayContext:
+    with request.app.state.read_session_factory() as session:
+        crossing = crossings_repo.get_by_code(session, code)
+    if crossing is None:
+        raise ProblemError(404, "unknown_crossing", f"no crossing with code {code!r}")
+    return GatewayContext(None, who, None, crossing.id, crossing.code)
+
+
 async def require_gateway_for_crossing(
     request: Request,
     code: CodePath,
     credentials: BearerDep,
 ) -> GatewayContext:
-    """401 without a valid active key, 404 for an unknown crossing, 403 when not scoped.
+    """A gateway key scoped to ``code``, or an engineer (user token, browser session with its
+    CSRF token, or the admin token).
 
+    401 without valid credentials, 404 for an unknown crossing, 403 when the key is not scoped
+    or the user is only a viewer, 429 over the upload rate (per IP, then per key or user).
     Runs before the request body is read. One hop to the threadpool for the database work
     (a sync dependency chain would cost three on every upload).
     """
-    token = _token(credentials)
-    return await run_in_threadpool(_authorise_upload, request, code, token)
+    ip = request.client.host if request.client else "unknown"
+    check_upload_rate(request, ip=ip)  # before any database work: also slows key guessing
+    token = credentials.credentials if credentials is not None else None
+    if token and keys_repo.split_key(token) is not None:
+        grant = await run_in_threadpool(_authorise_upload, request, code, token)
+        check_upload_rate(request, client=f"key:{grant.key_id}")
+        return grant
+    if not token and SESSION_COOKIE not in request.cookies:
+        _token(credentials)  # 401 missing_credentials
+    principal = await _engineer_role(request)
+    check_upload_rate(request, client=principal.actor)
+    return await run_in_threadpool(_authorise_user_upload, request, code, principal.actor)
 
 
 GatewayUpload = Annotated[GatewayContext, Depends(require_gateway_for_crossing)]

@@ -214,7 +214,7 @@ def _accepted(outcome: IngestOutcome) -> UploadAccepted:
     summary="Upload one passage file (gateway key)",
     responses={
         200: {"model": UploadAccepted, "description": "Already stored: the existing passage"},
-        **problem_responses(400, 401, 403, 404, 413, 415, 422),
+        **problem_responses(400, 401, 403, 404, 413, 415, 422, 429),
     },
     openapi_extra=_UPLOAD_BODY,
 )
@@ -305,7 +305,7 @@ def _ingest_archive(
     response_model=BatchResult,
     summary="Upload an archive of passage files (gateway key)",
     responses={
-        **problem_responses(400, 401, 403, 404, 413, 415),
+        **problem_responses(400, 401, 403, 404, 413, 415, 429),
         422: {
             "description": "The archive is unreadable or hostile, or no member was accepted "
             "(the body then also lists the per-member results)",

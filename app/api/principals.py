@@ -20,7 +20,8 @@ import hmac
 from dataclasses import dataclass
 from typing import Annotated
 
-from fastapi import Depends, Request
+from fastapi import Depends, Request, Security
+from fastapi.security import APIKeyCookie, HTTPBearer
 from starlette.concurrency import run_in_threadpool
 
 from app.api.problems import ProblemError
@@ -32,6 +33,17 @@ CSRF_HEADER = "x-csrf-token"
 CSRF_FIELD = "csrf_token"
 SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 _WWW_AUTH = {"WWW-Authenticate": "Bearer"}
+# Paths every route policy leaves public: the login page needs its CSS and JS.
+PUBLIC_PREFIXES = ("/static/",)
+# Declared only so that the OpenAPI document names the two ways to authenticate; the checks
+# themselves are in current_principal (auto_error=False: they never raise).
+_bearer_scheme = HTTPBearer(
+    auto_error=False, description="A user's API token (cms_...), a gateway key (cmk_...) "
+    "or the admin token",
+)
+_cookie_scheme = APIKeyCookie(
+    name=SESSION_COOKIE, auto_error=False, description="Browser session (from POST /login)"
+)
 
 
 @dataclass(frozen=True)
@@ -108,8 +120,10 @@ async def _check_csrf(request: Request, principal: Principal) -> None:
     if not principal.via_cookie or request.method in SAFE_METHODS:
         return
     sent = request.headers.get(CSRF_HEADER)
+    # Only small urlencoded forms are parsed for the field: parsing a multipart body here
+    # would read a whole upload before its size limit is checked (uploads send the header).
     if sent is None and request.headers.get("content-type", "").startswith(
-        ("application/x-www-form-urlencoded", "multipart/form-data")
+        "application/x-www-form-urlencoded"
     ):
         sent = (await request.form()).get(CSRF_FIELD)
     expected = principal.csrf_token or ""
@@ -123,7 +137,11 @@ async def _check_csrf(request: Request, principal: Principal) -> None:
 def require_role(minimum: str):  # type: ignore[no-untyped-def]
     """Dependency: a user (or the admin token) with at least ``minimum``; CSRF-checked."""
 
-    async def dependency(request: Request) -> Principal:
+    async def dependency(
+        request: Request,
+        _bearer_doc: Annotated[object, Security(_bearer_scheme)] = None,
+        _cookie_doc: Annotated[object, Security(_cookie_scheme)] = None,
+    ) -> Principal:
         principal = await current_principal(request)
         if principal is None:
             raise ProblemError(
@@ -150,3 +168,25 @@ ViewerDep = Annotated[Principal, Depends(require_role("viewer"))]
 EngineerDep = Annotated[Principal, Depends(require_role("engineer"))]
 AdminRoleDep = Annotated[Principal, Depends(require_role("admin"))]
 OptionalPrincipal = Annotated[Principal | None, Depends(current_principal)]
+
+
+_viewer = require_role("viewer")
+
+
+async def require_viewer_for_reads(
+    request: Request,
+    _bearer_doc: Annotated[object, Security(_bearer_scheme)] = None,
+    _cookie_doc: Annotated[object, Security(_cookie_scheme)] = None,
+) -> None:
+    """Router-wide policy (``create_app``): every read (GET/HEAD) needs at least a viewer.
+
+    Deny by default for reads, so a new page or endpoint cannot be left open by mistake.
+    State-changing routes declare their own, stricter dependency (engineer, admin, or
+    gateway-or-engineer for uploads); the authorisation table test checks every route.
+    """
+    if request.method not in SAFE_METHODS or request.url.path.startswith(PUBLIC_PREFIXES):
+        return
+    await _viewer(request)
+
+
+ReadPolicy = Depends(require_viewer_for_reads)

@@ -56,3 +56,34 @@ class SlidingWindowLimiter:
 def retry_after_header(seconds: float) -> dict[str, str]:
     """The ``Retry-After`` header (whole seconds, at least 1) for a refused request."""
     return {"Retry-After": str(max(1, math.ceil(seconds)))}
+
+
+def _upload_limiters(app_state: object) -> tuple[SlidingWindowLimiter, SlidingWindowLimiter]:
+    """Per-IP and per-client (gateway key or user) upload limiters, one pair per app."""
+    if not hasattr(app_state, "upload_limiters"):
+        limit = app_state.settings.upload_rate_per_minute  # type: ignore[attr-defined]
+        app_state.upload_limiters = (  # type: ignore[attr-defined]
+            SlidingWindowLimiter(limit), SlidingWindowLimiter(limit)
+        )
+    return app_state.upload_limiters  # type: ignore[attr-defined]
+
+
+def check_upload_rate(request: object, *, ip: str | None = None, client: str | None = None) -> None:
+    """Count one upload for ``ip`` and/or ``client``; 429 with Retry-After when over the limit.
+
+    Called by the upload dependency before the body is read, so a refused upload costs no
+    body transfer and stores nothing. ``CROSSMON_UPLOAD_RATE_PER_MINUTE`` (0: no limit).
+    """
+    from app.api.problems import ProblemError
+
+    by_ip, by_client = _upload_limiters(request.app.state)  # type: ignore[attr-defined]
+    wait = None
+    if ip is not None:
+        wait = by_ip.hit(ip)
+    if wait is None and client is not None:
+        wait = by_client.hit(client)
+    if wait is not None:
+        raise ProblemError(
+            429, "rate_limited", "too many uploads; wait and try again",
+            headers=retry_after_header(wait),
+        )

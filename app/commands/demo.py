@@ -369,6 +369,7 @@ def run(args: argparse.Namespace) -> int:
     data.mkdir(parents=True, exist_ok=True)
     token = secrets.token_urlsafe(24)
     env = {**os.environ, "CROSSMON_DATA_DIR": str(data), "CROSSMON_ADMIN_TOKEN": token}
+    env["CROSSMON_COOKIE_SECURE"] = "false"  # the demo serves plain http
     env.pop("CROSSMON_DATABASE_URL", None)  # the demo is self-contained (SQLite)
     env.pop("CROSSMON_STORE_DIR", None)
     base = f"http://{args.host}:{args.port}"
@@ -410,6 +411,7 @@ def run(args: argparse.Namespace) -> int:
             f"crossmon demo: dashboard on {base}/ (data in {data}, server log {log_path})",
             flush=True,
         )
+        _demo_login(base, admin, httpx)
         engine = make_engine(f"sqlite:///{data / 'crossmon.db'}")
         if fresh:
             _populate(args, data, base, admin, engine, httpx, tqdm)
@@ -425,6 +427,22 @@ def run(args: argparse.Namespace) -> int:
     finally:
         stop()
         log_file.close()
+
+
+DEMO_USER, DEMO_PASSWORD = "demo", "crossmon-demo"  # documented in README "Security"
+
+
+def _demo_login(base: str, admin: dict[str, str], httpx: Any) -> None:
+    """The documented demo login (admin, so every page and action works); kept if present."""
+    r = httpx.post(
+        f"{base}/api/v1/users",
+        headers=admin,
+        timeout=30.0,
+        json={"username": DEMO_USER, "password": DEMO_PASSWORD, "role": "admin"},
+    )
+    if r.status_code not in (201, 409):
+        raise RuntimeError(f"could not create the demo login: {r.status_code} {r.text}")
+    print(f"crossmon demo: sign in as {DEMO_USER} / {DEMO_PASSWORD} (admin)", flush=True)
 
 
 def _populate(

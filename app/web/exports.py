@@ -15,9 +15,10 @@ from typing import Annotated, Any
 
 import numpy as np
 import pandas as pd
-from fastapi import APIRouter, HTTPException, Query, Request
+from fastapi import APIRouter, Depends, HTTPException, Query, Request
 from fastapi.responses import StreamingResponse
 
+from app.api.auth import audit_export
 from app.db import monitoring as q
 from app.db.models import Crossing
 from app.web.deps import ReadSession, parse_time
@@ -215,7 +216,8 @@ def alerts_frame(alerts: list[tuple[Any, str]]) -> pd.DataFrame:
     return df
 
 
-router = APIRouter(prefix="/export", tags=["exports"])
+# Every export is audited (who exported what): app.api.auth.audit_export.
+router = APIRouter(prefix="/export", tags=["exports"], dependencies=[Depends(audit_export)])
 
 
 @router.get("/passages.csv", summary="Per-passage indicators (CSV)")

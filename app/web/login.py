@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import datetime as dt
 from typing import Annotated
+from urllib.parse import urlencode
 
-from fastapi import APIRouter, Form, Request
+from fastapi import APIRouter, FastAPI, Form, Request
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
 
 from app.api.auth import client_ip, sign_in
@@ -82,3 +83,21 @@ def csrf_token(principal: ViewerDep) -> dict[str, str | None]:
             "role": principal.role}
 
 
+def install_login_redirect(app: FastAPI) -> None:
+    """An anonymous browser asking for a page (GET, ``Accept: text/html``, outside /api) is
+    sent to ``/login?next=<page>``; every other 401 stays a problem-details response."""
+    original = app.exception_handlers[ProblemError]
+
+    async def handler(request: Request, exc: Exception) -> Response:
+        assert isinstance(exc, ProblemError)
+        if (
+            exc.status == 401
+            and request.method in ("GET", "HEAD")
+            and "text/html" in request.headers.get("accept", "")
+            and not request.url.path.startswith("/api/")
+        ):
+            target = request.url.path + (f"?{request.url.query}" if request.url.query else "")
+            return RedirectResponse("/login?" + urlencode({"next": target}), status_code=303)
+        return await original(request, exc)
+
+    app.add_exception_handler(ProblemError, handler)

@@ -28,7 +28,9 @@ from fastapi.templating import Jinja2Templates
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
+from app.api.principals import EngineerDep, Principal
 from app.db import monitoring as q
+from app.db import users as users_repo
 from app.db.models import Crossing, Passage, PassageResult
 from app.monitoring.alerts import LifecycleError
 from app.web import exports, figures, service
@@ -239,13 +241,13 @@ def alerts_page(
 
 
 def _alert_action(
-    action: str, alert_id: int, session: Session, who: str, comment: str, back: str
+    action: str, alert_id: int, session: Session, who: Principal, comment: str, back: str
 ) -> RedirectResponse:
-    who = who.strip()
-    if not who:
-        raise HTTPException(422, "say who you are (name or initials)")
+    # Who acted is the signed-in user (engineer or admin), never a free-text field.
     try:
-        q.change_alert(session, alert_id, action, who[:128], comment.strip() or None)
+        q.change_alert(session, alert_id, action, who.name[:128], comment.strip() or None)
+        users_repo.audit(session, who.actor, f"alert.{action}", target=f"alert:{alert_id}",
+                         comment=comment.strip() or None)
         session.commit()
     except LookupError:
         raise HTTPException(404, f"no alert {alert_id}") from None
@@ -260,7 +262,7 @@ def _alert_action(
 def acknowledge_alert(
     alert_id: int,
     session: WriteSession,
-    who: Annotated[str, Form(max_length=128)],
+    who: EngineerDep,
     comment: Annotated[str, Form(max_length=2000)] = "",
     back: Annotated[str, Form(max_length=500)] = "/alerts",
 ) -> RedirectResponse:
@@ -271,7 +273,7 @@ def acknowledge_alert(
 def resolve_alert(
     alert_id: int,
     session: WriteSession,
-    who: Annotated[str, Form(max_length=128)],
+    who: EngineerDep,
     comment: Annotated[str, Form(max_length=2000)] = "",
     back: Annotated[str, Form(max_length=500)] = "/alerts",
 ) -> RedirectResponse:

@@ -10,7 +10,7 @@ from fastapi.testclient import TestClient
 
 from app.config import Settings
 from app.main import create_app
-from tests.api.helpers import ADMIN, ADMIN_TOKEN, CODE, Api
+from tests.api.helpers import ADMIN, ADMIN_TOKEN, CODE, Api, reads_as_admin
 
 
 @pytest.fixture
@@ -26,7 +26,7 @@ def settings(database_url: str, tmp_path) -> Settings:
 @pytest.fixture
 def client(settings: Settings) -> Iterator[TestClient]:
     with TestClient(create_app(settings)) as c:
-        yield c
+        yield reads_as_admin(c)
 
 
 @pytest.fixture

@@ -18,6 +18,18 @@ ADMIN = {"Authorization": f"Bearer {ADMIN_TOKEN}"}
 CODE = "HOR-22A"
 
 
+def reads_as_admin(client: TestClient) -> TestClient:
+    """Reads need a viewer since issue 6: GET/HEAD without an Authorization header get the
+    admin token. Writes stay exactly as each test sends them (anonymous stays anonymous)."""
+
+    def add_auth(request) -> None:  # type: ignore[no-untyped-def]
+        if request.method in ("GET", "HEAD") and "authorization" not in request.headers:
+            request.headers["Authorization"] = ADMIN["Authorization"]
+
+    client.event_hooks = {**client.event_hooks, "request": [add_auth]}
+    return client
+
+
 def passage_csv(seconds: float = 1.5, fs_hz: float = 2000.0, seed: int = 0, **meta: str) -> bytes:
     """A small valid passage: noise plus a few impact-like bursts, with ``# fs_hz``."""
     rng = np.random.default_rng(seed)

@@ -152,8 +152,9 @@ def test_auth_failures(api):
     r = c.post(url, content=GOOD, headers={**h, "Authorization": "Bearer cmk_nope_nope"})
     assert_problem(r, 401, "invalid_credentials", "key")
     assert r.headers["www-authenticate"] == "Bearer"
-    r = c.post(url, content=GOOD, headers={**h, "Authorization": "Bearer test-admin-token"})
-    assert_problem(r, 401, "invalid_credentials", "key")
+    # Not a gateway key and not a user token (the admin token, an admin, may upload).
+    r = c.post(url, content=GOOD, headers={**h, "Authorization": "Bearer not-a-token"})
+    assert_problem(r, 401, "invalid_credentials", "token")
     r = api.upload(GOOD, code="NOPE-1")
     assert_problem(r, 404, "unknown_crossing", "NOPE-1")
     assert c.post("/api/v1/crossings", json={"code": "HOR-9"}, headers=ADMIN).status_code == 201

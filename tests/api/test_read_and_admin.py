@@ -121,7 +121,7 @@ def test_gateway_keys_shown_once_hashed_scoped_revocable(api):
     assert c.get("/api/v1/keys", headers=ADMIN).json()[0]["last_used_at"] is not None
     # A gateway key is not an admin token.
     r = c.get("/api/v1/keys", headers=api.auth)
-    assert r.status_code == 403 and r.json()["code"] == "forbidden"
+    assert r.status_code == 403 and r.json()["code"] == "gateway_key_forbidden"
     assert (
         c.post("/api/v1/keys", json={"name": "x", "crossings": ["NOPE"]}, headers=ADMIN).status_code
         == 404

@@ -23,6 +23,8 @@ import pytest
 CHROMIUM = "/usr/bin/chromium"
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"]
 ADMIN_TOKEN = "e2e-admin-token"
+USER, PASSWORD = "e2e", "e2e-password-1"  # an engineer, created through the users API
+LOGIN: dict = {}  # the signed-in browser state (cookies), shared by every Page
 SHOTS = Path(os.environ.get("CROSSMON_SCREENSHOT_DIR", "build/screenshots"))
 
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(420)]
@@ -52,7 +54,8 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict]:
     upgrade_to_head(url)
     populate(url)
     port = _free_port()
-    env = {**os.environ, "CROSSMON_DATA_DIR": str(data), "CROSSMON_ADMIN_TOKEN": ADMIN_TOKEN}
+    env = {**os.environ, "CROSSMON_DATA_DIR": str(data), "CROSSMON_ADMIN_TOKEN": ADMIN_TOKEN,
+           "CROSSMON_COOKIE_SECURE": "false"}  # plain http on 127.0.0.1
     env.pop("CROSSMON_DATABASE_URL", None)
     env.pop("CROSSMON_STORE_DIR", None)
     log = open(data / "server.log", "wb")  # noqa: SIM115
@@ -90,7 +93,13 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict]:
             base + "/api/v1/keys", json={"name": "e2e", "crossings": ["HOR-22A"]}, headers=admin
         )
         r.raise_for_status()
-        yield {"base": base, "key": r.json()["key"], "data": data}
+        key = r.json()["key"]
+        r = httpx.post(
+            base + "/api/v1/users",
+            json={"username": USER, "password": PASSWORD, "role": "engineer"}, headers=admin,
+        )
+        r.raise_for_status()
+        yield {"base": base, "key": key, "data": data}
     finally:
         proc.terminate()
         try:
@@ -101,9 +110,21 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict]:
 
 
 @pytest.fixture(scope="module")
-def browser() -> Iterator[object]:
+def browser(server) -> Iterator[object]:
+    """Chromium signed in once through the login page (an anonymous visit to / is sent to
+    /login?next=/ and back after signing in); every Page starts with that session cookie."""
     with playwright_api.sync_playwright() as p:
         b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        page = b.new_page()
+        page.goto(server["base"] + "/", wait_until="load")
+        assert "/login?next=" in page.url, page.url
+        page.fill("input[name=username]", USER)
+        page.fill("input[name=password]", PASSWORD)
+        page.locator("form.login-form button[type=submit]").click()
+        page.wait_for_url(server["base"] + "/", wait_until="load")
+        assert USER in page.locator("header .whoami").inner_text()
+        LOGIN["state"] = page.context.storage_state()
+        page.close()
         yield b
         b.close()
 
@@ -112,7 +133,9 @@ class Page:
     """A page with its console errors collected."""
 
     def __init__(self, browser, width: int = 1366, height: int = 768) -> None:
-        self.page = browser.new_page(viewport={"width": width, "height": height})
+        self.page = browser.new_page(
+            viewport={"width": width, "height": height}, storage_state=LOGIN.get("state")
+        )
         self.errors: list[str] = []
         self.page.on("console", lambda m: self.errors.append(m.text) if m.type == "error" else None)
         self.page.on("pageerror", lambda e: self.errors.append(str(e)))
@@ -219,7 +242,7 @@ def test_upload_through_the_page_then_passage_page(server, browser, tmp_path):
     pg = Page(browser)
     pg.open(server["base"] + "/upload")
     pg.page.select_option("#upload-crossing", "HOR-22A")
-    pg.page.fill("#upload-key", server["key"])
+    # No gateway key: the signed-in engineer uploads (session cookie + X-CSRF-Token).
     pg.page.set_input_files("#upload-files", str(f))
     row = pg.page.locator("#upload-table tbody tr").first
     pg.page.wait_for_function(
@@ -252,14 +275,13 @@ def test_acknowledge_alert_persists(server, browser):
     pg.open(server["base"] + "/alerts")
     row = pg.page.locator("tr.alert-row.state-open").first
     alert_id = row.get_attribute("data-alert-id")
-    row.locator("input[name=who]").fill("e2e engineer")
     row.locator("input[name=comment]").fill("inspection booked")
     row.locator("button", has_text="Acknowledge").click()
     pg.page.wait_for_load_state("load")
     pg.page.reload()
     again = pg.page.locator(f"tr[data-alert-id='{alert_id}']")
     assert "acknowledged" in again.get_attribute("class")
-    assert "acknowledged by e2e engineer" in again.inner_text()
+    assert f"acknowledged by {USER}" in again.inner_text()  # the signed-in user
     assert "inspection booked" in again.inner_text()
     pg.shot("alerts-1366")
     assert pg.errors == []

@@ -60,6 +60,11 @@ def test_one_command_run_upload_to_done(tmp_path):
             .splitlines()[-1]
         )
         assert key.startswith("cmk_")
+        # Reads need a viewer; the gateway key reads nothing (issue 6). A viewer from the CLI.
+        cli("user", "create", "ops", "--role", "viewer", "--data-dir", str(data_dir),
+            env={"CROSSMON_NEW_PASSWORD": "ops-password-1"})
+        viewer = cli("user", "token", "ops", "--data-dir", str(data_dir)).strip().splitlines()[-1]
+        assert viewer.startswith("cms_")
         data = _synthetic_file()
         with httpx.Client(base_url=base, timeout=30) as c:
             r = c.post(
@@ -69,6 +74,8 @@ def test_one_command_run_upload_to_done(tmp_path):
             )
             assert r.status_code == 202, r.text
             status_url = r.json()["status_url"]
+            assert c.get(status_url, headers={"Authorization": f"Bearer {key}"}).status_code == 403
+            c.headers["Authorization"] = f"Bearer {viewer}"
             assert c.get(status_url).json()["status"] in ("queued", "processing", "done")
 
             missing = _pipeline_missing()

@@ -53,11 +53,31 @@ def web_db(tmp_path_factory: pytest.TempPathFactory) -> str:
     url = f"sqlite:///{tmp_path_factory.mktemp('web') / 'crossmon.db'}"
     upgrade_to_head(url)
     populate(url)
+    add_user(url, WEB_USER, WEB_PASSWORD, "engineer")
     return url
+
+
+WEB_USER, WEB_PASSWORD = "anna", "anna-password-1"
+
+
+def add_user(url: str, username: str, password: str, role: str) -> None:
+    from app.db import users
+
+    engine = make_engine(url)
+    with make_session_factory(engine)() as s, s.begin():
+        users.create_user(s, username, password, role)
+    engine.dispose()
 
 
 @pytest.fixture
 def client(web_db: str, tmp_path) -> Iterator[TestClient]:
-    settings = Settings(data_dir=tmp_path / "data", database_url=web_db)
+    """Signed in through the login form as the engineer ``anna`` (a session cookie, sent over
+    the test client's plain http, hence cookie_secure=False); ``client.csrf`` is the
+    session's CSRF token for POSTs."""
+    settings = Settings(data_dir=tmp_path / "data", database_url=web_db, cookie_secure=False)
     with TestClient(create_app(settings)) as c:
+        r = c.post("/login", data={"username": WEB_USER, "password": WEB_PASSWORD},
+                   follow_redirects=False)
+        assert r.status_code == 303, r.text
+        c.csrf = c.get("/session/csrf").json()["csrf_token"]  # type: ignore[attr-defined]
         yield c

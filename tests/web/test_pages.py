@@ -100,20 +100,25 @@ def test_acknowledge_and_resolve_through_forms(client):
     ids = re.findall(r'data-alert-id="(\d+)"', html)
     assert ids
     aid = ids[0]
+    # Without the session's CSRF token the form is refused (the cookie alone is not enough).
+    r = client.post(f"/alerts/{aid}/acknowledge", data={"comment": "x"}, follow_redirects=False)
+    assert r.status_code == 403 and r.json()["code"] == "csrf_failed"
     r = client.post(
         f"/alerts/{aid}/acknowledge",
-        data={"who": "anna", "comment": "on it"},
+        data={"comment": "on it", "csrf_token": client.csrf},
         follow_redirects=False,
     )
     assert r.status_code == 303
     html = client.get("/alerts").text
+    # Who acted is the signed-in user, not a form field.
     assert "acknowledged by anna" in html and "on it" in html
-    r = client.post(f"/alerts/{aid}/acknowledge", data={"who": "bob"}, follow_redirects=False)
+    r = client.post(
+        f"/alerts/{aid}/acknowledge", data={"csrf_token": client.csrf}, follow_redirects=False
+    )
     assert r.status_code == 409
-    assert client.post(f"/alerts/{aid}/resolve", data={"who": ""}).status_code == 422
     r = client.post(
         f"/alerts/{aid}/resolve",
-        data={"who": "bob", "comment": "tamped", "back": "//evil.example"},
+        data={"comment": "tamped", "back": "//evil.example", "csrf_token": client.csrf},
         follow_redirects=False,
     )
     assert r.status_code == 303 and r.headers["location"] == "/alerts"

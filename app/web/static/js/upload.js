@@ -78,7 +78,10 @@
     if (fs) { form.append("fs_hz", fs); }
     var xhr = new XMLHttpRequest();
     xhr.open("POST", "/api/v1/crossings/" + encodeURIComponent(code) + "/passages");
-    xhr.setRequestHeader("Authorization", "Bearer " + key);
+    // With a gateway key the upload is the gateway's; without, the signed-in engineer's
+    // (session cookie + the session's CSRF token from GET /session/csrf).
+    if (key) { xhr.setRequestHeader("Authorization", "Bearer " + key); }
+    else { xhr.setRequestHeader("X-CSRF-Token", csrfToken); }
     xhr.setRequestHeader("Accept", "application/json");
     var bar = row.querySelector("progress");
     xhr.upload.addEventListener("progress", function (e) {
@@ -117,11 +120,6 @@
   }
 
   function addFiles(files) {
-    if (!$("upload-key").value.trim()) {
-      $("upload-key").focus();
-      $("upload-key").setAttribute("placeholder", "a gateway key is needed first");
-      return;
-    }
     window.sessionStorage.setItem(KEY_STORE, $("upload-key").value.trim());
     var tbody = $("upload-table").tBodies[0];
     Array.prototype.forEach.call(files, function (file) {
@@ -135,8 +133,14 @@
       total += 1;
     });
     summary();
-    next(0);
+    csrfReady.then(function () { next(0); });
   }
+
+  var csrfToken = "";
+  var csrfReady = fetch("/session/csrf", {
+    headers: { Accept: "application/json" }, credentials: "same-origin"
+  }).then(function (r) { return r.ok ? r.json() : {}; })
+    .then(function (b) { csrfToken = b.csrf_token || ""; }, function () {});
 
   document.addEventListener("DOMContentLoaded", function () {
     var zone = $("dropzone");

@@ -1,0 +1,96 @@
+"""Access-control fixtures: an app on each backend with two crossings (one passage each), a
+gateway key scoped to one of them, a spare key, an open alert, and one API token per role."""
+
+from __future__ import annotations
+
+import datetime as dt
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+
+import pytest
+from fastapi.testclient import TestClient
+from sqlalchemy import select
+
+from app.config import Settings
+from app.db import users as users_repo
+from app.db.models import Crossing
+from app.db.monitoring_models import Alert
+from app.main import create_app
+from tests.api.helpers import ADMIN, ADMIN_TOKEN, passage_csv
+
+SCOPED, UNSCOPED = "HOR-22A", "STE-21B"
+PASSWORD = "a-long-password-1"
+
+
+@dataclass
+class World:
+    client: TestClient
+    settings: Settings
+    key: str  # gateway key scoped to SCOPED
+    spare_key_id: int  # a key the table may revoke
+    passage_scoped: int
+    passage_unscoped: int
+    alert_id: int
+    tokens: dict[str, str] = field(default_factory=dict)  # role -> cms_ API token
+
+    def auth(self, who: str) -> dict[str, str]:
+        """Headers of ``who``: anonymous, gateway, viewer, engineer, admin."""
+        if who == "anonymous":
+            return {}
+        if who == "gateway":
+            return {"Authorization": f"Bearer {self.key}"}
+        return {"Authorization": f"Bearer {self.tokens[who]}"}
+
+    def login(self, username: str, password: str = PASSWORD) -> str:
+        """Sign in through the login form (cookie session); the session's CSRF token."""
+        r = self.client.post("/login", data={"username": username, "password": password},
+                             follow_redirects=False)
+        assert r.status_code == 303, r.text
+        return self.client.get("/session/csrf").json()["csrf_token"]
+
+
+def security_settings(database_url: str, tmp_path, **overrides) -> Settings:
+    return Settings(
+        data_dir=tmp_path / "data", database_url=database_url, admin_token=ADMIN_TOKEN,
+        cookie_secure=False,  # the test client talks plain http
+        **overrides,
+    )
+
+
+def build_world(client: TestClient, settings: Settings) -> World:
+    c = client
+    for code in (SCOPED, UNSCOPED):
+        assert c.post("/api/v1/crossings", json={"code": code}, headers=ADMIN).status_code == 201
+    key = c.post("/api/v1/keys", json={"name": "gw", "crossings": [SCOPED]}, headers=ADMIN)
+    spare = c.post("/api/v1/keys", json={"name": "spare", "crossings": [SCOPED]}, headers=ADMIN)
+    ids = []
+    for i, code in enumerate((SCOPED, UNSCOPED)):
+        r = c.post(
+            f"/api/v1/crossings/{code}/passages", content=passage_csv(seed=i),
+            headers={**ADMIN, "Content-Type": "text/csv"},
+        )
+        assert r.status_code == 202, r.text
+        ids.append(r.json()["passage_id"])
+    factory = c.app.state.session_factory
+    tokens = {}
+    with factory() as s:
+        crossing_id = s.scalar(select(Crossing.id).where(Crossing.code == SCOPED))
+        alert = Alert(crossing_id=crossing_id, kind="displacement", level="warning",
+                      state="open", value=2.9, threshold=3.0, message="test alert")
+        s.add(alert)
+        for role in ("viewer", "engineer", "admin"):
+            user = users_repo.create_user(s, role, PASSWORD, role)
+            _row, tokens[role] = users_repo.open_session(
+                s, user, kind="api", lifetime=dt.timedelta(hours=1)
+            )
+        s.commit()
+        alert_id = alert.id
+    return World(c, settings, key.json()["key"], spare.json()["id"], ids[0], ids[1], alert_id,
+                 tokens)
+
+
+@pytest.fixture
+def world(database_url: str, tmp_path) -> Iterator[World]:
+    settings = security_settings(database_url, tmp_path)
+    with TestClient(create_app(settings), raise_server_exceptions=False) as c:
+        yield build_world(c, settings)
