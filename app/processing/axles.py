@@ -372,10 +372,11 @@ def find_axles_and_bogies(
     impact_times_s: np.ndarray | None = None,
     impact_strength: np.ndarray | None = None,
     wheelbase_range_m: tuple[float, float] = DEFAULT_WHEELBASE_RANGE_M,
-    merge_m: float = 1.0,
+    merge_m: float = 1.2,
     min_load_fraction: float = 0.15,
     strong_fraction: float = 0.5,
     max_axle_gap_m: float = 20.0,
+    edge_guard_s: float = 0.015,
     axle_window_m: float = 1.25,
     lag_search_m: float = 0.8,
 ) -> AxleDetection:
@@ -400,7 +401,8 @@ def find_axles_and_bogies(
     wheelbase_range_m : (float, float)
         Plausible axle spacing inside a bogie, m.
     merge_m : float
-        Impacts within this travel distance are one wheel, m.
+        Impacts within this travel distance are one wheel, m (below the shortest wheelbase,
+        1.8 m, with room for a speed error; wheels often burst 0.6 m before and after).
     min_load_fraction : float
         A wheel event without a partner at a plausible wheelbase counts only if the
         displacement under it reaches this fraction of the 90th percentile of the paired
@@ -408,7 +410,8 @@ def find_axles_and_bogies(
     strong_fraction, max_axle_gap_m : float
         Within a wheelbase of the recording's ends (with ``impact_strength``) a lone event
         counts instead if its strength reaches this fraction of the paired events' median and
-        another event is within ``max_axle_gap_m`` (longest axle gap inside a train, m).
+        another event is within ``max_axle_gap_m`` (longest axle gap inside a train, m), and
+        it is not within ``edge_guard_s`` of the ends (filter ringing at the edges, s).
     axle_window_m : float
         Half-window in which an axle's displacement maximum is searched, m.
     lag_search_m : float
@@ -442,11 +445,13 @@ def find_axles_and_bogies(
         raw_events = events
         merged = merge_impacts(events, speed_mps, merge_m)
         if strength is not None:
-            # Strength of a wheel event: its strongest burst.
+            # A wheel event is its strongest burst: time and strength.
             order = np.argsort(events)
             ev_sorted, st_sorted = events[order], strength[order]
             cluster = np.searchsorted(merged, ev_sorted, side="right") - 1
-            strength = np.array([st_sorted[cluster == i].max() for i in range(merged.size)])
+            best = [np.flatnonzero(cluster == i)[np.argmax(st_sorted[cluster == i])]
+                    for i in range(merged.size)]  # fmt: skip
+            merged, strength = ev_sorted[best], st_sorted[best]
         events = merged
         # Impacts in pairs at a plausible wheelbase are wheels of a bogie. A lone impact (noise
         # in an unloaded gap, or an axle whose partner is outside the recording) counts only
@@ -471,7 +476,10 @@ def find_axles_and_bogies(
             np.fill_diagonal(gaps, np.inf)
             in_train = gaps.min(axis=1) <= max_axle_gap_m / speed_mps
             strong = strength >= strong_fraction * float(np.median(strength[in_pair]))
-            edge_ok = strong & in_train
+            # ... but not within the first/last ms: the impact detector's high-pass rings
+            # there when a recording starts or ends loaded.
+            clear = (events >= edge_guard_s) & (events <= duration_s - edge_guard_s)
+            edge_ok = strong & in_train & clear
             loaded = np.where(at_edge & ~in_pair, edge_ok, loaded)
         if np.any(~loaded):
             flags.append("impacts_without_load")

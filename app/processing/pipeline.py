@@ -24,7 +24,7 @@ from app.processing.passage_file import Recording
 from app.processing.result import Axle, Bogie, PassageResult, SpeedSource
 
 # Bump the suffix on ANY change that alters results (stored results are keyed by it).
-ALGORITHM_VERSION = "crossmon-0.1.0+robust-5"
+ALGORITHM_VERSION = "crossmon-0.1.0+robust-6"
 
 
 @dataclass(frozen=True)
@@ -80,7 +80,7 @@ class ProcessingParams:
     quasi_static_m: float = 1.0
     signature_grid_m: tuple[float, float, float] = (-4.0, 4.0, 0.05)
     wheelbase_range_m: tuple[float, float] = (1.4, 3.4)
-    impact_merge_m: float = 1.0
+    impact_merge_m: float = 1.2
     min_load_fraction: float = 0.15
     axle_window_m: float = 1.25
     disp_limit_mm: float = 3.0

@@ -233,3 +233,12 @@ def test_lone_strong_wheel_at_the_start_is_kept() -> None:
         disp2, FS_HZ, v, impact_times_s=early, impact_strength=np.ones(early.size)
     )
     assert det3.n_axles == wheels.size - 1
+    # A burst in the first milliseconds (the detector's filter ringing at a loaded start) is
+    # not a wheel even with the train 8 m on.
+    shift = 8.0 / v
+    ring = np.concatenate([[0.004], wheels + shift])
+    disp4 = np.concatenate([np.full(int(shift * FS_HZ), 0.8), disp])
+    det4 = find_axles_and_bogies(
+        disp4, FS_HZ, v, impact_times_s=ring, impact_strength=np.ones(ring.size)
+    )
+    assert det4.n_axles == wheels.size - 1
