@@ -2,8 +2,8 @@
 
 Every 4xx/5xx of the API has the body ``{"type", "title", "status", "detail", "code", ...}``:
 ``code`` is a stable slug a gateway can switch on (for a refused passage file it is the
-``PassageFileError.code`` of the parser: ``"non_finite"``, ``"too_short"``, ...), ``detail`` a sentence
-a person understands. ``type`` is a relative URI under ``/problems/`` naming the code.
+``PassageFileError.code`` of the parser: ``"non_finite"``, ``"too_short"``, ...), ``detail``
+a sentence a person understands. ``type`` is a relative URI under ``/problems/`` naming the code.
 """
 
 from __future__ import annotations

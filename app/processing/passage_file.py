@@ -94,8 +94,8 @@ ERROR_CODES: dict[str, str] = {
 class PassageFileError(ValueError):
     """A passage file that cannot be accepted.
 
-    ``code`` is a stable machine-readable slug (e.g. ``"empty"``, ``"non_finite"``, ``"missing_fs"``,
-    ``"too_short"``); ``str(err)`` is a sentence a gateway integrator understands.
+    ``code`` is a stable machine-readable slug (e.g. ``"empty"``, ``"non_finite"``,
+    ``"missing_fs"``, ``"too_short"``); ``str(err)`` is a sentence a gateway integrator understands.
     """
 
     def __init__(self, code: str, message: str) -> None:
