@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from functools import lru_cache
 from pathlib import Path
 
@@ -11,7 +12,13 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 class Settings(BaseSettings):
     """Runtime settings. ``database_url`` empty means SQLite under ``data_dir``."""
 
-    model_config = SettingsConfigDict(env_prefix="CROSSMON_", env_file=".env", extra="ignore")
+    # Secrets (CROSSMON_ADMIN_TOKEN, CROSSMON_DATABASE_URL with a password) from the
+    # environment, .env, or one file per setting in CROSSMON_SECRETS_DIR (docker/k8s secrets:
+    # a file named crossmon_admin_token); never from the command line, never logged.
+    model_config = SettingsConfigDict(
+        env_prefix="CROSSMON_", env_file=".env", extra="ignore",
+        secrets_dir=os.environ.get("CROSSMON_SECRETS_DIR") or None,
+    )
 
     data_dir: Path = Path("crossmon-data")
     database_url: str = ""

@@ -242,3 +242,11 @@ def test_headers_cors_docs(database_url: str, tmp_path) -> None:
         r = c.get("/healthz", headers={"Origin": "https://evil.example"})
         assert "access-control-allow-origin" not in r.headers
     assert ADMIN  # the admin token is an admin principal (used by build_world)
+
+
+def test_secrets_from_files(tmp_path) -> None:
+    """CROSSMON_SECRETS_DIR: one file per setting, named like the variable (docker secrets)."""
+    from app.config import Settings
+
+    (tmp_path / "crossmon_admin_token").write_text("t0ken-from-a-file\n")
+    assert Settings(_secrets_dir=tmp_path).admin_token == "t0ken-from-a-file"
