@@ -166,7 +166,8 @@ def time_endpoints(
             on_result_stored(s, last)
     eng.dispose()
 
-    app = create_app(Settings(data_dir=data_dir, database_url=url))
+    # Reads need a viewer (issue 6): the admin token as Bearer (no database lookup per request).
+    app = create_app(Settings(data_dir=data_dir, database_url=url, admin_token="bench-token"))
     code = CODES[2]
     urls = {
         "trend": f"/data/crossings/{code}/trend?indicator=max_disp_mm",
@@ -176,7 +177,7 @@ def time_endpoints(
     }
     out: dict[str, list[float]] = {k: [] for k in urls}
     cpu: dict[str, list[float]] = {k: [] for k in urls}
-    with TestClient(app) as client:
+    with TestClient(app, headers={"Authorization": "Bearer bench-token"}) as client:
         for u in urls.values():
             r = client.get(u)  # warm-up (imports, plans, caches)
             assert r.status_code == 200, (u, r.status_code, r.text[:300])

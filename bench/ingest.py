@@ -163,6 +163,7 @@ def database(backend: str, tmp: Path) -> Iterator[dict[str, str]]:
     """Environment for a fresh database of ``backend``."""
     env = {k: v for k, v in os.environ.items() if not k.startswith("CROSSMON_")}
     env["PYTHONPATH"] = str(ROOT)
+    env["CROSSMON_UPLOAD_RATE_PER_MINUTE"] = "0"  # measure ingestion, not the rate limiter
     if backend == "sqlite":
         yield env
         return
