@@ -140,44 +140,67 @@ def five_second(p: syn.SyntheticPassage) -> np.ndarray:
     return np.pad(a, (0, n - a.size)) if a.size < n else a
 
 
+def fft_pair_ms(n: int, n_fft: int) -> float:
+    """One rfft + irfft of the zero-padded length: the load-independent unit of cost."""
+    from scipy import fft as sfft
+
+    x = np.random.default_rng(0).standard_normal(n)
+    t0 = time.perf_counter()
+    sfft.irfft(sfft.rfft(x, n=n_fft, workers=1), n=n_fft, workers=1)
+    return (time.perf_counter() - t0) * 1e3
+
+
 def timing(repeats: int) -> None:
     specs = syn.validation_specs(8, seed=99)
     passages = [syn.simulate_passage(noise=syn.NoiseParams(), **s) for s in specs]
     rows: dict[str, list[float]] = defaultdict(list)
+    search: dict[str, list[float]] = defaultdict(list)
+    units: list[float] = []
     worse = 0
     checks = 0
     visited = []
     for p in passages:
         acc = five_second(p)
-        axles = p.axle_times_s[p.axle_times_s < 5.0]
         for method in ("robust", "paper"):
-            for search in ("exhaustive", "two_stage"):
-                ts = []
+            j_exh = np.inf
+            for how in ("exhaustive", "two_stage"):
+                ts, ss = [], []
                 for _ in range(repeats):
+                    units.append(fft_pair_ms(acc.size, 2**19))
                     t0 = time.perf_counter()
                     r = reconstruct_displacement(
-                        acc, p.fs_hz, p.speed_mps, method=method, cutoff_search=search
+                        acc, p.fs_hz, p.speed_mps, method=method, cutoff_search=how
                     )
                     ts.append(time.perf_counter() - t0)
-                rows[f"{method:6s} {search}"].append(float(np.median(ts)) * 1e3)
-                if search == "exhaustive":
+                    ss.append(r.params["search_s"])
+                rows[f"{method:6s} {how}"].append(float(np.median(ts)) * 1e3)
+                search[f"{method:6s} {how}"].append(float(np.median(ss)) * 1e3)
+                if how == "exhaustive":
                     j_exh = r.objective
                 else:
                     visited.append(r.params.get("visited", 0))
                     checks += 1
                     worse += int(j_exh > r.objective * (1 + 1e-9) + 1e-15)
-        del axles
-    print("\n== timing: median ms per 5 s / 20 kHz passage (single-threaded), 8 passages")
-    for k, v in rows.items():
-        print(
-            f"{k:24s} median {np.median(v):7.1f} ms   (min {np.min(v):6.1f}, max {np.max(v):6.1f})"
-        )
-    for m in ("robust", "paper"):
-        ex = np.median(rows[f"{m:6s} exhaustive"])
-        two = np.median(rows[f"{m:6s} two_stage"])
-        print(f"{m}: two-stage / exhaustive = {two / ex:.1f}x")
+    unit = float(np.median(units))
+    print("\n== timing: median per 5 s / 20 kHz passage (single-threaded), 8 passages x", repeats)
     print(
-        f"two-stage scan visited a median {np.median(visited):.0f} candidates (1 inverse FFT each)"
+        f"reference: one rfft+irfft pair of N = 2^19 takes {unit:.1f} ms on this machine now "
+        "(~17 ms when idle); 'pairs' = time / that"
+    )
+    print(f"{'':24s} {'total ms':>9s} {'pairs':>6s} {'search ms':>10s} {'pairs':>6s}")
+    for k in rows:
+        tot, sea = float(np.median(rows[k])), float(np.median(search[k]))
+        print(f"{k:24s} {tot:9.1f} {tot / unit:6.2f} {sea:10.1f} {sea / unit:6.2f}")
+    for m in ("robust", "paper"):
+        ex, two = np.median(rows[f"{m:6s} exhaustive"]), np.median(rows[f"{m:6s} two_stage"])
+        sex, stwo = np.median(search[f"{m:6s} exhaustive"]), np.median(search[f"{m:6s} two_stage"])
+        print(
+            f"{m}: two-stage / exhaustive = {two / ex:.1f}x in total, "
+            f"{stwo / sex:.1f}x for the cut-off search itself (incl. the final inverse FFT)"
+        )
+    print(
+        f"two-stage scan visited a median {np.median(visited):.0f} candidates "
+        "(one inverse FFT each)"
     )
     print(
         f"exhaustive optimum worse than two-stage on the same criterion: {worse} of {checks} "
@@ -191,18 +214,26 @@ def timing(repeats: int) -> None:
 
 
 MEM_CHILD = r"""
-import sys, resource, tracemalloc, time
+import sys, tracemalloc, time
 import numpy as np
 from app.processing.reconstruction import reconstruct_displacement
 acc = np.load(sys.argv[1]); fs = float(sys.argv[2]); v = float(sys.argv[3])
-base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+def hwm():
+    for line in open("/proc/self/status"):
+        if line.startswith("VmHWM"):
+            return float(line.split()[1]) / 1024
+try:
+    open("/proc/self/clear_refs", "w").write("5")  # reset the peak RSS (Linux)
+except OSError:
+    pass
+base = hwm()
 tracemalloc.start()
 t0 = time.perf_counter()
 r = reconstruct_displacement(acc, fs, v)
 dt = time.perf_counter() - t0
 cur, peak = tracemalloc.get_traced_memory()
-rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-print(f"{peak/2**20:.1f} {rss/1024:.1f} {base/1024:.1f} {dt:.2f} {r.params['n_fft']}")
+rss = hwm()
+print(f"{peak/2**20:.1f} {rss:.1f} {base:.1f} {dt:.2f} {r.params['n_fft']}")
 """
 
 
@@ -226,8 +257,9 @@ def memory() -> None:
     peak, rss, base, dt, nfft = out
     print("\n== memory: 120 s recording at 20 kHz (default method, subprocess)")
     print(
-        f"tracemalloc peak {peak} MB (numpy buffers), max RSS {rss} MB "
-        f"(process after imports: {base} MB), N = {nfft}, {dt} s; target < 300 MB"
+        f"tracemalloc peak {peak} MB (numpy buffers), peak RSS {rss} MB "
+        f"(of which {base} MB before the call: interpreter, numpy/scipy, the input), "
+        f"N = {nfft}, {dt} s; target < 300 MB"
     )
 
 

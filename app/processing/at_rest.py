@@ -34,11 +34,19 @@ def quadratic_detrend(x: np.ndarray) -> np.ndarray:
     n = x.size
     if n < 3:
         return x - x.mean()
-    # Centred, scaled abscissa keeps the normal equations well conditioned for 2.4e6 samples.
+    # Normal equations of the 3-term fit, O(n): centred abscissa keeps them well conditioned.
     u = np.linspace(-1.0, 1.0, n)
-    basis = np.stack([np.ones(n), u, u * u - 1.0 / 3.0], axis=1)
-    coef, *_ = np.linalg.lstsq(basis, x, rcond=None)
-    return x - basis @ coef
+    u2 = u * u
+    m = np.array(
+        [
+            [n, u.sum(), u2.sum()],
+            [u.sum(), u2.sum(), (u2 * u).sum()],
+            [u2.sum(), (u2 * u).sum(), (u2 * u2).sum()],
+        ]
+    )
+    rhs = np.array([x.sum(), x @ u, x @ u2])
+    c = np.linalg.solve(m, rhs)
+    return x - (c[0] + c[1] * u + c[2] * u2)
 
 
 def paper_at_rest_mask(

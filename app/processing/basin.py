@@ -26,6 +26,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import linalg
 
 
 @dataclass(frozen=True)
@@ -112,37 +113,30 @@ def fit_basins(
     yy = float(np.sum(wt * np.abs(y) ** 2))
     if yy <= 0 or t.size == 0:
         return BasinFit(1.0, 0.0, np.zeros(t.size), 1.0)
-    cache: dict[float, np.ndarray] = {}
-
-    def gram(b: float) -> tuple[np.ndarray, np.ndarray]:
-        g = winkler_spectrum(om / v, b) * (fs_hz / v)  # sampled-DFT scale
-        if b not in cache:
-            gm = ((z.conj().T * (wt * g * g)) @ z).real
-            cache[b] = gm + 1e-12 * np.trace(gm) / t.size * np.eye(t.size)
-        return cache[b], g
-
-    def solve(b: float, dl: float) -> tuple[float, np.ndarray]:
-        c, g = gram(b)
-        rhs = ((z.conj().T) @ (wt * g * np.exp(1j * om * dl / v) * y)).real
-        try:
-            p = np.linalg.solve(c, rhs)
-        except np.linalg.LinAlgError:
-            return np.inf, np.zeros(t.size)
-        return yy - float(rhs @ p), p
 
     def scan(betas: np.ndarray, deltas: np.ndarray) -> tuple[float, float, float, np.ndarray]:
         best = (np.inf, 1.0, 0.0, np.zeros(t.size))
+        shift = np.exp(1j * np.outer(om, deltas) / v)  # (K, n_delta)
         for b in betas:
-            for dl in deltas:
-                res, p = solve(float(b), float(dl))
-                if res < best[0]:
-                    best = (res, float(b), float(dl), p)
+            g = winkler_spectrum(om / v, float(b)) * (fs_hz / v)  # sampled-DFT scale
+            gm = ((z.conj().T * (wt * g * g)) @ z).real
+            gm += 1e-12 * np.trace(gm) / t.size * np.eye(t.size)
+            rhs = (z.conj().T @ ((wt * g * y)[:, None] * shift)).real  # (n, n_delta)
+            try:
+                cf = linalg.cho_factor(gm, check_finite=False)
+            except linalg.LinAlgError:
+                continue
+            p = linalg.cho_solve(cf, rhs, check_finite=False)
+            res = yy - np.sum(rhs * p, axis=0)
+            j = int(np.argmin(res))
+            if res[j] < best[0]:
+                best = (float(res[j]), float(b), float(deltas[j]), p[:, j].copy())
         return best
 
     # Coarse grid, then a finer one around the best (the residual is smooth in both).
-    res, b, dl, p = scan(np.arange(0.5, 1.6001, 0.1), np.arange(-0.8, 0.8001, 0.1))
+    res, b, dl, p = scan(np.arange(0.5, 1.6001, 0.15), np.arange(-0.8, 0.8001, 0.1))
     res, b, dl, p = scan(
-        np.clip(b + np.arange(-0.075, 0.0751, 0.025), 0.3, 2.5),
+        np.clip(b + np.arange(-0.1, 0.1001, 0.025), 0.3, 2.5),
         dl + np.arange(-0.075, 0.0751, 0.025),
     )
     return BasinFit(b, dl, p, res / yy)

@@ -25,7 +25,7 @@ def impact_envelope(
     fs_hz : float
         Sampling rate, Hz.
     highpass_hz : float
-        Cut-off of the zero-phase 4th-order Butterworth high-pass, Hz.
+        Cut-off of the zero-phase Butterworth high-pass (2nd order, forwards-backwards), Hz.
     window_s : float
         Length of the moving RMS window, s.
 
@@ -36,7 +36,8 @@ def impact_envelope(
     """
     a = np.asarray(acc_g, dtype=np.float64)
     wn = min(highpass_hz / (fs_hz / 2.0), 0.9)
-    sos = signal.butter(4, wn, btype="highpass", output="sos")
+    # 2nd order, run forwards and backwards: 4th-order magnitude, zero phase, half the cost.
+    sos = signal.butter(2, wn, btype="highpass", output="sos")
     hp = signal.sosfiltfilt(sos, a - np.mean(a))
     m = max(1, round(window_s * fs_hz))
     return np.sqrt(np.maximum(uniform_filter1d(hp * hp, size=m, mode="nearest"), 0.0))

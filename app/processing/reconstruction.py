@@ -26,6 +26,7 @@ exactly the same coarse samples with the same operator, so the two are directly 
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -254,7 +255,7 @@ class SplineBaseline:
         ab[0, 2:] = lam
         ab[1, 1:] = lam * off1
         ab[2] = lam * main + self.rest
-        self.ab = ab
+        self.cb = linalg.cholesky_banded(ab, lower=False, check_finite=False)  # once
         self.wf = self.rest.astype(np.float64)
 
     def apply(self, m: np.ndarray) -> np.ndarray:
@@ -262,7 +263,7 @@ class SplineBaseline:
         if not self.has_rest:
             return np.zeros_like(m)
         rhs = (m * self.wf).T
-        sol = linalg.solveh_banded(self.ab, rhs, lower=False, check_finite=False)
+        sol = linalg.cho_solve_banded((self.cb, False), rhs, check_finite=False)
         return sol.T
 
 
@@ -318,19 +319,21 @@ def _rest_noise_psd(acc_g: np.ndarray, fs_hz: float, rest: np.ndarray) -> float:
     At rest the sleeper carries no load, so what the sensor sees there is the noise floor.
     """
     segs = segments(rest)
-    if segs.size == 0:
-        return 0.0
-    nper = int(min(2 ** np.floor(np.log2(max(16, 0.1 * fs_hz))), 4096))
-    pieces = [acc_g[a:b] for a, b in segs if b - a >= nper]
+    pieces = [acc_g[a:b] - acc_g[a:b].mean() for a, b in segs if b - a >= 16]
     if not pieces:
         return 0.0
-    psd = []
-    for x in pieces:
-        f, pxx = signal.welch(x * (G0_MPS2 * 1000.0), fs=fs_hz, nperseg=nper)
-        band = (f >= 20.0) & (f <= 200.0)
-        if band.any():
-            psd.append(pxx[band])
-    return float(np.median(np.concatenate(psd))) if psd else 0.0
+    x = np.concatenate(pieces)
+    # 2^15 samples are plenty for one level; a power of two keeps the FFT cheap.
+    m = 1 << int(np.floor(np.log2(min(x.size, 32768))))
+    x = x[:m] * (G0_MPS2 * 1000.0)
+    # One periodogram of the concatenated rest samples: white noise has no structure the
+    # joins could distort beyond a small broadband leak.
+    f = sfft.rfftfreq(x.size, 1.0 / fs_hz)
+    band = (f >= 20.0) & (f <= 200.0)
+    if not band.any():
+        return 0.0
+    pxx = 2.0 * np.abs(sfft.rfft(x, workers=1)[band]) ** 2 / (fs_hz * x.size)
+    return float(np.mean(pxx))
 
 
 def _restoration_bias(
@@ -350,11 +353,11 @@ def _restoration_bias(
     to hold in the restored bins; the noise expectation per bin comes from the at-rest PSD.
     """
     psd = _rest_noise_psd(acc_g, fs_hz, rest)
-    k = np.arange(1, spec.size)
-    om = 2.0 * np.pi * fs_hz / n_fft * k
-    noise_k = n * fs_hz * 0.5 * psd / om**4  # E|D_k|^2 of white acceleration noise, mm^2
     k0 = int(np.ceil(3.0 * n_fft / fs_hz))
     k1 = min(model.size - 1, int(np.floor(15.0 * n_fft / fs_hz)))
+    k = np.arange(1, max(p_max + 1, k1) + 1)
+    om = 2.0 * np.pi * fs_hz / n_fft * k
+    noise_k = n * fs_hz * 0.5 * psd / om**4  # E|D_k|^2 of white acceleration noise, mm^2
     rho = 0.0
     if k1 > k0:
         sl = slice(k0, k1 + 1)
@@ -389,7 +392,8 @@ class CutoffProblem:
     fs_hz : float
         Sampling rate, Hz.
     decimation : int
-        q: the coarse grid is every q-th sample.
+        q, a power of two dividing N: the coarse grid is every q-th sample of the displacement
+        band-limited to fs/(2q) (exact samples, from the first N/(2q) bins: no aliasing).
     p_max : int
         Largest candidate bin (f_p = p fs / N <= fmax).
     baseline : PaperBaseline | SplineBaseline
@@ -424,13 +428,22 @@ class CutoffProblem:
         self.p_max = p_max
         self.baseline = baseline
         self.score = score
+        if n_fft % decimation:
+            raise ValueError("decimation must divide n_fft")
         self.nc = np.arange(0, n_samples, decimation)
         self.irffts = 0
 
-    # Full-band displacement, computed once and reused for the output.
     def full_band(self) -> np.ndarray:
+        """Full-rate displacement of the spectrum as given (bins 1..p_max not replaced)."""
         self.irffts += 1
         return sfft.irfft(self.spec, n=self.n_fft, workers=1)[: self.n]
+
+    def coarse(self, s: np.ndarray) -> np.ndarray:
+        """Exact coarse-grid samples of spectrum ``s`` band-limited below fs/(2q)."""
+        nc_fft = self.n_fft // self.q
+        part = s[: nc_fft // 2 + 1].copy()
+        part[-1] = 0.0
+        return sfft.irfft(part, n=nc_fft, workers=1)[: self.nc.size] / self.q
 
     def _unit_phasors(self, idx: np.ndarray) -> np.ndarray:
         """exp(2j pi k n / N) for k = 1..p_max (rows) at sample indices idx (columns)."""
@@ -442,19 +455,20 @@ class CutoffProblem:
         amp = (2.0 / self.n_fft) * self.delta
         return (amp[:, None] * self._unit_phasors(self.nc)).real
 
-    def exhaustive(self, chunk: int = 64) -> tuple[np.ndarray, np.ndarray]:
-        """Score every bin 1..p_max from one inverse FFT.
+    def exhaustive(self, chunk: int | None = None) -> np.ndarray:
+        """Score every bin 1..p_max from one small inverse FFT.
 
         Candidates are built on the coarse grid as the full-band result minus cumulative sums of
         the low-bin sinusoids, ``chunk`` bins at a time (bounded memory for 120 s recordings).
 
         Returns
         -------
-        (scores, d_full)
-            scores[p-1] is the criterion for f_p = p fs / N; d_full the full-band displacement.
+        ndarray, shape (p_max,)
+            scores[p-1] is the criterion for f_p = p fs / N.
         """
-        d_full = self.full_band()
-        run = d_full[self.nc]
+        if chunk is None:
+            chunk = int(np.clip(1_000_000 // max(1, self.nc.size), 4, 64))
+        run = self.coarse(self.spec)
         scores = np.empty(self.p_max)
         amp = (2.0 / self.n_fft) * self.delta
         theta = 2.0 * np.pi / self.n_fft * self.nc
@@ -471,20 +485,32 @@ class CutoffProblem:
             ps = np.arange(k0 + 1, k0 + m + 1)
             scores[k0 : k0 + m] = self.score(cand - self.baseline.apply(cand), ps)
             run = cand[-1]
-        return scores, d_full
+        return scores
 
-    def candidate(self, p: int) -> tuple[float, np.ndarray]:
-        """Brute force: one full inverse FFT for bin p, scored on the same coarse samples."""
-        s = self.spec.copy()
-        s[1 : p + 1] = self.low[:p]
-        self.irffts += 1
-        d = sfft.irfft(s, n=self.n_fft, workers=1)[: self.n]
-        dc = d[self.nc]
+    def candidate(self, p: int) -> tuple[float, np.ndarray, np.ndarray]:
+        """Brute force: one full inverse FFT for bin p, scored on the same coarse samples.
+
+        Returns (score, full-rate displacement, coarse samples).
+        """
+        # Replace the bins in place and put them back: no copy of a 2^22-bin spectrum.
+        saved = self.spec[1 : p + 1].copy()
+        self.spec[1 : p + 1] = self.low[:p]
+        try:
+            self.irffts += 1
+            d = sfft.irfft(self.spec, n=self.n_fft, workers=1)[: self.n].copy()
+            dc = self.coarse(self.spec)
+        finally:
+            self.spec[1 : p + 1] = saved
         score = self.score((dc - self.baseline.apply(dc))[None, :], np.array([p]))
-        return float(score[0]), d
+        return float(score[0]), d, dc
 
-    def two_stage(self, coarse_step_hz: float = 0.2) -> tuple[int, float, np.ndarray, dict]:
-        """Paper scan: every coarse_step_hz, then every bin within one step of the best."""
+    def two_stage(
+        self, coarse_step_hz: float = 0.2
+    ) -> tuple[int, float, tuple[np.ndarray, np.ndarray], dict]:
+        """Paper scan: every coarse_step_hz, then every bin within one step of the best.
+
+        Returns (best bin, its score, (full-rate, coarse) displacement, info).
+        """
         step = coarse_step_hz * self.n_fft / self.fs
         coarse = sorted(
             {
@@ -494,20 +520,20 @@ class CutoffProblem:
             or {self.p_max}
         )
         seen: dict[int, float] = {}
-        best_d: np.ndarray | None = None
+        best_d: tuple[np.ndarray, np.ndarray] | None = None
         best_p = -1
         for p in coarse:
-            seen[p], d = self.candidate(p)
+            seen[p], d, dc = self.candidate(p)
             if best_p < 0 or seen[p] < seen[best_p]:
-                best_p, best_d = p, d
+                best_p, best_d = p, (d, dc)
         lo = max(1, int(np.floor(best_p - step)))
         hi = min(self.p_max, int(np.ceil(best_p + step)))
         for p in range(lo, hi + 1):
             if p in seen:
                 continue
-            seen[p], d = self.candidate(p)
+            seen[p], d, dc = self.candidate(p)
             if seen[p] < seen[best_p]:
-                best_p, best_d = p, d
+                best_p, best_d = p, (d, dc)
         assert best_d is not None
         return best_p, seen[best_p], best_d, {"visited": len(seen)}
 
@@ -531,8 +557,10 @@ class CutoffProblem:
 # --------------------------------------------------------------------------------------------
 
 
-def _decimation(fs_hz: float, coarse_hz: float) -> int:
-    return max(1, round(fs_hz / coarse_hz))
+def _decimation(fs_hz: float, coarse_hz: float, n_fft: int) -> int:
+    """Largest power of two <= fs/coarse_hz (it must divide the power-of-two N)."""
+    q = 1 << max(0, int(np.floor(np.log2(max(1.0, fs_hz / coarse_hz)))))
+    return min(q, n_fft)
 
 
 def reconstruct_displacement(
@@ -549,7 +577,7 @@ def reconstruct_displacement(
     basin_band_hz: tuple[float, float] = (1.0, 15.0),
     pin_baseline: bool = True,
     baseline_wavelength_m: float = 10.0,
-    coarse_hz: float = 500.0,
+    coarse_hz: float = 300.0,
     max_resolution_hz: float = 0.04,
     cutoff_hz: float | None = None,
 ) -> Reconstruction:
@@ -604,7 +632,7 @@ def reconstruct_displacement(
         fmax_hz = 2.0 if method == "paper" else 4.0
     low_spec: np.ndarray | None = None
     n_fft = fft_length(n, fs_hz, max_resolution_hz)
-    q = _decimation(fs_hz, coarse_hz)
+    q = _decimation(fs_hz, coarse_hz, n_fft)
     fs_c = fs_hz / q
     p_max = max(1, int(np.floor(fmax_hz * n_fft / fs_hz + 1e-9)))
     base_cut_hz = speed_mps / baseline_wavelength_m
@@ -697,21 +725,21 @@ def reconstruct_displacement(
         raise ValueError(f"unknown method {method!r}")
 
     prob = CutoffProblem(spec, n_fft, n, fs_hz, q, p_max, crit_op, score, low_spec)
+    t_search = time.perf_counter()
     if cutoff_hz is not None:
         p_opt = max(0, int(np.floor(cutoff_hz * n_fft / fs_hz + 1e-9)))
-        objective, d_int = prob.candidate(p_opt)
+        objective, d_int, dc = prob.candidate(p_opt)
     elif cutoff_search == "exhaustive":
-        scores, _ = prob.exhaustive()
+        scores = prob.exhaustive()
         p_opt = int(np.argmin(scores)) + 1
-        objective = float(scores[p_opt - 1])
-        d_int = prob.candidate(p_opt)[1]
+        objective, d_int, dc = prob.candidate(p_opt)
     elif cutoff_search == "two_stage":
-        p_opt, objective, d_int, info = prob.two_stage()
+        p_opt, objective, (d_int, dc), info = prob.two_stage()
         params["visited"] = info["visited"]
     else:
         raise ValueError(f"unknown cutoff_search {cutoff_search!r}")
 
-    dc = d_int[prob.nc]
+    params["search_s"] = time.perf_counter() - t_search  # incl. the final inverse FFT
     base_c = final_op.apply(dc)
     base = np.interp(np.arange(n), prob.nc, base_c)
     disp = d_int - base

@@ -118,18 +118,19 @@ def test_exhaustive_equals_brute_force(method: str) -> None:
             op,
             lambda x, ps: np.mean(x[..., rest] ** 2, axis=-1) + 1e-4 * ps,
         )
-    scores, d_full = prob.exhaustive()
+    scores = prob.exhaustive()
+    d_full = prob.full_band()
     brute = np.array([prob.candidate(p)[0] for p in range(1, p_max + 1)])
     assert scores.shape == brute.shape == (p_max,)
     np.testing.assert_allclose(scores, brute, rtol=1e-7, atol=1e-12)
     assert int(np.argmin(scores)) == int(np.argmin(brute))
     # The full-rate displacement of any candidate from the exhaustive path is exact too.
     p = p_max // 2
-    _, d_brute = prob.candidate(p)
+    _, d_brute, _ = prob.candidate(p)
     np.testing.assert_allclose(d_full - prob.sinusoid_sum(p), d_brute, atol=1e-10)
     # Two-stage never beats exhaustive on the same criterion.
     _, j_two, _, _ = prob.two_stage()
-    assert scores.min() <= j_two + 1e-15
+    assert scores.min() <= j_two * (1 + 1e-9) + 1e-15  # equal up to rounding
 
 
 def test_masks() -> None:
