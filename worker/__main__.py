@@ -8,6 +8,10 @@ import sys
 import time
 
 
+def _given(value: float | None, default: float) -> float:
+    return default if value is None else value
+
+
 def run_from_args(args: argparse.Namespace) -> int:
     """Configure from CLI options (exported as CROSSMON_* so child processes agree) and run."""
     if args.data_dir:
@@ -53,6 +57,8 @@ def run_from_args(args: argparse.Namespace) -> int:
         retry_cap_s=args.retry_cap_s,
         exit_when_idle=args.exit_when_idle,
         max_jobs=args.max_jobs,
+        job_timeout_s=_given(args.job_timeout_s, settings.job_timeout_s),
+        job_memory_mb=_given(args.job_memory_mb, settings.job_memory_mb),
     )
     return run_pool(config, args.concurrency)
 

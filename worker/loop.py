@@ -19,6 +19,12 @@ seconds, worker). Database outages are survived: every database call is retried 
 exponential backoff; a completion that cannot reach the database before the lease runs out
 is abandoned (the job will be reclaimed and re-run, never lost).
 
+Limits (``job_timeout_s``, ``job_memory_mb``; see :mod:`worker.executor`): unless both are
+0, the handler and the completion run in a forked executor process with ``RLIMIT_DATA``; the
+worker keeps the heartbeat, SIGKILLs the executor at the time limit, and records a killed,
+crashed or out-of-memory job as a failed attempt ("job exceeded 120 s time limit", "job
+exceeded 2048 MB memory limit"), retried or dead like any failure. The worker goes on.
+
 Signals: the first SIGTERM/SIGINT finishes the current job and exits; a second one releases
 the current job (attempt not counted) and exits at once.
 """
@@ -48,6 +54,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from app.db import queue
 from app.db.session import make_engine, make_session_factory, reader
+from worker.executor import Executor, ExecutorDiedError, JobTimeoutError, SharedFloat
 
 log = logging.getLogger("crossmon.worker")
 
@@ -72,6 +79,8 @@ class WorkerConfig:
     max_jobs: int | None = None  # exit after this many jobs
     worker_id: str | None = None
     parent_pid: int | None = None  # pool children stop when their parent is gone
+    job_timeout_s: float = 120.0  # wall time of one job (compute + store), then SIGKILL; 0: none
+    job_memory_mb: int = 2048  # RLIMIT_DATA of the job process, MB; 0: none
     extra: dict[str, Any] = field(default_factory=dict)  # free-form, passed to handlers
 
     @property
@@ -85,6 +94,11 @@ class WorkerConfig:
         A lost worker's job is thus re-run at most ``lease_s + sweep_interval_s`` after its
         last heartbeat."""
         return min(5.0, self.lease_s / 4.0)
+
+    @property
+    def isolated(self) -> bool:
+        """Jobs run in a forked executor process (a limit is set)."""
+        return self.job_timeout_s > 0 or self.job_memory_mb > 0
 
 
 @dataclass
@@ -139,13 +153,27 @@ def load_handler(spec: str) -> Handler:
 class _Heartbeat(threading.Thread):
     """Renews the lease until stopped; sets ``lost`` when the database refuses."""
 
-    def __init__(self, worker: Worker, job: queue.ClaimedJob) -> None:
+    def __init__(
+        self, worker: Worker, job: queue.ClaimedJob, shared: SharedFloat | None = None
+    ) -> None:
         super().__init__(name=f"heartbeat-{job.id}", daemon=True)
-        self.worker, self.job = worker, job
+        self.worker, self.job, self.shared = worker, job, shared
         self.halt = threading.Event()
         self.lost = threading.Event()
         # Our own conservative view of when the lease ends (local monotonic clock).
         self.valid_until = time.monotonic() + worker.config.lease_s
+
+    @property
+    def valid_until(self) -> float:
+        return self._valid_until
+
+    @valid_until.setter
+    def valid_until(self, value: float) -> None:
+        # Mirrored in shared memory for the executor, whose completion must stop retrying
+        # when the lease ends (CLOCK_MONOTONIC is the same in both processes).
+        self._valid_until = value
+        if self.shared is not None:
+            self.shared.set(value)
 
     def run(self) -> None:
         cfg = self.worker.config
@@ -214,6 +242,12 @@ class Worker:
         self._in_job = False
         self._db_down_since: float | None = None
         self.jobs_run = 0
+        self._lease_end = SharedFloat()
+        self._executor: Executor | None = None
+        if config.isolated:
+            self._executor = Executor(
+                self._serve, on_start=self._executor_start, memory_mb=config.job_memory_mb
+            )
 
     # ------------------------------------------------------------------ signals and waits
     def _on_signal(self, signum: int, _frame: Any) -> None:
@@ -323,14 +357,101 @@ class Worker:
                 if cfg.max_jobs is not None and self.jobs_run >= cfg.max_jobs:
                     break
         finally:
+            if self._executor is not None:
+                self._executor.close()
             _log("worker_stopped", worker=self.worker_id, jobs=self.jobs_run)
             self.engine.dispose()
         return 0
 
+    # ------------------------------------------------------------ the job, in any process
+    def _executor_start(self) -> None:
+        """In the forked executor: new connections (the inherited ones are the worker's)."""
+        self._inherited_pool = self.engine.pool  # never closed nor collected here
+        self.engine.dispose(close=False)
+        self.stopping = threading.Event()  # the worker decides when to stop
+
+    def _serve(self, job: queue.ClaimedJob) -> tuple[dict[str, Any], bool]:
+        """Executor side of :class:`worker.executor.Executor`: one job, then its outcome."""
+        outcome = self._execute(job, self._lease_end.get)
+        return outcome, outcome.get("outcome") != "memory"  # fresh heap after a MemoryError
+
+    def _execute(self, job: queue.ClaimedJob, lease_end: Callable[[], float]) -> dict[str, Any]:
+        """Handler, then the fenced completion; returns the outcome, records no failure.
+
+        ``outcome`` is ``ok`` (``status`` done, lease_lost or abandoned), ``error`` (with
+        the traceback, to be recorded by the worker) or ``memory``.
+        """
+        from worker.jobs import PermanentJobError
+
+        t0 = time.monotonic()
+        try:
+            ctx = JobContext(
+                job=job,
+                engine=self.engine,
+                session_factory=self.session_factory,
+                config=self.config,
+                worker_id=self.worker_id,
+                resources=self.resources,
+                read_session_factory=self.read_session_factory,
+            )
+            store = self.handler(ctx)
+            t1 = time.monotonic()
+
+            def txn() -> None:
+                with self.session_factory() as session, session.begin():
+                    queue.complete(session, job)  # fenced; takes the row lock first
+                    if store is not None:
+                        store(session)
+
+            try:
+                self._db("complete", txn, deadline=lease_end)
+                status = {"status": "done"}
+            except queue.LeaseLostError:
+                status = {"status": "lease_lost"}
+            except DBAPIError as exc:
+                if not is_transient(exc):
+                    raise
+                # the database stayed away past our lease
+                status = {"status": "abandoned", "error": _short(exc)}
+            return {
+                "outcome": "ok",
+                "compute_s": round(t1 - t0, 3),
+                "store_s": round(time.monotonic() - t1, 3),
+                **status,
+            }
+        except MemoryError:
+            return {"outcome": "memory", "compute_s": round(time.monotonic() - t0, 3)}
+        except Exception as exc:  # the handler or store() raised: a failed attempt
+            return {
+                "outcome": "error",
+                "compute_s": round(time.monotonic() - t0, 3),
+                "error": "".join(traceback.format_exception(exc)).strip(),
+                "short": _short(exc),
+                "permanent": isinstance(exc, PermanentJobError),
+            }
+
+    def _run_isolated(self, job: queue.ClaimedJob) -> dict[str, Any]:
+        """Run the job in the executor under the limits; a kill or crash becomes an error."""
+        assert self._executor is not None
+        cfg = self.config
+        try:
+            return self._executor.call(job, cfg.job_timeout_s or None)
+        except JobTimeoutError:
+            error = f"job exceeded {cfg.job_timeout_s:g} s time limit (killed)"
+            return {"outcome": "error", "error": error, "short": error, "limit": "time"}
+        except ExecutorDiedError as died:
+            error = f"job process {died.reason} (max RSS {died.max_rss_mb:.0f} MB)"
+            return {"outcome": "error", "error": error, "short": error, "limit": "crash"}
+
     def _process(self, job: queue.ClaimedJob) -> bool:
         """Run one job; False when the worker must exit now (second stop signal)."""
         t0 = time.monotonic()
-        beat = _Heartbeat(self, job)
+        executor = self._executor
+        if executor is not None and not executor.alive:
+            executor.start()  # fork before the heartbeat thread exists
+            _log("executor_started", worker=self.worker_id, pid=executor.pid,
+                 fork_ms=round(executor.fork_s * 1000, 1), forks=executor.started)  # fmt: skip
+        beat = _Heartbeat(self, job, self._lease_end)
         self._in_job = True
         fields: dict[str, Any] = {
             "job_id": job.id,
@@ -341,29 +462,35 @@ class Worker:
         }
         try:
             beat.start()
-            try:
-                ctx = JobContext(
-                    job=job,
-                    engine=self.engine,
-                    session_factory=self.session_factory,
-                    config=self.config,
-                    worker_id=self.worker_id,
-                    resources=self.resources,
-                    read_session_factory=self.read_session_factory,
-                )
-                store = self.handler(ctx)
-            except _StopNow:
-                raise
-            except Exception as exc:
-                fields["compute_s"] = round(time.monotonic() - t0, 3)
-                fields.update(self._record_failure(job, exc, beat))
+            if executor is not None:
+                out = self._run_isolated(job)
             else:
-                t1 = time.monotonic()
-                fields["compute_s"] = round(t1 - t0, 3)
-                fields.update(self._complete(job, store, beat))
-                fields["store_s"] = round(time.monotonic() - t1, 3)
+                out = self._execute(job, lambda: beat.valid_until)
+            kind = out.pop("outcome")
+            if kind == "memory":
+                error = (
+                    f"job exceeded {self.config.job_memory_mb} MB memory limit"
+                    if self.config.job_memory_mb > 0
+                    else "MemoryError (no job memory limit set)"
+                )
+                out.update(error=error, short=error, limit="memory")
+                kind = "error"
+            if kind == "error":
+                limit = out.pop("limit", None)
+                if limit:
+                    fields["limit"] = limit
+                fields["compute_s"] = out.get("compute_s", round(time.monotonic() - t0, 3))
+                fields.update(
+                    self._record_failure(
+                        job, out["error"], out["short"], beat, permanent=out.get("permanent", False)
+                    )
+                )
+            else:
+                fields.update(out)
         except _StopNow:
             beat.stop()
+            if executor is not None:
+                executor.kill()  # it must not complete the job we give back
             try:
                 released = queue.release(self.engine, job)
             except DBAPIError:
@@ -377,30 +504,15 @@ class Worker:
         _log("job", seconds=round(time.monotonic() - t0, 3), **fields)
         return True
 
-    def _complete(self, job: queue.ClaimedJob, store: StoreFn | None, beat: _Heartbeat) -> dict:
-        def txn() -> None:
-            with self.session_factory() as session, session.begin():
-                queue.complete(session, job)  # fenced; takes the row lock first
-                if store is not None:
-                    store(session)
-
-        try:
-            self._db("complete", txn, deadline=lambda: beat.valid_until)
-        except queue.LeaseLostError:
-            return {"status": "lease_lost"}
-        except DBAPIError as exc:
-            if is_transient(exc):  # the database stayed away past our lease
-                return {"status": "abandoned", "error": _short(exc)}
-            return self._record_failure(job, exc, beat)
-        except Exception as exc:  # store() raised: a failed attempt like any other
-            return self._record_failure(job, exc, beat)
-        return {"status": "done"}
-
-    def _record_failure(self, job: queue.ClaimedJob, exc: BaseException, beat: _Heartbeat) -> dict:
-        from worker.jobs import PermanentJobError
-
-        permanent = isinstance(exc, PermanentJobError)
-        error = "".join(traceback.format_exception(exc)).strip()
+    def _record_failure(
+        self,
+        job: queue.ClaimedJob,
+        error: str,
+        short: str,
+        beat: _Heartbeat,
+        *,
+        permanent: bool = False,
+    ) -> dict:
         beat.stop()  # no renewals while we give the job back
         try:
             status = self._db(
@@ -416,10 +528,10 @@ class Worker:
                 deadline=lambda: beat.valid_until,
             )
         except queue.LeaseLostError:
-            return {"status": "lease_lost", "error": _short(exc)}
+            return {"status": "lease_lost", "error": short}
         except DBAPIError:
-            return {"status": "abandoned", "error": _short(exc)}
-        return {"status": "retry" if status == "queued" else "dead", "error": _short(exc)}
+            return {"status": "abandoned", "error": short}
+        return {"status": "retry" if status == "queued" else "dead", "error": short}
 
 
 def run_worker(config: WorkerConfig, *, sigint: bool = True) -> int:

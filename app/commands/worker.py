@@ -25,6 +25,14 @@ def add_worker_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--retry-base-s", type=float, default=2.0, help="retry backoff base, s")
     parser.add_argument("--retry-cap-s", type=float, default=600.0, help="retry backoff cap, s")
     parser.add_argument(
+        "--job-timeout-s", type=float, default=None,
+        help="kill a job after this long, s (CROSSMON_JOB_TIMEOUT_S, default 120; 0: none)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--job-memory-mb", type=int, default=None,
+        help="memory limit of the job process, MB (CROSSMON_JOB_MEMORY_MB, default 2048; 0: none)",
+    )  # fmt: skip
+    parser.add_argument(
         "--exit-when-idle", action="store_true", help="exit once no job is runnable"
     )
     parser.add_argument("--max-jobs", type=int, default=None, help="exit after N jobs (each)")

@@ -59,12 +59,13 @@ def fast(ctx):
 def sleepy(ctx):
     """Sleeps ``XM_TEST_SLEEP_S`` seconds (default 1) before storing: kills land mid-job.
 
-    With ``XM_TEST_SELF_STOP=1`` the process first stops itself (SIGSTOP), i.e. it is paused
-    exactly inside the job body and never inside a transaction.
+    With ``XM_TEST_SELF_STOP=1`` the worker first stops itself (SIGSTOP to its process group:
+    the worker and its job process, as in a VM freeze), i.e. it is paused exactly inside the
+    job body and never inside a transaction.
     """
     started = time.time()
     if os.environ.get("XM_TEST_SELF_STOP") == "1":
-        os.kill(os.getpid(), signal.SIGSTOP)
+        os.killpg(os.getpgid(0), signal.SIGSTOP)
     time.sleep(float(os.environ.get("XM_TEST_SLEEP_S", "1.0")))
     store = fast(ctx)
 
@@ -84,6 +85,21 @@ def poison(ctx):
     if pid in _ids("XM_TEST_RAISE_IDS"):
         raise RuntimeError(f"poison passage {pid}: the pipeline raised")
     if pid in _ids("XM_TEST_CRASH_IDS"):
-        os._exit(3)  # the worker process dies on this file (segfault, OOM kill, ...)
+        os._exit(3)  # the job process dies on this file (segfault, OOM kill, ...)
     time.sleep(float(os.environ.get("XM_TEST_SLEEP_S", "0")))
+    return fast(ctx)
+
+
+def runaway(ctx):
+    """Passages in ``XM_TEST_SPIN_IDS`` loop forever on the CPU, those in ``XM_TEST_HOG_IDS``
+    allocate memory without bound (1 MB bytearrays, touched); others are ``fast``."""
+    pid = ctx.job.passage_id
+    if pid in _ids("XM_TEST_SPIN_IDS"):
+        n = 0
+        while True:  # a pure-Python busy loop: only a kill ends it
+            n += 1
+    if pid in _ids("XM_TEST_HOG_IDS"):
+        hoard = []
+        while True:
+            hoard.append(bytearray(b"x" * (1 << 20)))
     return fast(ctx)

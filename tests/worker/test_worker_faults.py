@@ -109,7 +109,7 @@ def test_sigstop_past_lease_write_refused(
         b = spawn_worker(database_url, "sleepy", lease_s=10, env={"XM_TEST_SLEEP_S": "0.1"})
         wait_for(lambda: _all_finished(session_factory), 30, "B to complete the job")
     finally:
-        os.kill(a.pid, signal.SIGCONT)
+        os.killpg(a.pid, signal.SIGCONT)  # the worker and its job process
     refused = wait_for(
         lambda: a.job_events(job_id=job.id, status="lease_lost"), 20, "A's refused write"
     )
@@ -125,8 +125,9 @@ def test_sigstop_past_lease_write_refused(
 def test_poison_jobs_dead_after_k_attempts(
     database_url, session_factory, passage_factory, spawn_worker, executions
 ):
-    """Acceptance 6: a job whose pipeline raises, and one that kills its worker, end dead
-    after exactly K attempts with the error kept; the other jobs are unaffected."""
+    """Acceptance 6: a job whose pipeline raises, and one that kills its job process, end
+    dead after exactly K attempts with the error kept; the other jobs are unaffected, and the
+    worker processes survive (the job runs in a forked executor, worker/executor.py)."""
     k = 3
     passage_ids = passage_factory(8, max_attempts=k)
     raiser, crasher = passage_ids[2], passage_ids[5]
@@ -141,7 +142,7 @@ def test_poison_jobs_dead_after_k_attempts(
     assert "poison passage" in jobs[raiser].last_error
     assert "Traceback" in jobs[raiser].last_error  # the whole error is kept
     assert jobs[crasher].status == "dead" and jobs[crasher].attempts == k
-    assert "expired on the last attempt" in jobs[crasher].last_error
+    assert "job process exited with status 3" in jobs[crasher].last_error
     others = [p for p in passage_ids if p not in (raiser, crasher)]
     assert all(jobs[p].status == "done" and jobs[p].attempts == 1 for p in others)
     assert _results_per_passage(session_factory) == dict.fromkeys(others, 1)
@@ -150,8 +151,10 @@ def test_poison_jobs_dead_after_k_attempts(
         assert s.get(Passage, crasher).status == "failed"
     assert len(pool.job_events(passage_id=raiser)) == k  # k attempts logged, the last "dead"
     assert pool.job_events(passage_id=raiser)[-1]["status"] == "dead"
-    crashes = [e for e in pool.events() if e.get("event") == "worker_crashed"]
-    assert len(crashes) == k  # the pool replaced the worker each time it died
+    assert [e["status"] for e in pool.job_events(passage_id=crasher)] == ["retry"] * (k - 1) + [
+        "dead"
+    ]
+    assert not [e for e in pool.events() if e.get("event") == "worker_crashed"]
 
 
 def test_sigterm_finishes_current_job(

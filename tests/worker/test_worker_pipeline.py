@@ -43,10 +43,14 @@ def _ingest(factory, store: FilesystemStore, data: bytes, *, code: str = "HOR-22
         return p.id
 
 
-def _run_worker(database_url: str, store_dir, caplog) -> list[str]:
+def _run_worker(database_url: str, store_dir, caplog, *, limits: bool = True) -> list[str]:
+    """Run a worker until idle. ``limits=False`` runs jobs in this process (no executor), so
+    the test sees the hooks' side effects and the job's log records."""
     cfg = WorkerConfig(
         database_url=database_url, store_dir=str(store_dir), exit_when_idle=True, lease_s=60
     )
+    if not limits:
+        cfg.job_timeout_s, cfg.job_memory_mb = 0, 0
     with caplog.at_level(logging.INFO, logger="crossmon.worker"):
         Worker(cfg).run()
     return [r.getMessage() for r in caplog.records if r.name == "crossmon.worker"]
@@ -66,7 +70,7 @@ def test_analyse_job_stores_indicators_and_runs_hooks(
         raise RuntimeError("alert rule bug")
 
     monkeypatch.setattr(results_mod, "after_result_hooks", [hook, broken])
-    lines = _run_worker(database_url, tmp_path / "store", caplog)
+    lines = _run_worker(database_url, tmp_path / "store", caplog, limits=False)
 
     with session_factory() as s:
         job = s.scalar(select(Job))
@@ -85,6 +89,24 @@ def test_analyse_job_stores_indicators_and_runs_hooks(
     job_lines = [m for m in lines if '"event":"job"' in m]
     assert len(job_lines) == 1 and '"status":"done"' in job_lines[0]
     assert f'"passage_id":{pid}' in job_lines[0] and '"seconds":' in job_lines[0]
+
+
+def test_analyse_job_under_the_default_limits(
+    database_url, session_factory, tmp_path, passage_bytes, caplog
+):
+    """The same job in the forked executor (120 s, 2048 MB): stored like in-process."""
+    store = FilesystemStore(tmp_path / "store")
+    pid = _ingest(session_factory, store, passage_bytes)
+    lines = _run_worker(database_url, tmp_path / "store", caplog)
+    with session_factory() as s:
+        job = s.scalar(select(Job))
+        row = current_result(s, pid)
+        assert (job.status, job.attempts, job.last_error) == ("done", 1, None)
+        assert s.get(Passage, pid).status == "done"
+    assert row is not None and row.status == "ok" and row.max_disp_mm > 0
+    assert any('"event":"executor_started"' in m for m in lines)
+    (job_line,) = [m for m in lines if '"event":"job"' in m]
+    assert '"status":"done"' in job_line
 
 
 def test_missing_raw_file_is_dead_at_once(database_url, session_factory, tmp_path, caplog):
