@@ -28,6 +28,8 @@ class Settings(BaseSettings):
     sensor_range_g: float = 50.0
     job_max_attempts: int = 5
     job_lease_s: float = 60.0
+    job_timeout_s: float = 120.0  # a job running longer is killed (counted as an attempt); 0: none
+    job_memory_mb: int = 2048  # memory limit (RLIMIT_DATA) of the job process; 0: none
     environment: str = "development"  # "production" disables debug conveniences
     admin_token: str = ""  # Bearer token of the admin endpoints until users/roles exist
     max_batch_bytes: int = 256 * 1024 * 1024  # body of one archive upload
