@@ -32,6 +32,7 @@ SESSION_COOKIE = "crossmon_session"
 CSRF_HEADER = "x-csrf-token"
 CSRF_FIELD = "csrf_token"
 SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
+MAX_CSRF_FORM_BYTES = 64 * 1024  # larger (or unsized) form bodies must send the header
 _WWW_AUTH = {"WWW-Authenticate": "Bearer"}
 # Paths every route policy leaves public: the login page needs its CSS and JS.
 PUBLIC_PREFIXES = ("/static/",)
@@ -116,14 +117,21 @@ async def current_principal(request: Request) -> Principal | None:
     return principal
 
 
+def _small_body(request: Request) -> bool:
+    length = request.headers.get("content-length", "")
+    return length.isdigit() and 0 < int(length) <= MAX_CSRF_FORM_BYTES
+
+
 async def _check_csrf(request: Request, principal: Principal) -> None:
     if not principal.via_cookie or request.method in SAFE_METHODS:
         return
     sent = request.headers.get(CSRF_HEADER)
     # Only small urlencoded forms are parsed for the field: parsing a multipart body here
     # would read a whole upload before its size limit is checked (uploads send the header).
-    if sent is None and request.headers.get("content-type", "").startswith(
-        "application/x-www-form-urlencoded"
+    if (
+        sent is None
+        and request.headers.get("content-type", "").startswith("application/x-www-form-urlencoded")
+        and _small_body(request)
     ):
         sent = (await request.form()).get(CSRF_FIELD)
     expected = principal.csrf_token or ""

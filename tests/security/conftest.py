@@ -94,3 +94,13 @@ def world(database_url: str, tmp_path) -> Iterator[World]:
     settings = security_settings(database_url, tmp_path)
     with TestClient(create_app(settings), raise_server_exceptions=False) as c:
         yield build_world(c, settings)
+
+
+@pytest.fixture
+def sqlite_url(tmp_path) -> str:
+    """SQLite only, for behaviour that does not depend on the database backend."""
+    from app.db.session import upgrade_to_head
+
+    url = f"sqlite:///{tmp_path / 'crossmon.db'}"
+    upgrade_to_head(url)
+    return url

@@ -78,6 +78,9 @@ def test_csrf_is_enforced_for_cookie_sessions(world: World) -> None:
     ack = f"/alerts/{w.alert_id}/acknowledge"
     assert w.client.post(ack, data={"comment": "x"}).status_code == 403
     assert _alert(w).state == "open"
+    # A form too large to parse for the token (> 64 KiB) must send the header instead.
+    r = w.client.post(ack, data={"csrf_token": csrf, "comment": "x" * 70_000})
+    assert r.status_code == 403 and _alert(w).state == "open"
     r = w.client.post(ack, data={"csrf_token": csrf}, follow_redirects=False)
     assert r.status_code == 303 and _alert(w).acknowledged_by == "admin"
     # An upload from the browser: cookie + header (the upload page's XHR).
@@ -137,8 +140,8 @@ def test_login_redirect_and_cookie_flags(world: World) -> None:
     assert [(e.actor, e.action) for e in failed] == [("user:viewer", "login")]
 
 
-def test_secure_cookie_by_default(database_url: str, tmp_path) -> None:
-    settings = security_settings(database_url, tmp_path).model_copy(
+def test_secure_cookie_by_default(sqlite_url: str, tmp_path) -> None:
+    settings = security_settings(sqlite_url, tmp_path).model_copy(
         update={"cookie_secure": True}
     )
     with TestClient(create_app(settings)) as c:
@@ -174,8 +177,8 @@ def test_upload_rate_limit_429_and_nothing_stored(database_url: str, tmp_path) -
         )
 
 
-def test_login_rate_limit(database_url: str, tmp_path) -> None:
-    settings = security_settings(database_url, tmp_path, login_rate_per_minute=2)
+def test_login_rate_limit(sqlite_url: str, tmp_path) -> None:
+    settings = security_settings(sqlite_url, tmp_path, login_rate_per_minute=2)
     with TestClient(create_app(settings)) as c:
         body = {"username": "nobody", "password": "wrong-password"}
         assert c.post(f"{API}/auth/token", json=body).status_code == 401
@@ -223,8 +226,8 @@ def test_audit_log_records_actions_without_secrets(world: World) -> None:
         assert secret not in everything
 
 
-def test_headers_cors_docs(database_url: str, tmp_path) -> None:
-    settings = security_settings(database_url, tmp_path)
+def test_headers_cors_docs(sqlite_url: str, tmp_path) -> None:
+    settings = security_settings(sqlite_url, tmp_path)
     with TestClient(create_app(settings)) as c:
         for path in ("/login", "/healthz", f"{API}/crossings"):
             r = c.get(path, headers={"Origin": "https://evil.example"})

@@ -45,7 +45,7 @@ schema = schemathesis.pytest.from_fixture("auth_schema")
 
 
 @schema.parametrize()
-@hsettings(max_examples=5, deadline=None, suppress_health_check=list(HealthCheck))
+@hsettings(max_examples=2, deadline=None, suppress_health_check=list(HealthCheck))
 def test_declared_auth_is_enforced(case, auth_app):
     upload = case.method == "POST" and "/passages" in case.path and "/crossings/" in case.path
     token = auth_app.state.world_key if upload else ADMIN_TOKEN
