@@ -37,3 +37,24 @@ def test_key_table_is_bounded() -> None:
 def test_retry_after_is_whole_seconds_at_least_one() -> None:
     assert retry_after_header(0.2) == {"Retry-After": "1"}
     assert retry_after_header(56.01) == {"Retry-After": "57"}
+
+
+def test_upload_rate_is_per_ip_and_per_client() -> None:
+    """check_upload_rate: a key is limited across IPs, an IP across keys (429 + Retry-After)."""
+    from types import SimpleNamespace
+
+    import pytest
+
+    from app.api.problems import ProblemError
+    from app.api.ratelimit import check_upload_rate
+
+    request = SimpleNamespace(app=SimpleNamespace(state=SimpleNamespace(
+        settings=SimpleNamespace(upload_rate_per_minute=2))))
+    check_upload_rate(request, ip="10.0.0.1", client="key:1")
+    check_upload_rate(request, ip="10.0.0.2", client="key:1")
+    with pytest.raises(ProblemError) as exc:  # the same key from a third IP
+        check_upload_rate(request, ip="10.0.0.3", client="key:1")
+    assert exc.value.status == 429 and int(exc.value.headers["Retry-After"]) >= 1
+    check_upload_rate(request, ip="10.0.0.1", client="key:2")  # 10.0.0.1: its 2nd upload
+    with pytest.raises(ProblemError):  # 10.0.0.1 a third time, with yet another key
+        check_upload_rate(request, ip="10.0.0.1", client="key:3")
