@@ -13,7 +13,7 @@ an elastic foundation ``w(x) = exp(-beta|x|) (cos beta|x| + sin beta|x|)`` (shar
 parameter beta and impact-to-axle offset delta, both fitted). Its Fourier transform is analytic,
 ``W(xi) = 8 beta^3 / (xi^4 + 4 beta^4)``, so the whole fit happens on the FFT bins already
 computed for the integration: the model is fitted to the measured displacement spectrum in a
-band where the acceleration carries the basin with a good signal-to-noise ratio (1-15 Hz,
+band where the acceleration carries the basin with a good signal-to-noise ratio (3-15 Hz,
 weighted by omega^2), and its spectrum replaces the bins below f_p. Everything above f_p,
 including the dynamic (impact) response, still comes from the measurement.
 
@@ -64,7 +64,7 @@ def fit_basins(
     speed_mps: float,
     axle_times_s: np.ndarray,
     *,
-    band_hz: tuple[float, float] = (1.0, 15.0),
+    band_hz: tuple[float, float] = (3.0, 15.0),
     weight_exponent: float = 2.0,
     max_bins: int = 800,
 ) -> BasinFit:

@@ -574,7 +574,7 @@ def reconstruct_displacement(
     axle_times_s: np.ndarray | None = None,
     basin_half_length_m: float = 5.0,
     basin_restore: bool = True,
-    basin_band_hz: tuple[float, float] = (1.0, 15.0),
+    basin_band_hz: tuple[float, float] = (3.0, 15.0),
     pin_baseline: bool = True,
     baseline_wavelength_m: float = 10.0,
     coarse_hz: float = 300.0,
