@@ -38,6 +38,7 @@ from typing import Any
 
 _LEN = struct.Struct("!I")
 _PR_SET_PDEATHSIG = 1
+MEMORY_EXIT_STATUS = 75  # the executor ran out of memory outside the job's own handling
 
 
 class JobTimeoutError(Exception):
@@ -51,6 +52,10 @@ class ExecutorDiedError(Exception):
         super().__init__(reason)
         self.reason = reason
         self.max_rss_mb = max_rss_mb
+
+    @property
+    def out_of_memory(self) -> bool:
+        return self.reason == f"exited with status {MEMORY_EXIT_STATUS}"
 
 
 class SharedFloat:
@@ -172,7 +177,7 @@ class Executor:
                 if not keep_going:
                     break
         except MemoryError:
-            code = 75
+            code = MEMORY_EXIT_STATUS
         except BaseException:
             code = 70
         os._exit(code)

@@ -440,6 +440,8 @@ class Worker:
             error = f"job exceeded {cfg.job_timeout_s:g} s time limit (killed)"
             return {"outcome": "error", "error": error, "short": error, "limit": "time"}
         except ExecutorDiedError as died:
+            if died.out_of_memory:
+                return {"outcome": "memory"}
             error = f"job process {died.reason} (max RSS {died.max_rss_mb:.0f} MB)"
             return {"outcome": "error", "error": error, "short": error, "limit": "crash"}
 
