@@ -74,6 +74,8 @@ def start_workers(settings: Any, concurrency: int) -> Any:
         "database_url": settings.effective_database_url,
         "store_dir": str(settings.effective_store_dir.resolve()),
         "lease_s": settings.job_lease_s,
+        "job_timeout_s": settings.job_timeout_s,
+        "job_memory_mb": settings.job_memory_mb,
     }
     proc = mp.get_context("spawn").Process(
         target=_pool_main, args=(config, concurrency, os.getpid()), name="crossmon-workers"
