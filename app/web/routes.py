@@ -2,8 +2,8 @@
 
 Mounted by ``app.main.create_app`` (``app.include_router(app.web.routes.router)``). Pages are
 Jinja2 templates in ``app/web/templates`` with no inline script: the browser code lives in
-``app/web/static/js`` and fetches the figures from ``/data/...``. plotly.js is served from the
-installed plotly package (``/static/vendor/plotly.min.js``), so the dashboard works offline.
+the top-level ``static/js`` and fetches the figures from ``/data/...``. plotly.js is served
+from the installed plotly package (``/static/vendor/plotly.min.js``), so the dashboard works offline.
 
 URL map (see docs/dashboard.md):
   pages   /  /crossings/{code}  /passages/{id}  /upload  /alerts
@@ -37,7 +37,9 @@ from app.web import exports, figures, service
 from app.web.deps import ReadSession, WriteSession, parse_time
 
 WEB_DIR = Path(__file__).resolve().parent
-STATIC_DIR = WEB_DIR / "static"
+# Top-level static/ of the checkout (the layout of DESIGN.md); crossmon runs from an editable
+# install (README, Dockerfile), like migrations/ next to it.
+STATIC_DIR = WEB_DIR.parents[1] / "static"
 PLOTLY_JS = Path(plotly.__file__).resolve().parent / "package_data" / "plotly.min.js"
 
 templates = Jinja2Templates(directory=str(WEB_DIR / "templates"))
