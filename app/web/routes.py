@@ -3,7 +3,8 @@
 Mounted by ``app.main.create_app`` (``app.include_router(app.web.routes.router)``). Pages are
 Jinja2 templates in ``app/web/templates`` with no inline script: the browser code lives in
 the top-level ``static/js`` and fetches the figures from ``/data/...``. plotly.js is served
-from the installed plotly package (``/static/vendor/plotly.min.js``), so the dashboard works offline.
+from the installed plotly package (``/static/vendor/plotly.min.js``), so the dashboard works
+offline.
 
 URL map (see docs/dashboard.md):
   pages   /  /crossings/{code}  /passages/{id}  /upload  /alerts
