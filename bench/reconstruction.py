@@ -35,11 +35,9 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from app.processing import synthetic as syn  # noqa: E402
+from app.processing.axles import axle_maxima  # noqa: E402
 from app.processing.peers import PEERS, peer_displacement  # noqa: E402
-from app.processing.reconstruction import (  # noqa: E402
-    axle_window_maxima,
-    reconstruct_displacement,
-)
+from app.processing.reconstruction import reconstruct_displacement  # noqa: E402
 
 TUNE_SEED = 11
 HELDOUT_SEED = 2027
@@ -47,7 +45,7 @@ HELDOUT_SEED = 2027
 
 def rel_error(p: syn.SyntheticPassage, disp_mm: np.ndarray) -> float:
     """Relative error of the mean per-axle maximum (reconstruction vs truth)."""
-    rec = float(np.nanmean(axle_window_maxima(disp_mm, p.fs_hz, p.speed_mps, p.axle_times_s)))
+    rec = float(np.nanmean(axle_maxima(disp_mm, p.fs_hz, p.speed_mps, p.axle_times_s)[1]))
     tru = p.mean_true_axle_max_disp_mm
     return (rec - tru) / tru
 

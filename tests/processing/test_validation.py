@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 
 from app.processing import synthetic as syn
-from app.processing.reconstruction import axle_window_maxima, reconstruct_displacement
+from app.processing.axles import axle_maxima
+from app.processing.reconstruction import reconstruct_displacement
 
 N_PASSAGES = 40
 TUNE_SEED = 11  # the set the method was developed on
@@ -31,7 +32,7 @@ CLEAN_P90 = 0.015  # measured 0.99 %
 
 
 def _rel_error(p: syn.SyntheticPassage, disp_mm: np.ndarray) -> float:
-    rec = np.nanmean(axle_window_maxima(disp_mm, p.fs_hz, p.speed_mps, p.axle_times_s))
+    rec = np.nanmean(axle_maxima(disp_mm, p.fs_hz, p.speed_mps, p.axle_times_s)[1])
     return float((rec - p.mean_true_axle_max_disp_mm) / p.mean_true_axle_max_disp_mm)
 
 
