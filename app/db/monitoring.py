@@ -399,6 +399,16 @@ def active_alerts(session: Session, crossing_id: int) -> list[Alert]:
     return list(session.scalars(stmt))
 
 
+def _rule_event(
+    alert: Alert, event: str, now: dt.datetime, result: rules.RuleResult, comment: str
+) -> AlertEvent:
+    """A history row written by the rules (not by a person) for ``alert``."""
+    return AlertEvent(
+        alert_id=alert.id, event=event, at=now, level=result.level, value=result.value,
+        comment=comment,
+    )
+
+
 def apply_evaluation(
     session: Session,
     crossing_id: int,
@@ -437,46 +447,19 @@ def apply_evaluation(
             )
             session.add(alert)
             session.flush()
-            session.add(
-                AlertEvent(
-                    alert_id=alert.id,
-                    event="opened",
-                    at=now,
-                    level=r.level,
-                    value=r.value,
-                    comment=r.message,
-                )
-            )
+            session.add(_rule_event(alert, "opened", now, r, r.message))
             continue
         alert = by_id[act.alert_id]  # type: ignore[index]
         alert.value, alert.threshold, alert.message = r.value, r.threshold, r.message
         alert.details, alert.updated_at = r.details, now
         if act.op == "relevel":
-            session.add(
-                AlertEvent(
-                    alert_id=alert.id,
-                    event="relevel",
-                    at=now,
-                    level=r.level,
-                    value=r.value,
-                    comment=f"{alert.level} -> {r.level}",
-                )
-            )
+            session.add(_rule_event(alert, "relevel", now, r, f"{alert.level} -> {r.level}"))
             alert.level = r.level
         elif act.op == "auto_resolve":
             alert.state = rules.transition(alert.state, "resolve")  # type: ignore[arg-type]
             alert.resolved_by, alert.resolved_at = "system", now
             alert.resolved_comment = f"condition cleared: {r.message}"
-            session.add(
-                AlertEvent(
-                    alert_id=alert.id,
-                    event="auto_resolved",
-                    at=now,
-                    level=r.level,
-                    value=r.value,
-                    comment=r.message,
-                )
-            )
+            session.add(_rule_event(alert, "auto_resolved", now, r, r.message))
     for r in results:
         s = states.get(r.kind)
         if s is None:
