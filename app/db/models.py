@@ -228,6 +228,14 @@ class Passage(Base):
     duration_s: Mapped[float | None] = mapped_column(Float)
     file_metadata: Mapped[dict[str, Any] | None] = mapped_column("metadata", JSON)
     updated_at: Mapped[dt.datetime] = mapped_column(default=utcnow, onupdate=utcnow)
+    # Who uploaded it (migration 0005): the gateway key, or the user (session or API token).
+    # Neither for the bootstrap admin token and for passages stored before 0005.
+    uploaded_by_key_id: Mapped[int | None] = mapped_column(
+        ForeignKey("gateway_keys.id", ondelete="SET NULL")
+    )
+    uploaded_by_user_id: Mapped[int | None] = mapped_column(
+        ForeignKey("users.id", ondelete="SET NULL")
+    )
 
     crossing: Mapped[Crossing] = relationship(back_populates="passages", lazy="raise")
     results: Mapped[list[PassageResult]] = relationship(
