@@ -353,7 +353,7 @@ class Job(Base):
 
 
 # Modules that add tables to Base.metadata (owned by other parts of the service).
-MODEL_MODULES = ("app.db.monitoring_models", "app.db.auth_models")
+MODEL_MODULES = ("app.db.monitoring_models", "app.db.auth_models", "app.db.references")
 
 
 def import_all_models() -> MetaData:
