@@ -257,6 +257,12 @@ def analyse_passage(
             if alt is not None and lo <= alt.speed_mps <= hi:
                 est = alt
                 flags.append("speed_from_main_impacts")
+            else:
+                # Still intra-wheel: only intervals a plausible speed can give are wheelbases.
+                alt = speed.speed_from_impacts(impact_times, max_speed_mps=hi)
+                if alt.method != "fallback_default" and lo <= alt.speed_mps <= hi:
+                    est = alt
+                    flags.append("speed_from_plausible_intervals")
         v, source = float(est.speed_mps), "estimated"
         uncertainty = float(est.uncertainty_mps)
         flags.append(f"speed_method:{est.method}")

@@ -48,6 +48,7 @@ def speed_from_impacts(
     *,
     wheelbase_range_m: tuple[float, float] = WHEELBASE_RANGE_M,
     cluster_tolerance: float = 0.08,
+    max_speed_mps: float | None = None,
 ) -> SpeedEstimate:
     """Speed from impact times.
 
@@ -60,17 +61,24 @@ def speed_from_impacts(
     cluster_tolerance : float
         Intervals within this relative distance of the shortest robust interval form the
         within-bogie cluster.
+    max_speed_mps : float or None
+        Fastest plausible train, m/s. Intervals shorter than the shortest wheelbase at that
+        speed cannot be within-bogie intervals (they are secondary bursts of one wheel: wing
+        rail and nose, a voided sleeper closing its gap): only the first burst of such a
+        group is kept. None keeps all.
 
     Returns
     -------
     SpeedEstimate
     """
     t = np.sort(np.asarray(impact_times_s, dtype=np.float64))
+    lo_w, hi_w = wheelbase_range_m
+    if max_speed_mps is not None:
+        t = _first_burst_per_wheel(t, lo_w / max_speed_mps)
     dt = np.diff(t)
     dt = dt[dt > 0]
     if dt.size == 0:
         return SpeedEstimate(FALLBACK_SPEED_MPS, FALLBACK_SPEED_MPS / 2, "fallback_default", 0)
-    lo_w, hi_w = wheelbase_range_m
     w0 = 0.5 * (lo_w + hi_w)
     # The shortest recurring interval: the lowest 10 % (at least one), then every interval
     # within the tolerance of it. A single spurious short interval cannot dominate a median.
@@ -84,6 +92,15 @@ def speed_from_impacts(
     spread = float(np.std(pairs) / dt_pair) if pairs.size > 1 else 0.0
     unc = speed * float(np.hypot((hi_w - lo_w) / 2.0 / w0, spread))
     return SpeedEstimate(speed, unc, "axle_pair_wheelbase", int(pairs.size))
+
+
+def _first_burst_per_wheel(t_s: np.ndarray, min_interval_s: float) -> np.ndarray:
+    """The first of every group of impacts closer together than ``min_interval_s`` (s)."""
+    kept: list[float] = []
+    for tk in t_s:
+        if not kept or tk - kept[-1] >= min_interval_s:
+            kept.append(float(tk))
+    return np.asarray(kept)
 
 
 def estimate_speed(acc_g: np.ndarray, fs_hz: float) -> SpeedEstimate:

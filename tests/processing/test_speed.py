@@ -40,3 +40,27 @@ def test_impacts_and_speed_on_synthetic_mix() -> None:
     # +1.9 %); it is asserted at what is reached, not at the 5 % target.
     assert np.median(errs) <= 0.055
     assert exact >= 10
+
+
+def test_secondary_bursts_shorter_than_any_wheelbase_are_ignored() -> None:
+    # 2.75 m bogies at 24 m/s, every wheel followed by a second burst 0.4 m later (a voided
+    # sleeper closing its gap): the shortest recurring interval is intra-wheel.
+    axles_m = np.concatenate([[c, c + 2.75] for c in np.arange(0, 150, 12.5)])
+    bursts_s = np.sort(np.concatenate([axles_m, axles_m + 0.4]) / 24.0)
+    assert speed_from_impacts(bursts_s).speed_mps > 100.0
+    est = speed_from_impacts(bursts_s, max_speed_mps=65.0)
+    assert abs(est.speed_mps - 24.0) < 0.5
+
+
+def test_slow_freight_over_voided_sleepers_gets_a_plausible_speed() -> None:
+    from app.processing.passage_file import Recording
+    from app.processing.pipeline import analyse_passage
+
+    track = syn.TrackParams(ballast_stiffness_mn_m2=10.0, voided_sleepers=3, void_gap_mm=1.3)
+    p = syn.simulate_passage("freight", 24.0, track=track, noise=syn.paper_noise(), seed=100, cars=6)
+    r = analyse_passage(Recording(acc_g=p.acc_g, fs_hz=p.fs_hz, format="npz", metadata={}))
+    assert r.speed_source == "estimated"
+    # 1.8 m freight bogies against the assumed 2.75 m wheelbase: fast by up to ~55 %, never
+    # the 150-170 m/s that the void's double bursts give, which shrank 3.4 mm to 0.35 mm.
+    assert 20.0 <= r.speed_mps <= 40.0
+    assert "speed_implausible" not in r.flags
