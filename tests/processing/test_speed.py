@@ -57,7 +57,9 @@ def test_slow_freight_over_voided_sleepers_gets_a_plausible_speed() -> None:
     from app.processing.pipeline import analyse_passage
 
     track = syn.TrackParams(ballast_stiffness_mn_m2=10.0, voided_sleepers=3, void_gap_mm=1.3)
-    p = syn.simulate_passage("freight", 24.0, track=track, noise=syn.paper_noise(), seed=100, cars=6)
+    p = syn.simulate_passage(
+        "freight", 24.0, track=track, noise=syn.paper_noise(), seed=100, cars=6
+    )
     r = analyse_passage(Recording(acc_g=p.acc_g, fs_hz=p.fs_hz, format="npz", metadata={}))
     assert r.speed_source == "estimated"
     # 1.8 m freight bogies against the assumed 2.75 m wheelbase: fast by up to ~55 %, never
