@@ -9,7 +9,7 @@ from fastapi import APIRouter, FastAPI
 from fastapi.middleware.cors import CORSMiddleware
 
 from app import __version__
-from app.api import auth, crossings, health, keys, passages
+from app.api import auth, crossings, health, keys, passages, references
 from app.api.principals import CSRF_HEADER, ReadPolicy
 from app.api.problems import Problem, install_problem_handlers, problem_responses
 from app.api.security_headers import SecurityHeadersMiddleware
@@ -79,6 +79,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     api.include_router(passages.router)
     api.include_router(keys.router)
     api.include_router(auth.router)
+    api.include_router(references.router)
     app.include_router(health.router)
     app.include_router(login_router)
     app.include_router(api)

@@ -57,11 +57,35 @@ def _store(ctx: JobContext) -> Any:
 
 
 def _references(ctx: JobContext, crossing_code: str) -> Any:
-    """Reference set for a crossing: ``<data_dir>/references/<code>/`` or ``.../references/``.
+    """Reference set for a crossing: its active labelled references in the database, else
+    ``<data_dir>/references/<code>/`` or ``.../references/``; None (speed estimated, no train
+    type) when neither has any.
 
-    Loaded once per worker process; None (speed estimated, no train type) when absent.
+    The database set is built from the stored raw files and cached per crossing under
+    ``references.labels_version`` (one small query per job; a label added or deactivated
+    changes it, so the next job rebuilds). The directory is loaded once per worker process.
     """
-    cache: dict[str, Any] = ctx.resources.setdefault("references", {})
+    from app.db import references as refs_repo
+
+    cache: dict[Any, Any] = ctx.resources.setdefault("references", {})
+    cached = cache.get(("db", crossing_code))
+    labels = None
+    with ctx.reading() as session:  # version and labels from one snapshot
+        version = refs_repo.labels_version(session, crossing_code)
+        if version is not None and (cached is None or cached[0] != version):
+            labels = refs_repo.active_labels(session, crossing_code)
+    if version is not None:
+        if labels is not None:
+            try:
+                refs = refs_repo.build_reference_set(labels, _store(ctx))
+                if refs.skipped:
+                    log.warning("references of %s skipped: %s", crossing_code, refs.skipped)
+            except Exception as exc:  # unusable labels must not stop processing
+                log.warning("labelled references of %s unusable: %s", crossing_code, exc)
+                refs = None
+            cached = cache[("db", crossing_code)] = (version, refs)
+        if cached[1] is not None:
+            return cached[1]
     if crossing_code in cache:
         return cache[crossing_code]
     root = Path(_settings(ctx).data_dir) / "references"
