@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import ipaddress
 import os
 from functools import lru_cache
 from pathlib import Path
 
+from pydantic import field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 
@@ -42,6 +44,14 @@ class Settings(BaseSettings):
     upload_rate_per_minute: int = 1200  # uploads per gateway key and per IP (0: no limit)
     docs_enabled: bool = True  # serve /docs and /openapi.json
     cors_origins: list[str] = []  # browser origins allowed to call the API (closed by default)
+    # Reverse proxies (CIDRs, JSON list) whose X-Forwarded-For names the client IP for rate
+    # limits and the audit log; empty: trust nobody, the TCP peer is the client.
+    trusted_proxies: list[str] = []
+
+    @field_validator("trusted_proxies")
+    @classmethod
+    def _cidrs(cls, value: list[str]) -> list[str]:
+        return [str(ipaddress.ip_network(v.strip(), strict=False)) for v in value]
 
     @property
     def effective_database_url(self) -> str:

@@ -13,7 +13,7 @@ from typing import Annotated
 from fastapi import APIRouter, Path, Query, Request, Response
 from pydantic import BaseModel, ConfigDict, Field
 
-from app.api.principals import AdminRoleDep, current_principal
+from app.api.principals import AdminRoleDep, client_ip, current_principal
 from app.api.problems import ProblemError, problem_responses
 from app.api.ratelimit import SlidingWindowLimiter, retry_after_header
 from app.api.schemas import IsoDatetime
@@ -86,10 +86,6 @@ class AuditOut(BaseModel):
     outcome: str
     details: dict | None
     comment: str | None
-
-
-def client_ip(request: Request) -> str:
-    return request.client.host if request.client else "unknown"
 
 
 def login_limiters(request: Request) -> tuple[SlidingWindowLimiter, SlidingWindowLimiter]:

@@ -23,7 +23,7 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy.orm import Session
 from starlette.convertors import Convertor, register_url_convertor
 
-from app.api.principals import SESSION_COOKIE, Principal, require_role
+from app.api.principals import SESSION_COOKIE, Principal, client_ip, require_role
 from app.api.problems import ProblemError
 from app.api.ratelimit import check_upload_rate
 from app.config import Settings
@@ -122,10 +122,11 @@ class GatewayContext:
     """
 
     key_id: int | None  # None: an engineer user uploaded (browser or API token)
-    key_name: str
+    key_name: str  # the key's name, or the user's audit actor ("user:alice", "admin-token")
     key_last_used_at: dt.datetime | None
     crossing_id: int
     crossing_code: str
+    user_id: int | None = None  # the uploading user (None for a key and the admin token)
 
 
 def _authorise_upload(request: Request, code: str, token: str) -> GatewayContext:
@@ -146,12 +147,12 @@ def _authorise_upload(request: Request, code: str, token: str) -> GatewayContext
     )
 
 
-def _authorise_user_upload(request: Request, code: str, who: str) -> GatewayContext:
+def _authorise_user_upload(request: Request, code: str, who: Principal) -> GatewayContext:
     with request.app.state.read_session_factory() as session:
         crossing = crossings_repo.get_by_code(session, code)
     if crossing is None:
         raise ProblemError(404, "unknown_crossing", f"no crossing with code {code!r}")
-    return GatewayContext(None, who, None, crossing.id, crossing.code)
+    return GatewayContext(None, who.actor, None, crossing.id, crossing.code, who.user_id)
 
 
 async def require_gateway_for_crossing(
@@ -167,8 +168,8 @@ async def require_gateway_for_crossing(
     Runs before the request body is read. One hop to the threadpool for the database work
     (a sync dependency chain would cost three on every upload).
     """
-    ip = request.client.host if request.client else "unknown"
-    check_upload_rate(request, ip=ip)  # before any database work: also slows key guessing
+    # Before any database work: also slows key guessing.
+    check_upload_rate(request, ip=client_ip(request))
     token = credentials.credentials if credentials is not None else None
     if token and keys_repo.split_key(token) is not None:
         grant = await run_in_threadpool(_authorise_upload, request, code, token)
@@ -178,7 +179,7 @@ async def require_gateway_for_crossing(
         _token(credentials)  # 401 missing_credentials
     principal = await _engineer_role(request)
     check_upload_rate(request, client=principal.actor)
-    return await run_in_threadpool(_authorise_user_upload, request, code, principal.actor)
+    return await run_in_threadpool(_authorise_user_upload, request, code, principal)
 
 
 GatewayUpload = Annotated[GatewayContext, Depends(require_gateway_for_crossing)]

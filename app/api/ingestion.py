@@ -157,6 +157,7 @@ def ingest_bytes(
     recorded_at: dt.datetime | None = None,
     fs_hz: float | None = None,
     recorded_at_fallback: dt.datetime | None = None,
+    user_id: int | None = None,
 ) -> IngestOutcome:
     """Validate, store and enqueue one passage file (blocking: run it in a worker thread).
 
@@ -197,6 +198,8 @@ def ingest_bytes(
                 duration_s=float(recording.duration_s),
                 metadata=dict(recording.metadata),
                 max_attempts=settings.job_max_attempts,
+                uploaded_by_key_id=key_id,
+                uploaded_by_user_id=user_id,
             )
             if key_id is not None and (
                 key_last_used_at is None

@@ -34,6 +34,7 @@ from app.api.ingestion import (
     parse_timestamp,
     read_limited,
 )
+from app.api.principals import client_ip
 from app.api.problems import PROBLEM_MEDIA_TYPE, ProblemError, problem_body, problem_responses
 from app.api.schemas import (
     BatchMemberResult,
@@ -46,10 +47,13 @@ from app.api.schemas import (
     PassageSummary,
     ResultOut,
     UploadAccepted,
+    Uploader,
 )
 from app.db import crossings as crossings_repo
 from app.db import ingest
-from app.db.models import Crossing, Passage, PassageResult
+from app.db import users as users_repo
+from app.db.auth_models import User
+from app.db.models import Crossing, GatewayKey, Passage, PassageResult
 
 router = APIRouter(tags=["passages"])
 log = logging.getLogger(__name__)
@@ -189,12 +193,32 @@ def _ingest_kwargs(request: Request, gw: GatewayContext) -> dict[str, Any]:
         "crossing_id": gw.crossing_id,
         "crossing_code": gw.crossing_code,
         "key_id": gw.key_id,
+        "user_id": gw.user_id,
         "key_last_used_at": gw.key_last_used_at,
         "session_factory": state.session_factory,
         "read_session_factory": state.read_session_factory,
         "store": state.store,
         "settings": state.settings,
     }
+
+
+def _audit_user_upload(
+    request: Request, gw: GatewayContext, action: str, target: str, details: dict[str, Any]
+) -> None:
+    """Audit an upload by a user (session, API token or the admin token).
+
+    Gateway uploads are not audited (one row per passage would swamp the log); their passage
+    row carries the key (``uploaded_by_key_id``). Written after the upload's own commit: a
+    crash in between loses the audit row, never the passage.
+    """
+    if gw.key_id is not None:
+        return
+    with request.app.state.session_factory() as session:
+        users_repo.audit(
+            session, gw.key_name, action, target=target, ip=client_ip(request),
+            details={"crossing": gw.crossing_code, **details},
+        )
+        session.commit()
 
 
 def _accepted(outcome: IngestOutcome) -> UploadAccepted:
@@ -244,6 +268,10 @@ async def upload_passage(
         fs_hz=fs_hz,
         **_ingest_kwargs(request, gw),
     )
+    await run_in_threadpool(
+        _audit_user_upload, request, gw, "passage.upload", f"passage:{outcome.passage_id}",
+        {"duplicate": outcome.duplicate, "sha256": outcome.sha256},
+    )
     response.status_code = 200 if outcome.duplicate else 202
     return _accepted(outcome)
 
@@ -292,12 +320,20 @@ def _ingest_archive(
                 ),
             )
         )
-    return BatchResult(
+    batch = BatchResult(
         accepted=sum(r.status_code == 202 for r in results),
         duplicates=sum(r.duplicate for r in results),
         rejected=sum(r.status_code >= 400 for r in results),
         results=results,
     )
+    stored = [r.passage_id for r in results if r.passage_id is not None]
+    if stored:
+        _audit_user_upload(
+            request, gw, "passage.upload_batch", f"crossing:{gw.crossing_code}",
+            {"accepted": batch.accepted, "duplicates": batch.duplicates,
+             "rejected": batch.rejected, "passage_ids": stored[:1000]},
+        )
+    return batch
 
 
 @router.post(
@@ -356,6 +392,18 @@ def _result_out(result: PassageResult) -> ResultOut:
     return out
 
 
+def _uploader(session: Any, passage: Passage) -> Uploader | None:
+    if passage.uploaded_by_key_id is not None:
+        key = session.get(GatewayKey, passage.uploaded_by_key_id)
+        if key is not None:
+            return Uploader(kind="gateway_key", id=key.id, name=key.name)
+    if passage.uploaded_by_user_id is not None:
+        user = session.get(User, passage.uploaded_by_user_id)
+        if user is not None:
+            return Uploader(kind="user", id=user.id, name=user.username)
+    return None
+
+
 PassageId = Annotated[int, Path(ge=1, le=2**63 - 1)]
 
 
@@ -387,6 +435,7 @@ def get_passage(passage_id: PassageId, session: ReadSessionDep) -> PassageOut:
         pending_jobs=ingest.pending_jobs(session, passage.id),
         last_error=job.last_error if job is not None and job.status != "done" else None,
         links={"self": url, "raw": f"{url}/raw", "displacement": f"{url}/displacement"},
+        uploaded_by=_uploader(session, passage),
         result=_result_out(result) if result is not None else None,
     )
 

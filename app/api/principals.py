@@ -16,7 +16,9 @@ acknowledges and resolves alerts, reprocesses) < admin (also crossings, users, k
 
 from __future__ import annotations
 
+import functools
 import hmac
+import ipaddress
 from dataclasses import dataclass
 from typing import Annotated
 
@@ -47,6 +49,48 @@ _cookie_scheme = APIKeyCookie(
 )
 
 
+IPNetwork = ipaddress.IPv4Network | ipaddress.IPv6Network
+
+
+@functools.lru_cache(maxsize=8)
+def _networks(cidrs: tuple[str, ...]) -> tuple[IPNetwork, ...]:
+    return tuple(ipaddress.ip_network(c, strict=False) for c in cidrs)
+
+
+def _trusted(address: str, networks: tuple[IPNetwork, ...]) -> bool:
+    try:
+        ip = ipaddress.ip_address(address)
+    except ValueError:
+        return False
+    return any(ip in net for net in networks)
+
+
+def client_ip(request: Request) -> str:
+    """The caller's IP, for per-IP rate limits and the audit log.
+
+    The TCP peer, unless the peer is one of ``CROSSMON_TRUSTED_PROXIES``: then
+    ``X-Forwarded-For`` is read from the right (each proxy appends the address it saw) and
+    the first hop that is not a trusted proxy is the client. Entries left of it were written
+    by the client itself and are never believed; an unparsable entry stops the walk at the
+    last hop a trusted proxy vouched for. No trusted proxies (the default): the header is
+    ignored, so a client cannot pick its own rate-limit bucket.
+    """
+    peer = request.client.host if request.client else "unknown"
+    networks = _networks(tuple(request.app.state.settings.trusted_proxies))
+    if not networks or not _trusted(peer, networks):
+        return peer
+    hops = [h.strip() for v in request.headers.getlist("x-forwarded-for") for h in v.split(",")]
+    address = peer
+    for hop in reversed(hops):
+        try:
+            address = str(ipaddress.ip_address(hop))
+        except ValueError:
+            break
+        if not _trusted(address, networks):
+            break
+    return address
+
+
 @dataclass(frozen=True)
 class Principal:
     """An authenticated caller. ``role`` is None for a gateway key."""
@@ -57,6 +101,7 @@ class Principal:
     via_cookie: bool = False
     csrf_token: str | None = None
     gateway_key_id: int | None = None
+    user_id: int | None = None  # users only: recorded as the uploader of their passages
 
     @property
     def actor(self) -> str:
@@ -87,7 +132,7 @@ def _resolve(request: Request, bearer: str | None, cookie: str | None) -> Princi
         if found is None:
             return None
         _row, user = found
-        return Principal(kind="user", name=user.username, role=user.role)
+        return Principal(kind="user", name=user.username, role=user.role, user_id=user.id)
     if cookie:
         with request.app.state.read_session_factory() as session:
             found = users_repo.resolve_session(session, cookie)
@@ -96,7 +141,7 @@ def _resolve(request: Request, bearer: str | None, cookie: str | None) -> Princi
         row, user = found
         return Principal(
             kind="user", name=user.username, role=user.role, via_cookie=True,
-            csrf_token=row.csrf_token,
+            csrf_token=row.csrf_token, user_id=user.id,
         )
     return None
 

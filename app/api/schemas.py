@@ -167,6 +167,14 @@ class ResultOut(_Out):
     )
 
 
+class Uploader(BaseModel):
+    """Who uploaded a passage: a gateway key (by id and name, never the key) or a user."""
+
+    kind: Literal["gateway_key", "user"]
+    id: int = Field(description="Gateway key id (as in GET /api/v1/keys) or user id")
+    name: str = Field(description="The key's name or the username")
+
+
 class PassageOut(BaseModel):
     id: int
     crossing_code: str
@@ -184,6 +192,10 @@ class PassageOut(BaseModel):
     pending_jobs: int = Field(description="Queued or running jobs (e.g. a reprocess)")
     last_error: str | None = Field(description="Error of the latest job, if it failed")
     links: dict[str, str]
+    uploaded_by: Uploader | None = Field(
+        description="The gateway key or user that uploaded it; null for the admin token and "
+        "for passages stored before uploaders were recorded"
+    )
     result: ResultOut | None
 
 

@@ -64,6 +64,8 @@ def add_passage(
     duration_s: float | None,
     metadata: dict[str, Any] | None,
     max_attempts: int = queue.DEFAULT_MAX_ATTEMPTS,
+    uploaded_by_key_id: int | None = None,
+    uploaded_by_user_id: int | None = None,
 ) -> tuple[StoredPassage, Job]:
     """Insert a queued passage and its analysis job (flush only).
 
@@ -87,6 +89,8 @@ def add_passage(
             duration_s=duration_s,
             file_metadata=metadata or None,
             updated_at=now,
+            uploaded_by_key_id=uploaded_by_key_id,
+            uploaded_by_user_id=uploaded_by_user_id,
         )
         .returning(Passage.id)
     ).scalar_one()

@@ -9,8 +9,8 @@ from urllib.parse import urlencode
 from fastapi import APIRouter, FastAPI, Form, Request
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
 
-from app.api.auth import client_ip, sign_in
-from app.api.principals import SESSION_COOKIE, ViewerDep
+from app.api.auth import sign_in
+from app.api.principals import SESSION_COOKIE, ViewerDep, client_ip
 from app.api.problems import ProblemError
 from app.db import users as repo
 

@@ -40,6 +40,9 @@ POLICY: dict[tuple[str, str], str] = {
     ("POST", f"{API}/crossings/{{code}}/passages"): "upload",
     ("POST", f"{API}/crossings/{{code}}/passages:batch"): "upload",
     ("GET", f"{API}/crossings/{{code}}/passages"): "viewer",
+    ("GET", f"{API}/crossings/{{code}}/references"): "viewer",
+    ("POST", f"{API}/crossings/{{code}}/references"): "engineer",
+    ("DELETE", f"{API}/crossings/{{code}}/references/{{reference_id}}"): "engineer",
     ("GET", f"{API}/passages/{{passage_id}}"): "viewer",
     ("GET", f"{API}/passages/{{passage_id}}/raw"): "viewer",
     ("GET", f"{API}/passages/{{passage_id}}/displacement"): "viewer",
@@ -106,7 +109,9 @@ def concrete(path: str, w: World) -> str:
         "code": SCOPED, "passage_id": str(w.passage_scoped), "key_id": str(w.spare_key_id),
         "username": "viewer", "alert_id": str(w.alert_id), "path": "css/dashboard.css",
     }
-    return re.sub(r"\{(\w+)\}", lambda m: values[m.group(1)], path)
+    # A parameter of a route added later (e.g. {reference_id}): any id; a 404 still shows
+    # that the request got past access control.
+    return re.sub(r"\{(\w+)\}", lambda m: values.get(m.group(1), "1"), path)
 
 
 def call(w: World, method: str, path: str, who: str):
