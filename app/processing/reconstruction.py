@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Any, Literal
 
 import numpy as np
@@ -46,6 +47,7 @@ G0_MPS2 = 9.80665  # standard gravity, m/s^2 per g
 
 Method = Literal["robust", "paper"]
 Search = Literal["exhaustive", "two_stage"]
+FftPath = Literal["auto", "padded", "convolution"]
 
 
 @dataclass(frozen=True)
@@ -103,6 +105,25 @@ def fft_length(n_samples: int, fs_hz: float, max_resolution_hz: float = 0.04) ->
     return 1 << int(np.ceil(np.log2(need)))
 
 
+def _fdi_factor(n_fft: int, fs_hz: float) -> np.ndarray:
+    """-g0 / omega^2 for every rfft bin (0 at DC), mm/s^2 per g times s^2; cached, read-only.
+
+    Computing it is three full-length temporaries, more than the multiply that uses it, and it
+    only depends on (N, fs).
+    """
+    return _fdi_factor_cached(int(n_fft), float(fs_hz))
+
+
+@lru_cache(maxsize=2)
+def _fdi_factor_cached(n_fft: int, fs_hz: float) -> np.ndarray:
+    omega = 2.0 * np.pi * fs_hz / n_fft * np.arange(1, n_fft // 2 + 1)
+    fac = np.empty(n_fft // 2 + 1)
+    fac[0] = 0.0
+    np.divide(-G0_MPS2 * 1000.0, omega * omega, out=fac[1:])
+    fac.flags.writeable = False
+    return fac
+
+
 def displacement_spectrum(acc_g: np.ndarray, fs_hz: float, n_fft: int) -> np.ndarray:
     """Real-FFT spectrum of the doubly integrated, quadratically detrended acceleration.
 
@@ -121,12 +142,202 @@ def displacement_spectrum(acc_g: np.ndarray, fs_hz: float, n_fft: int) -> np.nda
         Displacement spectrum in mm (``irfft(..., n_fft)[:T]`` is the displacement); the DC bin
         is zero (H[0] = 0 in Eq. 7).
     """
-    a_mm = quadratic_detrend(acc_g) * (G0_MPS2 * 1000.0)
-    spec = sfft.rfft(a_mm, n=n_fft, workers=1)
-    omega = 2.0 * np.pi * fs_hz / n_fft * np.arange(1, spec.size)
-    spec[0] = 0.0
-    spec[1:] *= -1.0 / (omega * omega)
+    spec = sfft.rfft(quadratic_detrend(acc_g), n=n_fft, workers=1)
+    spec *= _fdi_factor(n_fft, fs_hz)
     return spec
+
+
+# --------------------------------------------------------------------------------------------
+# Convolution path: the same FDI without the N-point transforms (exact to rounding)
+# --------------------------------------------------------------------------------------------
+#
+# The zero-padded N-point FDI is a circular convolution of the T-sample record with the even
+# kernel h = irfft(-g0/omega^2, N). Its first T output samples only involve the lags |j| < T,
+# so one rfft/irfft pair of length L >= 2T - 1 (about 2T instead of N ~ 5T at 20 kHz and 5 s)
+# gives exactly the same full-band displacement. The cut-off search only needs the lowest
+# N/(2q) bins of the N-point spectrum; they come from a chirp-z transform (Bluestein, exact
+# integer chirp phases, the real record packed into a complex one of half the length). Record
+# lengths are rounded up to _LEN_STEP samples so that the per-length constants can be cached.
+
+_LEN_STEP = 4096
+
+
+def _chirp(m: np.ndarray, n_fft: int) -> np.ndarray:
+    """exp(-i pi m^2 / N) with the phase reduced exactly in integers (no rounding growth)."""
+    m = np.asarray(m, dtype=np.int64)
+    return np.exp((-1j * np.pi / n_fft) * ((m * m) % (2 * n_fft)))
+
+
+@lru_cache(maxsize=8)
+def _czt_constants(
+    n_fft: int, half: int, n_bins: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Bluestein constants for bins -K..K (K = n_bins - 1) of a packed record of ``half``."""
+    k_max = n_bins - 1
+    m = sfft.next_fast_len(half + 2 * k_max)
+    j = np.arange(-(half - 1), 2 * k_max + 1)
+    g = np.zeros(m, dtype=complex)
+    g[j % m] = np.conj(_chirp(j - k_max, n_fft))
+    g_spec = sfft.fft(g, workers=1)
+    c_n = _chirp(np.arange(half), n_fft)
+    c_k = _chirp(np.arange(-k_max, k_max + 1), n_fft)
+    k = np.arange(n_bins, dtype=np.int64)
+    twiddle = np.exp((-2j * np.pi / n_fft) * ((half * k) % n_fft))
+    for arr in (g_spec, c_n, c_k, twiddle):
+        arr.flags.writeable = False
+    return g_spec, c_n, c_k, twiddle
+
+
+def low_bins(a: np.ndarray, n_fft: int, n_bins: int) -> np.ndarray:
+    """The first ``n_bins`` bins of ``rfft(a, n_fft)`` without the N-point transform.
+
+    Parameters
+    ----------
+    a : ndarray, shape (T,)
+        Real record, T <= N (zero-padded to N implicitly).
+    n_fft : int
+        N.
+    n_bins : int
+        Number of bins wanted (k = 0 .. n_bins-1), at most N//2 + 1.
+
+    Returns
+    -------
+    ndarray of complex128, shape (n_bins,)
+        Equal to ``scipy.fft.rfft(a, n_fft)[:n_bins]`` to rounding (~1e-15 relative).
+    """
+    a = np.asarray(a, dtype=np.float64)
+    half = -(-max(a.size, 2) // (2 * _LEN_STEP)) * _LEN_STEP  # ceil(T / 2), bucketed
+    g_spec, c_n, c_k, twiddle = _czt_constants(int(n_fft), half, int(n_bins))
+    z = np.zeros(half, dtype=complex)
+    z.real[: min(a.size, half)] = a[:half]
+    if a.size > half:
+        z.imag[: a.size - half] = a[half:]
+    z *= c_n
+    spec = sfft.fft(z, n=g_spec.size, workers=1)
+    spec *= g_spec
+    out = sfft.ifft(spec, workers=1, overwrite_x=True)[: 2 * n_bins - 1]
+    out *= c_k
+    k_max = n_bins - 1
+    zp = out[k_max:]  # Z(k), k = 0..K
+    zm = np.conj(out[k_max::-1])  # conj(Z(-k))
+    # Z = A1 + i A2 with A1, A2 the spectra of the two real halves; X = A1 + w^(H k) A2.
+    return 0.5 * (zp + zm) - 0.5j * twiddle * (zp - zm)
+
+
+@lru_cache(maxsize=2)
+def _fdi_kernel(n_fft: int, fs_hz: float) -> np.ndarray:
+    """Lags 0..N/2 of the even FDI kernel h = irfft(-g0/omega^2, N) (one irfft per (N, fs))."""
+    h = sfft.irfft(_fdi_factor(n_fft, fs_hz), n=n_fft, workers=1)[: n_fft // 2 + 1].copy()
+    h.flags.writeable = False
+    return h
+
+
+@lru_cache(maxsize=8)
+def _fdi_kernel_spectrum(n_fft: int, fs_hz: float, t_pad: int, n_conv: int) -> np.ndarray:
+    """rfft of the kernel lags -(t_pad-1)..t_pad-1 on a circle of n_conv (real: h is even)."""
+    h = _fdi_kernel(n_fft, fs_hz)
+    c = np.zeros(n_conv)
+    c[:t_pad] = h[:t_pad]
+    c[n_conv - t_pad + 1 :] = h[1:t_pad][::-1]
+    g = np.ascontiguousarray(sfft.rfft(c, workers=1).real)
+    g.flags.writeable = False
+    return g
+
+
+def _conv_lengths(n_samples: int) -> tuple[int, int]:
+    """(bucketed record length, convolution FFT length) of the convolution path."""
+    t_pad = -(-max(n_samples, 2) // (2 * _LEN_STEP)) * (2 * _LEN_STEP)
+    return t_pad, sfft.next_fast_len(2 * t_pad - 1, real=True)
+
+
+def conv_path_pays(n_samples: int, n_fft: int, n_bins: int) -> bool:
+    """True when the convolution path is cheaper than the two N-point transforms.
+
+    Cost model in real-FFT sample units: rfft + irfft of L, plus two complex FFTs of about
+    T/2 + 2K for the chirp-z (a complex FFT costs about two real ones), against two real FFTs
+    of N. A 20 % margin keeps it on the N-point path where the two are close.
+    """
+    t_pad, n_conv = _conv_lengths(n_samples)
+    return 2 * n_conv + 4 * (t_pad // 2 + 2 * n_bins) < 0.8 * 2 * n_fft and t_pad <= n_fft // 2
+
+
+def full_band_conv(a_detrended: np.ndarray, fs_hz: float, n_fft: int) -> np.ndarray:
+    """``irfft(rfft(a) * (-g0/omega^2), N)[:T]`` from a length-L ~ 2T convolution.
+
+    Parameters
+    ----------
+    a_detrended : ndarray, shape (T,)
+        Detrended acceleration, g.
+    fs_hz : float
+        Sampling rate, Hz.
+    n_fft : int
+        N of the zero-padded FDI being reproduced (T <= N/2).
+
+    Returns
+    -------
+    ndarray, shape (T,)
+        Full-band displacement (no high-pass, DC bin 0), mm; equal to the N-point result to
+        rounding.
+    """
+    n = a_detrended.size
+    t_pad, n_conv = _conv_lengths(n)
+    g = _fdi_kernel_spectrum(int(n_fft), float(fs_hz), t_pad, n_conv)
+    spec = sfft.rfft(a_detrended, n=n_conv, workers=1)
+    spec *= g
+    return sfft.irfft(spec, n=n_conv, workers=1, overwrite_x=True)[:n]
+
+
+def low_sinusoid_sum(amp: np.ndarray, n_fft: int, n_samples: int, step: int = 64) -> np.ndarray:
+    """sum_k Re(amp[k-1] exp(2 i pi k n / N)), k = 1..p, at every sample n < T, to rounding.
+
+    The sum is band-limited far below the sampling rate, so around the centre of every block
+    of ``step`` samples it is its Taylor series in the offset s: the derivatives come from one
+    small batched inverse FFT, the blocks from a (blocks x M) @ (M x step) real product (M terms,
+    enough for 1e-17 relative truncation), instead of T x p complex products.
+
+    Parameters
+    ----------
+    amp : ndarray, complex, shape (p,)
+        Amplitude of bins 1..p (``2/N`` times the spectrum values), mm.
+    n_fft : int
+        N.
+    n_samples : int
+        T.
+    step : int
+        Block length, samples; a power of two dividing N.
+
+    Returns
+    -------
+    ndarray, shape (T,)
+        mm.
+    """
+    amp = np.asarray(amp, dtype=complex)
+    p = amp.size
+    if p == 0:
+        return np.zeros(n_samples)
+    grid = n_fft // step
+    if p >= grid:
+        raise ValueError("too many bins for the block step")
+    theta = 2.0 * np.pi / n_fft
+    half = step // 2
+    x = theta * p * half  # largest |theta k s|
+    m_terms, term = 1, 1.0
+    while term > 1e-17 and m_terms < 40:
+        term *= x / m_terms
+        m_terms += 1
+    k = np.arange(1, p + 1)
+    # b[m, k] = amp_k (i theta k)^m / m!, shifted to the block centres (n = step j + half).
+    b = np.empty((m_terms, p), dtype=complex)
+    b[0] = amp * np.exp(1j * theta * k * half)
+    for m in range(1, m_terms):
+        b[m] = b[m - 1] * (1j * theta * k / m)
+    coef = np.zeros((m_terms, grid), dtype=complex)
+    coef[:, 1 : p + 1] = b
+    n_blocks = -(-n_samples // step)
+    d = sfft.ifft(coef, axis=1, workers=1)[:, :n_blocks] * grid  # (M, blocks)
+    s = np.arange(step, dtype=np.float64) - half
+    powers = s[None, :] ** np.arange(m_terms)[:, None]  # (M, step)
+    return (d.real.T @ powers).reshape(-1)[:n_samples]
 
 
 def integrate_acceleration(
@@ -467,7 +678,7 @@ class CutoffProblem:
             scores[p-1] is the criterion for f_p = p fs / N.
         """
         if chunk is None:
-            chunk = int(np.clip(1_000_000 // max(1, self.nc.size), 4, 64))
+            chunk = int(np.clip(1_000_000 // max(1, self.nc.size), 4, 256))
         run = self.coarse(self.spec)
         scores = np.empty(self.p_max)
         amp = (2.0 / self.n_fft) * self.delta
@@ -501,6 +712,27 @@ class CutoffProblem:
             dc = self.coarse(self.spec)
         finally:
             self.spec[1 : p + 1] = saved
+        score = self.score((dc - self.baseline.apply(dc))[None, :], np.array([p]))
+        return float(score[0]), d, dc
+
+    def from_full_band(self, p: int, full_band: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+        """Candidate p from the full-band output of :func:`full_band_conv`, no N-point IFFT.
+
+        ``full_band`` has every bin of the spectrum except DC; candidate p is that plus the DC
+        bin minus the low sinusoids of bins 1..p (:func:`low_sinusoid_sum`). Same result as
+        :meth:`candidate` to rounding, and ``self.spec`` may hold only the low bins.
+
+        Returns (score, full-rate displacement, coarse samples).
+        """
+        amp = (2.0 / self.n_fft) * self.delta[:p]
+        step = 64
+        while step > 1 and self.n_fft // step <= p:
+            step //= 2
+        d = full_band - low_sinusoid_sum(amp, self.n_fft, self.n, step=step)
+        d += self.spec[0].real / self.n_fft
+        s = self.spec[: self.n_fft // (2 * self.q) + 1].copy()
+        s[1 : p + 1] = self.low[:p]
+        dc = self.coarse(s)
         score = self.score((dc - self.baseline.apply(dc))[None, :], np.array([p]))
         return float(score[0]), d, dc
 
@@ -580,6 +812,7 @@ def reconstruct_displacement(
     coarse_hz: float = 300.0,
     max_resolution_hz: float = 0.04,
     cutoff_hz: float | None = None,
+    fft_path: FftPath = "auto",
 ) -> Reconstruction:
     """Reconstruct sleeper displacement from sleeper acceleration.
 
@@ -617,6 +850,13 @@ def reconstruct_displacement(
         Largest bin spacing of the zero-padded FFT, Hz.
     cutoff_hz : float, optional
         Fix f_p instead of searching (the criterion is still reported).
+    fft_path : {"auto", "padded", "convolution"}
+        How the N-point FDI is evaluated; the result is the same to rounding. "padded": rfft and
+        irfft of N. "convolution": the low bins from a chirp-z transform and the output from a
+        length ~2T convolution with the cached FDI kernel (:func:`full_band_conv`), about 3x
+        cheaper at 5 s / 20 kHz. "auto" takes the convolution path when it pays
+        (:func:`conv_path_pays`) and the search is exhaustive or fixed; the two-stage scan
+        always uses the padded N-point transforms of the paper (one IFFT per candidate).
 
     Returns
     -------
@@ -636,7 +876,28 @@ def reconstruct_displacement(
     fs_c = fs_hz / q
     p_max = max(1, int(np.floor(fmax_hz * n_fft / fs_hz + 1e-9)))
     base_cut_hz = speed_mps / baseline_wavelength_m
-    spec = displacement_spectrum(acc_g, fs_hz, n_fft)
+    # Bins the search needs: the coarse grid's band (N/(2q)), the basin fit and the bias
+    # (<= 15 Hz) and the candidates (<= fmax).
+    n_bins = min(
+        n_fft // 2 + 1,
+        max(n_fft // (2 * q) + 1, int(np.floor(15.0 * n_fft / fs_hz)) + 2, p_max + 2),
+    )
+    if fft_path == "auto":
+        use_conv = cutoff_search != "two_stage" and conv_path_pays(n, n_fft, n_bins)
+    elif fft_path in ("padded", "convolution"):
+        use_conv = fft_path == "convolution"
+        if use_conv and (cutoff_search == "two_stage" and cutoff_hz is None):
+            raise ValueError("the two-stage scan needs the padded N-point spectrum")
+        if use_conv and _conv_lengths(n)[0] > n_fft // 2:
+            raise ValueError("convolution path needs T <= N/2")
+    else:
+        raise ValueError(f"unknown fft_path {fft_path!r}")
+    if use_conv:
+        a_det = quadratic_detrend(acc_g)
+        spec = low_bins(a_det, n_fft, n_bins)
+        spec *= _fdi_factor(n_fft, fs_hz)[:n_bins]
+    else:
+        spec = displacement_spectrum(acc_g, fs_hz, n_fft)
     params: dict[str, Any] = {
         "method": method,
         "cutoff_search": cutoff_search,
@@ -645,6 +906,7 @@ def reconstruct_displacement(
         "bin_hz": fs_hz / n_fft,
         "decimation": q,
         "baseline_cutoff_hz": base_cut_hz,
+        "fft_path": "convolution" if use_conv else "padded",
     }
 
     if method == "paper":
@@ -726,13 +988,20 @@ def reconstruct_displacement(
 
     prob = CutoffProblem(spec, n_fft, n, fs_hz, q, p_max, crit_op, score, low_spec)
     t_search = time.perf_counter()
-    if cutoff_hz is not None:
-        p_opt = max(0, int(np.floor(cutoff_hz * n_fft / fs_hz + 1e-9)))
-        objective, d_int, dc = prob.candidate(p_opt)
-    elif cutoff_search == "exhaustive":
-        scores = prob.exhaustive()
-        p_opt = int(np.argmin(scores)) + 1
-        objective, d_int, dc = prob.candidate(p_opt)
+    if cutoff_hz is not None or cutoff_search == "exhaustive":
+        if cutoff_hz is not None:
+            p_opt = max(0, int(np.floor(cutoff_hz * n_fft / fs_hz + 1e-9)))
+        else:
+            p_opt = int(np.argmin(prob.exhaustive())) + 1
+        if use_conv:
+            if p_opt > p_max:
+                raise ValueError("cutoff_hz above fmax_hz on the convolution path")
+            prob.irffts += 1
+            full = full_band_conv(a_det, fs_hz, n_fft)
+            objective, d_int, dc = prob.from_full_band(p_opt, full)
+            del full
+        else:
+            objective, d_int, dc = prob.candidate(p_opt)
     elif cutoff_search == "two_stage":
         p_opt, objective, (d_int, dc), info = prob.two_stage()
         params["visited"] = info["visited"]

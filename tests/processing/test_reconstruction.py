@@ -5,7 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from app.processing.at_rest import axle_at_rest_mask, paper_at_rest_mask, segments
+from app.processing.at_rest import (
+    axle_at_rest_mask,
+    paper_at_rest_mask,
+    quadratic_detrend,
+    segments,
+)
 from app.processing.reconstruction import (
     G0_MPS2,
     CutoffProblem,
@@ -14,7 +19,10 @@ from app.processing.reconstruction import (
     displacement_spectrum,
     eq11_objective,
     fft_length,
+    full_band_conv,
     integrate_acceleration,
+    low_bins,
+    low_sinusoid_sum,
     reconstruct_displacement,
 )
 
@@ -149,3 +157,50 @@ def test_masks() -> None:
         a += 5.0 * np.exp(-(((t - ta) / 0.005) ** 2))
     pm = paper_at_rest_mask(a, FS, 40.0)
     assert pm[int(0.5 * FS)] and pm[int(1.5 * FS)] and not pm[int(1.0 * FS)]
+
+
+@pytest.mark.parametrize("n", [8000, 12_345])
+def test_convolution_path_pieces_equal_padded_fft(n: int) -> None:
+    # The low bins (chirp-z), the full-band output (length ~2T convolution with the cached
+    # kernel) and the full-rate low sinusoids (block Taylor series) against the N-point
+    # transforms they replace, on a record with a strong low-frequency content.
+    rng = np.random.default_rng(5)
+    t = np.arange(n) / FS
+    a = quadratic_detrend(rng.normal(0, 1.0, n) + 3.0 * np.sin(2 * np.pi * 0.7 * t))
+    n_fft = fft_length(n, FS)
+    ref = np.fft.rfft(a, n_fft)
+    k = 1000
+    got = low_bins(a, n_fft, k)
+    assert np.max(np.abs(got - ref[:k])) < 1e-12 * np.max(np.abs(ref))
+    spec = displacement_spectrum(a, FS, n_fft)
+    full_ref = np.fft.irfft(spec, n_fft)[:n]
+    full = full_band_conv(a, FS, n_fft)
+    assert np.max(np.abs(full_ref)) > 1.0  # not vacuous
+    assert np.max(np.abs(full - full_ref)) < 1e-9 * np.max(np.abs(full_ref))
+    p = 70
+    amp = (2.0 / n_fft) * spec[1 : p + 1]
+    kk = np.arange(1, p + 1)
+    exact = (amp[:, None] * np.exp(2j * np.pi * np.outer(kk, np.arange(n)) / n_fft)).real.sum(0)
+    got_s = low_sinusoid_sum(amp, n_fft, n, step=4)
+    assert np.max(np.abs(got_s - exact)) < 1e-10 * np.max(np.abs(exact))
+
+
+@pytest.mark.parametrize("method", ["robust", "paper"])
+def test_convolution_path_equals_padded(method: str) -> None:
+    rng = np.random.default_rng(8)
+    t = np.arange(int(4.0 * FS)) / FS
+    axles = np.array([1.0, 1.07, 1.5, 1.57, 2.6, 2.67])
+    _d, a_g = _bumps(t, [(1.0, ta, 0.03) for ta in axles])
+    a_g = a_g + rng.normal(0, 0.05, t.size)
+    kw = dict(method=method, axle_times_s=axles if method == "robust" else None)
+    pad = reconstruct_displacement(a_g, FS, 40.0, fft_path="padded", **kw)
+    conv = reconstruct_displacement(a_g, FS, 40.0, fft_path="convolution", **kw)
+    assert pad.params["fft_path"] == "padded" and conv.params["fft_path"] == "convolution"
+    assert conv.cutoff_hz == pad.cutoff_hz
+    np.testing.assert_allclose(conv.objective, pad.objective, rtol=1e-9)
+    assert np.max(np.abs(pad.disp_mm)) > 0.5
+    np.testing.assert_allclose(conv.disp_mm, pad.disp_mm, atol=1e-9)
+    with pytest.raises(ValueError):
+        reconstruct_displacement(
+            a_g, FS, 40.0, cutoff_search="two_stage", fft_path="convolution", **kw
+        )
