@@ -179,7 +179,7 @@ def list_references(
     status_code=201,
     response_model=ReferenceOut,
     summary="Label a stored passage of the crossing as a reference (engineer)",
-    responses=problem_responses(401, 403, 404, 409, 422),
+    responses=problem_responses(400, 401, 403, 404, 409, 422),
 )
 def label_reference(
     code: CodePath,
