@@ -4,6 +4,7 @@ gateway key scoped to one of them, a spare key, an open alert, and one API token
 from __future__ import annotations
 
 import datetime as dt
+import re
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 
@@ -20,6 +21,21 @@ from tests.api.helpers import ADMIN, ADMIN_TOKEN, passage_csv
 
 SCOPED, UNSCOPED = "HOR-22A", "STE-21B"
 PASSWORD = "a-long-password-1"
+
+
+def login_form_token(client: TestClient) -> str:
+    """GET /login: the login-CSRF token of its form (the response also sets the cookie)."""
+    page = client.get("/login")
+    assert page.status_code == 200, page.text
+    match = re.search(r'name="csrf_token" value="([^"]+)"', page.text)
+    assert match, "the login form has no csrf_token field"
+    return match.group(1)
+
+
+def post_login(client: TestClient, **form: str):
+    """Submit the login form as a browser does: with the form's CSRF token."""
+    return client.post("/login", data={**form, "csrf_token": login_form_token(client)},
+                       follow_redirects=False)
 
 
 @dataclass
@@ -43,8 +59,7 @@ class World:
 
     def login(self, username: str, password: str = PASSWORD) -> str:
         """Sign in through the login form (cookie session); the session's CSRF token."""
-        r = self.client.post("/login", data={"username": username, "password": password},
-                             follow_redirects=False)
+        r = post_login(self.client, username=username, password=password)
         assert r.status_code == 303, r.text
         return self.client.get("/session/csrf").json()["csrf_token"]
 

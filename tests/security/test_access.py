@@ -14,7 +14,14 @@ from app.db.models import Passage
 from app.db.monitoring_models import Alert
 from app.main import create_app
 from tests.api.helpers import ADMIN, passage_csv
-from tests.security.conftest import PASSWORD, SCOPED, World, build_world, security_settings
+from tests.security.conftest import (
+    PASSWORD,
+    SCOPED,
+    World,
+    build_world,
+    post_login,
+    security_settings,
+)
 
 API = "/api/v1"
 
@@ -128,13 +135,12 @@ def test_login_redirect_and_cookie_flags(world: World) -> None:
     r = c.get(f"{API}/crossings", headers={"Accept": "text/html,application/json"})
     assert r.status_code == 401 and r.headers["content-type"] == "application/problem+json"
     assert c.get("/login?next=/alerts").status_code == 200
-    r = c.post("/login", data={"username": "viewer", "password": "wrong-password",
-                               "next": "/alerts"}, follow_redirects=False)
+    r = post_login(c, username="viewer", password="wrong-password", next="/alerts")
     assert r.status_code == 401 and "crossmon_session" not in c.cookies
-    r = c.post("/login", data={"username": "viewer", "password": PASSWORD,
-                               "next": "//evil.example/"}, follow_redirects=False)
+    r = post_login(c, username="viewer", password=PASSWORD, next="//evil.example/")
     assert r.status_code == 303 and r.headers["location"] == "/"  # no open redirect
-    flags = r.headers["set-cookie"].lower()
+    flags = next(v for v in r.headers.get_list("set-cookie")
+                 if v.startswith("crossmon_session=")).lower()
     assert "httponly" in flags and "samesite=lax" in flags and "secure" not in flags
     failed = [e for e in _audit(world) if e.outcome == "failed"]
     assert [(e.actor, e.action) for e in failed] == [("user:viewer", "login")]
@@ -144,11 +150,12 @@ def test_secure_cookie_by_default(sqlite_url: str, tmp_path) -> None:
     settings = security_settings(sqlite_url, tmp_path).model_copy(
         update={"cookie_secure": True}
     )
-    with TestClient(create_app(settings)) as c:
+    # https: the client sends the Secure login-CSRF cookie back, as a browser would.
+    with TestClient(create_app(settings), base_url="https://testserver") as c:
         w = build_world(c, settings)
-        r = c.post("/login", data={"username": "viewer", "password": PASSWORD},
-                   follow_redirects=False)
-        assert r.status_code == 303 and "secure" in r.headers["set-cookie"].lower()
+        r = post_login(c, username="viewer", password=PASSWORD)
+        assert r.status_code == 303
+        assert all("secure" in v.lower() for v in r.headers.get_list("set-cookie"))
         assert w.key
 
 
@@ -185,7 +192,7 @@ def test_login_rate_limit(sqlite_url: str, tmp_path) -> None:
         assert c.post(f"{API}/auth/token", json=body).status_code == 401
         r = c.post(f"{API}/auth/token", json=body)
         assert r.status_code == 429 and int(r.headers["retry-after"]) >= 1
-        r = c.post("/login", data=body)
+        r = post_login(c, **body)
         assert r.status_code == 429 and "retry-after" in r.headers
 
 
