@@ -9,9 +9,11 @@ The interface
 ``FileStore`` is a small protocol so that the API and the workers can share raw files across
 machines without changing any caller:
 
-``put(data) -> key``
+``put(data, *, key=None) -> key``
     Store the bytes and return their SHA-256 hex key. Must be durable when it returns (the API
     acknowledges the upload right after) and idempotent (same bytes, same key, no error).
+    ``key``, when given, is the caller's own :func:`content_key` of ``data`` (the API has
+    already hashed the upload; hashing 400 KB again costs a quarter of a millisecond).
 ``get(key) -> bytes``
     The exact bytes; ``KeyError`` if the key is unknown.
 ``exists(key) -> bool``
@@ -65,7 +67,7 @@ def content_key(data: bytes) -> str:
 class FileStore(Protocol):
     """Where raw passage files live (see the module docstring for the contract)."""
 
-    def put(self, data: bytes) -> str: ...
+    def put(self, data: bytes, *, key: str | None = None) -> str: ...
 
     def get(self, key: str) -> bytes: ...
 
@@ -79,6 +81,18 @@ def _fsync_dir(path: Path) -> None:
         os.fsync(fd)
     finally:
         os.close(fd)
+
+
+def _make_dirs(path: Path) -> None:
+    """``mkdir -p path``, durably: a directory created here is fsync'ed into its parent, else
+    a crash could lose ``ab/cd/`` and with it a file acknowledged inside."""
+    if path.is_dir():
+        return
+    _make_dirs(path.parent)
+    # A concurrent writer may have just created it without having synced it yet: sync anyway.
+    with contextlib.suppress(FileExistsError):
+        path.mkdir()
+    _fsync_dir(path.parent)
 
 
 class FilesystemStore:
@@ -97,13 +111,16 @@ class FilesystemStore:
             raise ValueError(f"not a sha256 hex key: {key!r}")
         return self.root / key[:2] / key[2:4] / key
 
-    def put(self, data: bytes) -> str:
-        """Store ``data`` durably; return its SHA-256 hex key (idempotent)."""
-        key = content_key(data)
+    def put(self, data: bytes, *, key: str | None = None) -> str:
+        """Store ``data`` durably; return its SHA-256 hex key (idempotent).
+
+        ``key``: the caller's :func:`content_key` of ``data``, to skip hashing it again.
+        """
+        key = key or content_key(data)
         final = self.path_for(key)
         if final.exists():
             return key
-        final.parent.mkdir(parents=True, exist_ok=True)
+        _make_dirs(final.parent)
         fd, tmp_name = tempfile.mkstemp(prefix=key[:16] + ".", suffix=".part", dir=self.tmp_dir)
         try:
             with os.fdopen(fd, "wb") as fh:

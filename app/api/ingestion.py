@@ -4,23 +4,31 @@ The order is what makes an acknowledged upload safe and a refused one leave noth
 
 1. authenticate and resolve the crossing (dependency, before the body is read);
 2. read the body, refusing with 413 as soon as it exceeds the limit (never read whole);
-3. parse and validate with :func:`app.processing.passage_file.read_passage` (4xx on error,
-   nothing written yet);
+3. hash, parse and validate with :func:`app.processing.passage_file.read_passage` (4xx on
+   error, nothing written yet);
 4. write the raw bytes to the content-addressed store (temp file, fsync, rename, fsync dir);
-5. insert the passage and its job and commit, in one transaction;
+5. insert the passage and its job and commit, in one short transaction (SQLite: behind the
+   :class:`WriteGate`, so concurrent uploads queue on a lock instead of polling SQLite's);
 6. only then answer 2xx.
 
-A crash between 4 and 5 leaves an unreferenced file under its hash (harmless: a retry of the
-upload reuses it). Duplicates are decided by the UNIQUE (crossing_id, sha256) constraint, so
-concurrent uploads of the same content end as one passage and one job.
+Everything slow happens before the transaction: on SQLite the write lock is held for two
+INSERTs and the commit only. A crash between 4 and 5 leaves an unreferenced file under its
+hash (harmless: a retry of the upload reuses it). Duplicates are decided by the UNIQUE
+(crossing_id, sha256) constraint (``INSERT ... ON CONFLICT DO NOTHING``), so concurrent
+uploads of the same content end as one passage and one job.
 """
 
 from __future__ import annotations
 
+import contextlib
 import datetime as dt
+import fcntl
 import logging
-from collections.abc import AsyncIterator
+import os
+import threading
+from collections.abc import AsyncIterator, Iterator
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from sqlalchemy.exc import IntegrityError
@@ -143,6 +151,71 @@ def _outcome(passage: Any, duplicate: bool) -> IngestOutcome:
     return IngestOutcome(passage.id, passage.status, duplicate, passage.sha256)
 
 
+# Hashing and parsing hold the GIL most of the time. The threadpool runs up to 40 uploads at
+# once; letting all of them into the CPU part only makes them take turns on the GIL (5 ms
+# switch interval) while every request's latency grows. Two slots keep one upload computing
+# while another waits for its fsync.
+_CPU_SLOTS = threading.BoundedSemaphore(int(os.environ.get("CROSSMON_UPLOAD_CPU_SLOTS", "2")))
+
+
+class WriteGate:
+    """Serialises the upload transactions of this process, and on SQLite of every process.
+
+    SQLite has one writer at a time; a connection that finds the write lock taken polls it
+    from its busy handler, sleeping 1, 2, 5, 10, 15, 20, 25 ... ms between tries. Ten
+    concurrent uploads then spend more time asleep than the ~1 ms their transaction needs.
+    Waiting on a lock instead wakes the next writer as soon as the previous one committed:
+    a ``threading.Lock`` between threads, and an ``flock`` on ``<database>-uploads.lock``
+    between the API processes of ``serve --api-workers N`` (the kernel wakes the waiter).
+    Workers and CLI commands do not take it: SQLite's own lock stays the arbiter, the gate
+    only makes the API's writers queue instead of poll. PostgreSQL needs no gate (row locks).
+    """
+
+    def __init__(self, lock_file: Path | None, *, serialise: bool) -> None:
+        self._lock = threading.Lock() if serialise else None
+        self._lock_file = lock_file
+        self._fd: int | None = None
+
+    @contextlib.contextmanager
+    def __call__(self) -> Iterator[None]:
+        if self._lock is None:
+            yield
+            return
+        with self._lock:
+            if self._lock_file is None:
+                yield
+                return
+            if self._fd is None:
+                self._fd = os.open(self._lock_file, os.O_RDWR | os.O_CREAT, 0o600)
+            fcntl.flock(self._fd, fcntl.LOCK_EX)
+            try:
+                yield
+            finally:
+                fcntl.flock(self._fd, fcntl.LOCK_UN)
+
+
+_gates: dict[str, WriteGate] = {}
+_gates_lock = threading.Lock()
+
+
+def write_gate(session_factory: sessionmaker[Session]) -> WriteGate:
+    """The :class:`WriteGate` of the database behind ``session_factory`` (one per URL)."""
+    engine = session_factory.kw["bind"]
+    url = engine.url
+    name = url.render_as_string(hide_password=True)
+    with _gates_lock:
+        gate = _gates.get(name)
+        if gate is None:
+            if url.get_backend_name() != "sqlite":
+                gate = WriteGate(None, serialise=False)
+            elif url.database and url.database != ":memory:":
+                gate = WriteGate(Path(f"{url.database}-uploads.lock"), serialise=True)
+            else:
+                gate = WriteGate(None, serialise=True)
+            _gates[name] = gate
+    return gate
+
+
 def ingest_bytes(
     data: bytes,
     *,
@@ -161,17 +234,16 @@ def ingest_bytes(
 ) -> IngestOutcome:
     """Validate, store and enqueue one passage file (blocking: run it in a worker thread).
 
-    Raises :class:`ProblemError` (4xx) for a refused file; nothing is written then.
+    Raises :class:`ProblemError` (4xx) for a refused file; nothing is written then. A
+    duplicate is found by the insert itself (``ON CONFLICT DO NOTHING``), inside the write
+    transaction; ``read_session_factory`` is accepted for the callers but no longer used (a
+    separate look-up before parsing cost a session and a transaction on every upload).
     """
     if len(data) > settings.max_upload_bytes:
         raise too_large(settings.max_upload_bytes, "passage file")
-    sha = content_key(data)
-    with read_session_factory() as rs:
-        existing = ingest.find_stored(rs, crossing_id, sha)
-        if existing is not None:
-            return _outcome(existing, True)
-
-    recording = parse_passage(data, fs_hz=fs_hz, settings=settings)
+    with _CPU_SLOTS:
+        sha = content_key(data)
+        recording = parse_passage(data, fs_hz=fs_hz, settings=settings)
     meta_crossing = recording.metadata.get("crossing")
     if meta_crossing and meta_crossing.strip() != crossing_code:
         raise ProblemError(
@@ -182,11 +254,12 @@ def ingest_bytes(
         )
     when = _recorded_at(recorded_at, recording, recorded_at_fallback)
 
-    # Durable before the row that points to it is committed.
-    key = store.put(data)
-    with session_factory() as session:
+    # Durable before the row that points to it is committed. Everything slow (hash, parse,
+    # write, fsync) is done by now: the transaction below only inserts passage and job.
+    key = store.put(data, key=sha)
+    with write_gate(session_factory)(), session_factory() as session:
         try:
-            passage, _job = ingest.add_passage(
+            passage = ingest.add_passage(
                 session,
                 crossing_id=crossing_id,
                 sha256=sha,
@@ -201,6 +274,13 @@ def ingest_bytes(
                 uploaded_by_key_id=key_id,
                 uploaded_by_user_id=user_id,
             )
+            if passage is None:
+                # Already stored (by an earlier or a concurrent upload): theirs stands.
+                existing = ingest.find_stored(session, crossing_id, sha)
+                session.rollback()
+                if existing is None:  # cannot happen: the conflicting row is committed
+                    raise RuntimeError(f"passage {sha} conflicted but is not visible")
+                return _outcome(existing, True)
             if key_id is not None and (
                 key_last_used_at is None
                 or utcnow() - key_last_used_at >= keys_repo.LAST_USED_RESOLUTION
@@ -208,7 +288,7 @@ def ingest_bytes(
                 keys_repo.touch(session, key_id)
             session.commit()
         except IntegrityError:
-            # Lost the race against a concurrent upload of the same content: theirs stands.
+            # A dialect without ON CONFLICT lost the race against a concurrent upload.
             session.rollback()
             existing = ingest.find_stored(session, crossing_id, sha)
             session.rollback()

@@ -11,7 +11,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from sqlalchemy import and_, exists, func, insert, or_, select
+from sqlalchemy import Insert, and_, exists, func, insert, or_, select
+from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session
 
 from app.db import queue
@@ -51,6 +52,22 @@ def known_hashes(session: Session, crossing_id: int) -> set[str]:
     return set(session.scalars(select(Passage.sha256).where(Passage.crossing_id == crossing_id)))
 
 
+def _insert_passage(dialect: str) -> Insert:
+    """``INSERT INTO passages ... ON CONFLICT (crossing_id, sha256) DO NOTHING RETURNING id``."""
+    table = Passage.__table__
+    ins = {"sqlite": sqlite.insert, "postgresql": postgresql.insert}.get(dialect)
+    if ins is None:  # no ON CONFLICT: the UNIQUE constraint raises, the caller handles it
+        return insert(table).returning(table.c.id)
+    stmt = ins(table).on_conflict_do_nothing(index_elements=["crossing_id", "sha256"])
+    return stmt.returning(table.c.id)
+
+
+# Built once: executing a prepared statement with a parameter dict skips SQLAlchemy's
+# per-call construction and coercion of ``.values(...)`` (a third of the insert's CPU).
+_PASSAGE_INSERTS = {d: _insert_passage(d) for d in ("sqlite", "postgresql", "default")}
+_JOB_INSERT = insert(Job.__table__)
+
+
 def add_passage(
     session: Session,
     *,
@@ -66,36 +83,54 @@ def add_passage(
     max_attempts: int = queue.DEFAULT_MAX_ATTEMPTS,
     uploaded_by_key_id: int | None = None,
     uploaded_by_user_id: int | None = None,
-) -> tuple[StoredPassage, Job]:
-    """Insert a queued passage and its analysis job (flush only).
+) -> StoredPassage | None:
+    """Insert a queued passage and its analysis job (no commit); ``None`` for a duplicate.
 
-    A concurrent insert of the same (crossing, sha256) raises ``IntegrityError`` at the flush
-    or the commit: the UNIQUE constraint is the arbiter, the caller maps it to "duplicate".
+    A duplicate (same crossing and sha256 already stored, or committed meanwhile by a
+    concurrent upload) inserts nothing: ``ON CONFLICT DO NOTHING`` on SQLite and PostgreSQL,
+    where PostgreSQL waits for the concurrent transaction and only skips if it committed. The
+    UNIQUE constraint stays the arbiter; on another dialect it raises ``IntegrityError``.
+    Two Core statements, no ORM unit of work: this is the upload's hot path.
     """
     now = utcnow()
-    # Core INSERT ... RETURNING: one statement, no ORM unit of work (upload hot path).
-    passage_id = session.execute(
-        insert(Passage)
-        .values(
-            crossing_id=crossing_id,
-            recorded_at=recorded_at,
-            received_at=now,
-            sha256=sha256,
-            size_bytes=size_bytes,
-            format=format,
-            storage_key=storage_key,
-            status="queued",
-            fs_hz=fs_hz,
-            duration_s=duration_s,
-            file_metadata=metadata or None,
-            updated_at=now,
-            uploaded_by_key_id=uploaded_by_key_id,
-            uploaded_by_user_id=uploaded_by_user_id,
-        )
-        .returning(Passage.id)
-    ).scalar_one()
-    job = queue.enqueue(session, passage_id, max_attempts=max_attempts)
-    return StoredPassage(passage_id, "queued", sha256), job
+    conn = session.connection()
+    stmt = _PASSAGE_INSERTS.get(conn.dialect.name, _PASSAGE_INSERTS["default"])
+    passage_id = conn.execute(
+        stmt,
+        {
+            "crossing_id": crossing_id,
+            "recorded_at": recorded_at,
+            "received_at": now,
+            "sha256": sha256,
+            "size_bytes": size_bytes,
+            "format": format,
+            "storage_key": storage_key,
+            "status": "queued",
+            "fs_hz": fs_hz,
+            "duration_s": duration_s,
+            "metadata": metadata or None,
+            "updated_at": now,
+            "uploaded_by_key_id": uploaded_by_key_id,
+            "uploaded_by_user_id": uploaded_by_user_id,
+        },
+    ).scalar()
+    if passage_id is None:
+        return None
+    # The same row as queue.enqueue(session, passage_id, max_attempts=...) would add.
+    conn.execute(
+        _JOB_INSERT,
+        {
+            "passage_id": passage_id,
+            "kind": "analyse",
+            "status": "queued",
+            "attempts": 0,
+            "max_attempts": max_attempts,
+            "run_after": now,
+            "created_at": now,
+            "updated_at": now,
+        },
+    )
+    return StoredPassage(passage_id, "queued", sha256)
 
 
 def get_passage(session: Session, passage_id: int) -> Passage | None:
