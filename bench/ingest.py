@@ -242,6 +242,34 @@ def load() -> str:
     return "/".join(f"{x:.1f}" for x in os.getloadavg())
 
 
+def descendants_cpu_s(root: int | None = None) -> float:
+    """CPU seconds (user + system) used so far by every live descendant of ``root``.
+
+    The latency phase divides the server's CPU by the uploads: on a shared machine that
+    figure is comparable between runs where wall-clock latencies are not.
+    """
+    root = os.getpid() if root is None else root
+    parent: dict[int, int] = {}
+    ticks: dict[int, int] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            raw = stat.read_text()
+        except OSError:
+            continue
+        fields = raw[raw.rindex(")") + 2 :].split()
+        pid = int(stat.parent.name)
+        parent[pid] = int(fields[1])
+        ticks[pid] = int(fields[11]) + int(fields[12])  # utime + stime
+    total = 0
+    for pid in ticks:
+        p = parent.get(pid)
+        while p is not None and p not in (0, 1, root):
+            p = parent.get(p)
+        if p == root and pid != root:
+            total += ticks[pid]
+    return total / os.sysconf("SC_CLK_TCK")
+
+
 def pct(values: list[float], q: float) -> float:
     return float(np.percentile(np.asarray(values), q)) if values else float("nan")
 
@@ -265,7 +293,8 @@ def latency_phase(args: argparse.Namespace, bases: list[tuple[np.ndarray, float]
     )
     print(
         f"{'format':<8} {'size KB':>8} {'clients':>8} {'uploads':>8} {'p50 ms':>8} "
-        f"{'p95 ms':>8} {'max ms':>8} {'uploads/s':>10}"
+        f"{'p95 ms':>8} {'max ms':>8} {'uploads/s':>10} {'srv CPU ms':>10} {'cli CPU ms':>10}"
+        "  load 1/5/15 min"
     )
     seq = 0
     with tempfile.TemporaryDirectory() as tmp, database(args.latency_backend, Path(tmp)) as env:
@@ -281,14 +310,19 @@ def latency_phase(args: argparse.Namespace, bases: list[tuple[np.ndarray, float]
                         seq += 1
                     # Warm-up (connections, first-request imports) is not measured.
                     asyncio.run(upload_all(base, key, files[:conc], conc, CTYPE[fmt]))
+                    srv0, cli0 = descendants_cpu_s(), time.process_time()
                     lat, wall, codes = asyncio.run(
                         upload_all(base, key, files[conc:], conc, CTYPE[fmt])
                     )
+                    # Per upload: the server process(es) and this client (same two cores).
+                    srv_ms = (descendants_cpu_s() - srv0) / n * 1e3
+                    cli_ms = (time.process_time() - cli0) / n * 1e3
                     size_kb = statistics.mean(len(f) for f in files) / 1000
                     ok = codes.get(202, 0)
                     print(
                         f"{fmt:<8} {size_kb:>8.0f} {conc:>8} {ok:>8} {pct(lat, 50) * 1e3:>8.1f} "
-                        f"{pct(lat, 95) * 1e3:>8.1f} {max(lat) * 1e3:>8.1f} {n / wall:>10.1f}"
+                        f"{pct(lat, 95) * 1e3:>8.1f} {max(lat) * 1e3:>8.1f} {n / wall:>10.1f} "
+                        f"{srv_ms:>10.2f} {cli_ms:>10.2f}  {load()}"
                         + ("" if ok == n else f"  (status codes {codes})"),
                         flush=True,
                     )
