@@ -35,18 +35,19 @@ def quadratic_detrend(x: np.ndarray) -> np.ndarray:
     if n < 3:
         return x - x.mean()
     # Normal equations of the 3-term fit, O(n): centred abscissa keeps them well conditioned.
+    # Dot products instead of temporaries; the trend is evaluated by Horner's rule.
     u = np.linspace(-1.0, 1.0, n)
     u2 = u * u
-    m = np.array(
-        [
-            [n, u.sum(), u2.sum()],
-            [u.sum(), u2.sum(), (u2 * u).sum()],
-            [u2.sum(), (u2 * u).sum(), (u2 * u2).sum()],
-        ]
-    )
+    s1, s2 = float(u.sum()), float(u2.sum())
+    s3, s4 = float(u2 @ u), float(u2 @ u2)
+    m = np.array([[n, s1, s2], [s1, s2, s3], [s2, s3, s4]])
     rhs = np.array([x.sum(), x @ u, x @ u2])
     c = np.linalg.solve(m, rhs)
-    return x - (c[0] + c[1] * u + c[2] * u2)
+    trend = c[2] * u
+    trend += c[1]
+    trend *= u
+    trend += c[0]
+    return np.subtract(x, trend, out=trend)
 
 
 def paper_at_rest_mask(

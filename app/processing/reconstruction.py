@@ -789,6 +789,19 @@ class CutoffProblem:
 # --------------------------------------------------------------------------------------------
 
 
+def _interp_regular(values: np.ndarray, step: int, n: int) -> np.ndarray:
+    """``np.interp(arange(n), arange(0, n, step), values)`` without the per-sample search.
+
+    Same arithmetic as numpy's (slope * offset + left value, constant after the last point).
+    """
+    nb = values.size
+    slope = np.zeros(nb)
+    np.divide(np.diff(values), float(step), out=slope[:-1])
+    out = slope[:, None] * np.arange(step, dtype=np.float64)[None, :]
+    out += values[:, None]
+    return out.reshape(-1)[:n]
+
+
 def _decimation(fs_hz: float, coarse_hz: float, n_fft: int) -> int:
     """Largest power of two <= fs/coarse_hz (it must divide the power-of-two N)."""
     q = 1 << max(0, int(np.floor(np.log2(max(1.0, fs_hz / coarse_hz)))))
@@ -1010,7 +1023,7 @@ def reconstruct_displacement(
 
     params["search_s"] = time.perf_counter() - t_search  # incl. the final inverse FFT
     base_c = final_op.apply(dc)
-    base = np.interp(np.arange(n), prob.nc, base_c)
+    base = _interp_regular(base_c, q, n)
     disp = d_int - base
     params["inverse_ffts"] = prob.irffts
     return Reconstruction(
