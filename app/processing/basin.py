@@ -114,7 +114,18 @@ def fit_basins(
     if yy <= 0 or t.size == 0:
         return BasinFit(1.0, 0.0, np.zeros(t.size), 1.0)
 
-    def scan(betas: np.ndarray, deltas: np.ndarray) -> tuple[float, float, float, np.ndarray]:
+    zr, zi = np.ascontiguousarray(z.real), np.ascontiguousarray(z.imag)
+    # Re(z_ki^* z_kj) per bin, shared by every beta of both scans: the Gram matrices of all
+    # betas are then one (n_beta x K) @ (K x n^2) product. Long trains (K n^2 large) keep the
+    # per-beta loop, whose memory is O(K n).
+    batched = k.size * t.size * t.size <= 2_000_000
+    if batched:
+        outer = (zr[:, :, None] * zr[:, None, :] + zi[:, :, None] * zi[:, None, :]).reshape(
+            k.size, -1
+        )
+
+    def scan_loop(betas: np.ndarray, deltas: np.ndarray) -> tuple[float, float, float, np.ndarray]:
+        # Reference form (one Cholesky per beta); used when a Gram matrix is not definite.
         best = (np.inf, 1.0, 0.0, np.zeros(t.size))
         shift = np.exp(1j * np.outer(om, deltas) / v)  # (K, n_delta)
         for b in betas:
@@ -132,6 +143,28 @@ def fit_basins(
             if res[j] < best[0]:
                 best = (float(res[j]), float(b), float(deltas[j]), p[:, j].copy())
         return best
+
+    def scan(betas: np.ndarray, deltas: np.ndarray) -> tuple[float, float, float, np.ndarray]:
+        """Best (residual, beta, delta, amplitudes) on the grid, all betas at once."""
+        if not batched:
+            return scan_loop(betas, deltas)
+        nb, nd, na = betas.size, deltas.size, t.size
+        g = winkler_spectrum((om / v)[None, :], betas[:, None]) * (fs_hz / v)  # (nb, K)
+        gm = ((wt * g * g) @ outer).reshape(nb, na, na)
+        reg = 1e-12 * np.trace(gm, axis1=1, axis2=2) / na
+        gm[:, np.arange(na), np.arange(na)] += reg[:, None]
+        shift = np.exp(1j * np.outer(om, deltas) / v)  # (K, n_delta)
+        m = (wt * y)[:, None, None] * g.T[:, :, None] * shift[:, None, :]  # (K, nb, nd)
+        m = m.reshape(k.size, nb * nd)
+        rhs = (zr.T @ m.real + zi.T @ m.imag).reshape(na, nb, nd).transpose(1, 0, 2)
+        try:
+            np.linalg.cholesky(gm)  # same definiteness test as the reference form
+        except np.linalg.LinAlgError:
+            return scan_loop(betas, deltas)
+        p = np.linalg.solve(gm, rhs)  # (nb, n, nd)
+        res = yy - np.sum(rhs * p, axis=1)  # (nb, nd)
+        ib, jd = np.unravel_index(int(np.argmin(res)), res.shape)
+        return float(res[ib, jd]), float(betas[ib]), float(deltas[jd]), p[ib, :, jd].copy()
 
     # Coarse grid, then a finer one around the best (the residual is smooth in both).
     res, b, dl, p = scan(np.arange(0.5, 1.6001, 0.15), np.arange(-0.8, 0.8001, 0.1))
