@@ -11,7 +11,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from sqlalchemy import Insert, and_, exists, func, insert, or_, select
+from sqlalchemy import ColumnElement, Insert, and_, case, exists, func, insert, or_, select
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session
 
@@ -252,47 +252,45 @@ class QueueStats:
     processing_seconds_count: int
 
 
+def _seconds_between(
+    session: Session, start: ColumnElement[Any], end: ColumnElement[Any]
+) -> ColumnElement[float]:
+    """``end - start`` in seconds, computed by the database."""
+    if session.get_bind().dialect.name == "sqlite":
+        # UTCDateTime stores 'YYYY-MM-DD HH:MM:SS.ffffff' text; julianday keeps about 10 us.
+        return (func.julianday(end) - func.julianday(start)) * 86400.0
+    return func.extract("epoch", end - start)
+
+
 def queue_stats(session: Session) -> QueueStats:
-    jobs = dict(session.execute(select(Job.status, func.count(Job.id)).group_by(Job.status)).all())
-    passages = dict(
-        session.execute(
-            select(Passage.status, func.count(Passage.id)).group_by(Passage.status)
-        ).all()
-    )
-    results = dict(
-        session.execute(
-            select(PassageResult.status, func.count(PassageResult.id)).group_by(
-                PassageResult.status
-            )
-        ).all()
-    )
-    with_error = session.scalar(select(func.count(Job.id)).where(Job.last_error.is_not(None)))
-    attempts = session.scalar(select(func.coalesce(func.sum(Job.attempts), 0)))
-    seconds_sum, seconds_count = _processing_seconds(session)
-    return QueueStats(
-        jobs_by_status={k: int(v) for k, v in jobs.items()},
-        passages_by_status={k: int(v) for k, v in passages.items()},
-        jobs_with_error=int(with_error or 0),
-        attempts_total=int(attempts or 0),
-        results_by_status={k: int(v) for k, v in results.items()},
-        processing_seconds_sum=seconds_sum,
-        processing_seconds_count=seconds_count,
-    )
+    """Everything /metrics shows, in one aggregate per table (cheap at 100k jobs).
 
-
-def _processing_seconds(session: Session) -> tuple[float | None, int]:
-    """Sum and count of per-job processing time, when the schema records it.
-
-    Uses ``jobs.started_at`` if the data layer has it (asked for in docs/api.md); without it
-    the time cannot be known from the database and ``None`` is returned.
+    The jobs table is scanned once: counts, attempts, errors and the processing time of done
+    jobs (``finished_at - started_at``) are summed by the database, grouped by status.
     """
-    started = getattr(Job, "started_at", None)
-    if started is None:
-        return None, 0
-    rows = session.execute(
-        select(started, Job.finished_at).where(
-            Job.status == "done", started.is_not(None), Job.finished_at.is_not(None)
-        )
+    done_s = _seconds_between(session, Job.started_at, Job.finished_at)
+    timed = and_(Job.started_at.is_not(None), Job.finished_at.is_not(None))
+    job_rows = session.execute(
+        select(
+            Job.status,
+            func.count(),
+            func.coalesce(func.sum(Job.attempts), 0),
+            func.count(Job.last_error),
+            func.coalesce(func.sum(case((timed, done_s), else_=0.0)), 0.0),
+            func.count(case((timed, 1))),
+        ).group_by(Job.status)
     ).all()
-    total = sum((f - s).total_seconds() for s, f in rows)
-    return total, len(rows)
+    passages = session.execute(select(Passage.status, func.count()).group_by(Passage.status)).all()
+    results = session.execute(
+        select(PassageResult.status, func.count()).group_by(PassageResult.status)
+    ).all()
+    done = [r for r in job_rows if r[0] == "done"]
+    return QueueStats(
+        jobs_by_status={r[0]: int(r[1]) for r in job_rows},
+        passages_by_status={k: int(v) for k, v in passages},
+        jobs_with_error=sum(int(r[3]) for r in job_rows),
+        attempts_total=sum(int(r[2]) for r in job_rows),
+        results_by_status={k: int(v) for k, v in results},
+        processing_seconds_sum=float(done[0][4]) if done else 0.0,
+        processing_seconds_count=int(done[0][5]) if done else 0,
+    )
