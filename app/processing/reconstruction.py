@@ -34,6 +34,7 @@ from typing import Any, Literal
 import numpy as np
 from scipy import fft as sfft
 from scipy import linalg, signal
+from scipy.linalg import lapack
 
 from app.processing.at_rest import (
     axle_at_rest_mask,
@@ -473,8 +474,12 @@ class SplineBaseline:
         """Baseline of every row of ``m`` (shape (K, Tc) or (Tc,)), same shape."""
         if not self.has_rest:
             return np.zeros_like(m)
-        rhs = (m * self.wf).T
-        sol = linalg.cho_solve_banded((self.cb, False), rhs, check_finite=False)
+        # LAPACK directly on the Fortran-ordered transpose, solved in place: the scipy wrapper's
+        # validation and copies cost as much as the solve itself for ~100 right-hand sides.
+        rhs = np.multiply(m, self.wf).T
+        sol, info = lapack.dpbtrs(self.cb, rhs, lower=0, overwrite_b=1)
+        if info != 0:
+            raise linalg.LinAlgError(f"dpbtrs failed ({info})")
         return sol.T
 
 
@@ -683,19 +688,30 @@ class CutoffProblem:
         scores = np.empty(self.p_max)
         amp = (2.0 / self.n_fft) * self.delta
         theta = 2.0 * np.pi / self.n_fft * self.nc
-        z1 = np.exp(1j * theta)
+        blk = 8
+        # exp(i theta b), b < blk, exact; rows of a chunk are exp(i theta (k0+1)) (exact) times
+        # exp(i theta blk a) (short cumprod) times these: at most ~20 rounding steps per phasor.
+        z_b = np.exp(1j * theta[None, :] * np.arange(blk)[:, None])
+        z_blk = np.exp(1j * theta * blk)
         for k0 in range(0, self.p_max, chunk):
             m = min(chunk, self.p_max - k0)
-            start = np.exp(1j * theta * (k0 + 1))  # exact phasor of bin k0+1
-            ph = np.empty((m, self.nc.size), dtype=complex)
-            ph[0] = start
-            if m > 1:
-                ph[1:] = z1
-                np.cumprod(ph, axis=0, out=ph)
-            cand = run[None, :] - np.cumsum((amp[k0 : k0 + m, None] * ph).real, axis=0)
+            n_a = -(-m // blk)
+            z_a = np.empty((n_a, self.nc.size), dtype=complex)
+            z_a[0] = np.exp(1j * theta * (k0 + 1))
+            if n_a > 1:
+                z_a[1:] = z_blk
+                np.cumprod(z_a, axis=0, out=z_a)
+            ph = (z_a[:, None, :] * z_b[None, :, :]).reshape(n_a * blk, -1)[:m]
+            a = amp[k0 : k0 + m, None]
+            cand = ph.real * a.real
+            cand -= ph.imag * a.imag  # Re(amp * phasor), the bin's sinusoid
+            np.cumsum(cand, axis=0, out=cand)
+            np.subtract(run[None, :], cand, out=cand)
             ps = np.arange(k0 + 1, k0 + m + 1)
-            scores[k0 : k0 + m] = self.score(cand - self.baseline.apply(cand), ps)
-            run = cand[-1]
+            d_bd = self.baseline.apply(cand)
+            np.subtract(cand, d_bd, out=d_bd)
+            scores[k0 : k0 + m] = self.score(d_bd, ps)
+            run = cand[-1].copy()
         return scores
 
     def candidate(self, p: int) -> tuple[float, np.ndarray, np.ndarray]:
