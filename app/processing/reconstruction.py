@@ -157,10 +157,12 @@ def displacement_spectrum(acc_g: np.ndarray, fs_hz: float, n_fft: int) -> np.nda
 # so one rfft/irfft pair of length L >= 2T - 1 (about 2T instead of N ~ 5T at 20 kHz and 5 s)
 # gives exactly the same full-band displacement. The cut-off search only needs the lowest
 # N/(2q) bins of the N-point spectrum; they come from a chirp-z transform (Bluestein, exact
-# integer chirp phases, the real record packed into a complex one of half the length). Record
-# lengths are rounded up to _LEN_STEP samples so that the per-length constants can be cached.
+# integer chirp phases, the real record packed into a complex one of half the length). The
+# convolution length L comes from a ladder of fast FFT sizes (8 per octave, <= 9 % above 2T),
+# and both the kernel spectrum (all lags up to L/2) and the chirp-z constants depend on L only,
+# so a worker sees a handful of cached constants whatever its record lengths are.
 
-_LEN_STEP = 4096
+_STEPS_PER_OCTAVE = 8
 
 
 def _chirp(m: np.ndarray, n_fft: int) -> np.ndarray:
@@ -169,7 +171,7 @@ def _chirp(m: np.ndarray, n_fft: int) -> np.ndarray:
     return np.exp((-1j * np.pi / n_fft) * ((m * m) % (2 * n_fft)))
 
 
-@lru_cache(maxsize=8)
+@lru_cache(maxsize=12)
 def _czt_constants(
     n_fft: int, half: int, n_bins: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -207,7 +209,7 @@ def low_bins(a: np.ndarray, n_fft: int, n_bins: int) -> np.ndarray:
         Equal to ``scipy.fft.rfft(a, n_fft)[:n_bins]`` to rounding (~1e-15 relative).
     """
     a = np.asarray(a, dtype=np.float64)
-    half = -(-max(a.size, 2) // (2 * _LEN_STEP)) * _LEN_STEP  # ceil(T / 2), bucketed
+    half = -(-conv_length(a.size) // 4)  # >= ceil(T / 2), one value per ladder step
     g_spec, c_n, c_k, twiddle = _czt_constants(int(n_fft), half, int(n_bins))
     z = np.zeros(half, dtype=complex)
     z.real[: min(a.size, half)] = a[:half]
@@ -233,22 +235,30 @@ def _fdi_kernel(n_fft: int, fs_hz: float) -> np.ndarray:
     return h
 
 
-@lru_cache(maxsize=8)
-def _fdi_kernel_spectrum(n_fft: int, fs_hz: float, t_pad: int, n_conv: int) -> np.ndarray:
-    """rfft of the kernel lags -(t_pad-1)..t_pad-1 on a circle of n_conv (real: h is even)."""
+@lru_cache(maxsize=12)
+def _fdi_kernel_spectrum(n_fft: int, fs_hz: float, n_conv: int) -> np.ndarray:
+    """rfft of the kernel lags -(L/2)..L/2 on a circle of L = n_conv (real: h is even).
+
+    Any record of T <= L/2 + 1 samples only meets lags |j| < T, so one spectrum per L serves
+    every record length that maps to L.
+    """
     h = _fdi_kernel(n_fft, fs_hz)
-    c = np.zeros(n_conv)
-    c[:t_pad] = h[:t_pad]
-    c[n_conv - t_pad + 1 :] = h[1:t_pad][::-1]
+    j = np.arange(n_conv)
+    c = h[np.minimum(j, n_conv - j)]
     g = np.ascontiguousarray(sfft.rfft(c, workers=1).real)
     g.flags.writeable = False
     return g
 
 
-def _conv_lengths(n_samples: int) -> tuple[int, int]:
-    """(bucketed record length, convolution FFT length) of the convolution path."""
-    t_pad = -(-max(n_samples, 2) // (2 * _LEN_STEP)) * (2 * _LEN_STEP)
-    return t_pad, sfft.next_fast_len(2 * t_pad - 1, real=True)
+def conv_length(n_samples: int) -> int:
+    """Convolution FFT length L >= 2T - 1 for a T-sample record: the next ladder step."""
+    need = max(2 * int(n_samples) - 1, 16)
+    e = int(np.ceil(_STEPS_PER_OCTAVE * np.log2(need) - 1e-9))
+    while True:
+        n_conv = sfft.next_fast_len(int(np.ceil(2.0 ** (e / _STEPS_PER_OCTAVE))), real=True)
+        if n_conv >= need:
+            return n_conv
+        e += 1
 
 
 def conv_path_pays(n_samples: int, n_fft: int, n_bins: int) -> bool:
@@ -258,8 +268,8 @@ def conv_path_pays(n_samples: int, n_fft: int, n_bins: int) -> bool:
     T/2 + 2K for the chirp-z (a complex FFT costs about two real ones), against two real FFTs
     of N. A 20 % margin keeps it on the N-point path where the two are close.
     """
-    t_pad, n_conv = _conv_lengths(n_samples)
-    return 2 * n_conv + 4 * (t_pad // 2 + 2 * n_bins) < 0.8 * 2 * n_fft and t_pad <= n_fft // 2
+    n_conv = conv_length(n_samples)
+    return 2 * n_conv + 4 * (n_conv // 4 + 2 * n_bins) < 0.8 * 2 * n_fft and n_conv <= n_fft
 
 
 def full_band_conv(a_detrended: np.ndarray, fs_hz: float, n_fft: int) -> np.ndarray:
@@ -281,8 +291,10 @@ def full_band_conv(a_detrended: np.ndarray, fs_hz: float, n_fft: int) -> np.ndar
         rounding.
     """
     n = a_detrended.size
-    t_pad, n_conv = _conv_lengths(n)
-    g = _fdi_kernel_spectrum(int(n_fft), float(fs_hz), t_pad, n_conv)
+    n_conv = conv_length(n)
+    if n_conv > n_fft:
+        raise ValueError("convolution path needs 2T - 1 <= N")
+    g = _fdi_kernel_spectrum(int(n_fft), float(fs_hz), n_conv)
     spec = sfft.rfft(a_detrended, n=n_conv, workers=1)
     spec *= g
     return sfft.irfft(spec, n=n_conv, workers=1, overwrite_x=True)[:n]
@@ -917,8 +929,8 @@ def reconstruct_displacement(
         use_conv = fft_path == "convolution"
         if use_conv and (cutoff_search == "two_stage" and cutoff_hz is None):
             raise ValueError("the two-stage scan needs the padded N-point spectrum")
-        if use_conv and _conv_lengths(n)[0] > n_fft // 2:
-            raise ValueError("convolution path needs T <= N/2")
+        if use_conv and conv_length(n) > n_fft:
+            raise ValueError("convolution path needs 2T - 1 <= N")
     else:
         raise ValueError(f"unknown fft_path {fft_path!r}")
     if use_conv:
