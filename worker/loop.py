@@ -55,6 +55,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from app.db import queue
 from app.db.session import make_engine, make_session_factory, reader
 from worker.executor import Executor, ExecutorDiedError, JobTimeoutError, SharedFloat
+from worker.threads import single_threaded_math
 
 log = logging.getLogger("crossmon.worker")
 
@@ -228,6 +229,7 @@ class Worker:
     """One worker process's loop (see the module docstring)."""
 
     def __init__(self, config: WorkerConfig, *, handler: Handler | None = None) -> None:
+        single_threaded_math()  # one process per core; BLAS threads would oversubscribe
         self.config = config
         self.worker_id = config.worker_id or (
             f"{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:6]}"
@@ -555,6 +557,7 @@ def run_pool(config: WorkerConfig, concurrency: int, *, restart_delay_s: float =
     Returns 0 when every child ended cleanly, 1 otherwise.
     """
     configure_logging()
+    single_threaded_math()  # inherited by the spawned children before they load numpy
     if concurrency <= 1:
         return run_worker(config)
     ctx = mp.get_context("spawn")  # fresh interpreters: no inherited connections or locks

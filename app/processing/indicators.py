@@ -5,6 +5,13 @@ is the temporal frequency ``speed_mps / lambda_m`` Hz. Filters are zero-phase FF
 (the paper's spatial band-pass) applied to the recording extended by its mirror image
 (``[x, x[::-1]]``): the extension is continuous at both ends, so a recording that starts or
 ends loaded (transient cut, missing first bogie) does not ring like a zero-padded step would.
+
+The DFT of that length-2n mirrored extension is, bin for bin, the DCT-II of ``x`` times a unit
+phase ``exp(i pi k / 2n)`` (and its bin ``n`` is 0), so masking bins and transforming back is
+computed as DCT-II -> mask -> inverse DCT-II of length n: the same filter to rounding (1e-15
+relative), without building the extension. That matters for speed: recordings have arbitrary
+lengths (often a large prime factor), and pocketfft's Bluestein transforms of 2n points cost
+3-4x its DCT of n points (e.g. 20-24 ms vs 6 ms for n = 99373 or the prime 110533).
 """
 
 from __future__ import annotations
@@ -65,21 +72,25 @@ def fft_filter(
     n = x.size
     if n == 0:
         return x.copy()
-    spec, f, nfft = _mirrored_spectrum(x, fs_hz)
+    coef, f = _mirrored_spectrum(x, fs_hz)
     keep = np.ones(f.size, dtype=bool)
     if low_hz is not None and low_hz > 0:
         keep &= f >= low_hz
     if high_hz is not None:
         keep &= f <= high_hz
-    spec[~keep] = 0.0
-    return sfft.irfft(spec, nfft)[:n]
+    coef[~keep] = 0.0
+    return sfft.idct(coef, type=2)
 
 
-def _mirrored_spectrum(x: np.ndarray, fs_hz: float) -> tuple[np.ndarray, np.ndarray, int]:
-    """Real FFT of ``[x, x[::-1]]`` (continuous circular extension), its frequencies and size."""
-    nfft = 2 * x.size
-    spec = sfft.rfft(np.concatenate([x, x[::-1]]))
-    return spec, sfft.rfftfreq(nfft, 1.0 / fs_hz), nfft
+def _mirrored_spectrum(x: np.ndarray, fs_hz: float) -> tuple[np.ndarray, np.ndarray]:
+    """Spectrum of ``[x, x[::-1]]`` (continuous circular extension) as DCT-II coefficients.
+
+    Returns the n coefficients and their frequencies ``k fs_hz / (2 n)``, Hz: the bins
+    0..n-1 of the extension's real FFT (bin n is 0 by symmetry). Invert with
+    ``scipy.fft.idct(coef, type=2)`` (see the module docstring).
+    """
+    n = x.size
+    return sfft.dct(x, type=2), np.arange(n) * (fs_hz / (2.0 * n))
 
 
 def spatial_band(
@@ -175,10 +186,10 @@ def _band_and_quasi_static(
     n = disp_mm.size
     if n == 0:
         return disp_mm.copy(), disp_mm.copy()
-    spec, f, nfft = _mirrored_spectrum(disp_mm, fs_hz)
+    coef, f = _mirrored_spectrum(disp_mm, fs_hz)
     lo_hz, hi_hz = speed_mps / band_wavelengths_m[1], speed_mps / band_wavelengths_m[0]
-    band = sfft.irfft(np.where((f >= lo_hz) & (f <= hi_hz), spec, 0.0), nfft)[:n]
-    quasi = sfft.irfft(np.where(f <= speed_mps / quasi_static_m, spec, 0.0), nfft)[:n]
+    band = sfft.idct(np.where((f >= lo_hz) & (f <= hi_hz), coef, 0.0), type=2)
+    quasi = sfft.idct(np.where(f <= speed_mps / quasi_static_m, coef, 0.0), type=2)
     return band, quasi
 
 

@@ -110,3 +110,32 @@ def test_maxima_means_and_quasi_static() -> None:
     assert ind.max_disp_mm == pytest.approx(np.max(disp))
     assert ind.quasi_static_max_disp_mm == pytest.approx(1.5, abs=0.02)
     assert ind.band_rms_mm == pytest.approx(0.2 / np.sqrt(2), rel=0.05)
+
+
+@pytest.mark.parametrize("n", [4001, 4002, 9973])  # odd, even, prime lengths
+def test_filters_equal_the_mirrored_fft_definition(n: int) -> None:
+    # The filters are computed with a DCT-II; they must be the brick wall applied to the rfft
+    # of the explicit mirror extension [x, x[::-1]], bin for bin (module docstring).
+    from scipy import fft as sfft
+
+    from app.processing.indicators import _band_and_quasi_static
+
+    rng = np.random.default_rng(n)
+    x = np.cumsum(rng.standard_normal(n)) + 0.3 * rng.standard_normal(n)
+    spec = sfft.rfft(np.concatenate([x, x[::-1]]))
+    f = sfft.rfftfreq(2 * n, 1.0 / FS_HZ)
+
+    def reference(keep: np.ndarray) -> np.ndarray:
+        return sfft.irfft(np.where(keep, spec, 0.0), 2 * n)[:n]
+
+    v = 37.0
+    band, quasi = _band_and_quasi_static(x, FS_HZ, v, (0.1, 1.0), 1.0)
+    scale = np.max(np.abs(x))
+    np.testing.assert_allclose(band, reference((f >= v / 1.0) & (f <= v / 0.1)), atol=1e-12 * scale)
+    np.testing.assert_allclose(quasi, reference(f <= v / 1.0), atol=1e-12 * scale)
+    np.testing.assert_allclose(
+        fft_filter(x, FS_HZ, 10.0, 500.0), reference((f >= 10.0) & (f <= 500.0)), atol=1e-12 * scale
+    )
+    np.testing.assert_allclose(
+        fft_filter(x, FS_HZ, None, 50.0), reference(f <= 50.0), atol=1e-12 * scale
+    )
