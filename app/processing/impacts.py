@@ -8,6 +8,8 @@ noise. Impacts are the peaks of a short-window RMS envelope that stand out of th
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 from scipy import signal
 from scipy.ndimage import uniform_filter1d
@@ -37,10 +39,19 @@ def impact_envelope(
     a = np.asarray(acc_g, dtype=np.float64)
     wn = min(highpass_hz / (fs_hz / 2.0), 0.9)
     # 2nd order, run forwards and backwards: 4th-order magnitude, zero phase, half the cost.
-    sos = signal.butter(2, wn, btype="highpass", output="sos")
-    hp = signal.sosfiltfilt(sos, a - np.mean(a))
+    hp = signal.sosfiltfilt(_highpass_sos(float(wn)), a - np.mean(a))
     m = max(1, round(window_s * fs_hz))
-    return np.sqrt(np.maximum(uniform_filter1d(hp * hp, size=m, mode="nearest"), 0.0))
+    np.multiply(hp, hp, out=hp)
+    env = uniform_filter1d(hp, size=m, mode="nearest")
+    np.maximum(env, 0.0, out=env)
+    return np.sqrt(env, out=env)
+
+
+@lru_cache(maxsize=8)
+def _highpass_sos(wn: float) -> np.ndarray:
+    """2nd-order Butterworth high-pass sections, cached (scipy's sosfilt wants a writable array;
+    it does not modify it). Designing them costs as much as a filter pass over a short record."""
+    return signal.butter(2, wn, btype="highpass", output="sos")
 
 
 def find_wheel_impacts(
