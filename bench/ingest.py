@@ -16,9 +16,13 @@ stores 4-byte samples sends). Each upload is made unique by a ``seq`` metadata m
 no upload is a duplicate. ``--format csv.gz`` uses gzip-compressed CSV instead (~550 KB,
 slower to parse).
 
+Every figure comes with the load average; the throughput phase also prints the CPU time per
+passage (server processes from ``/proc``, workers from their log's ``compute_cpu_s`` /
+``store_cpu_s``), which stays comparable when the machine is shared.
+
 Usage::
 
-    python bench/ingest.py                       # everything (about 15 minutes)
+    python bench/ingest.py                       # everything
     python bench/ingest.py --phase latency
     python bench/ingest.py --phase throughput --backends sqlite --passages 500
 """
@@ -30,7 +34,6 @@ import asyncio
 import contextlib
 import io
 import os
-import re
 import signal
 import socket
 import statistics
@@ -274,14 +277,6 @@ def pct(values: list[float], q: float) -> float:
     return float(np.percentile(np.asarray(values), q)) if values else float("nan")
 
 
-def passage_counts(base: str) -> dict[str, int]:
-    text = httpx.get(f"{base}/metrics", timeout=30).text
-    return {
-        m.group(1): int(float(m.group(2)))
-        for m in re.finditer(r'^crossmon_passages\{status="(\w+)"\} (\S+)$', text, re.M)
-    }
-
-
 # --- phases ----------------------------------------------------------------------------------
 
 
@@ -328,20 +323,39 @@ def latency_phase(args: argparse.Namespace, bases: list[tuple[np.ndarray, float]
                     )
 
 
+def finished_counts(url: str) -> dict[str, int]:
+    """Passages by status, read from the database itself (not through the API's /metrics, so
+    that polling costs the two cores next to nothing while the workers run)."""
+    from sqlalchemy import text
+
+    from app.db.session import make_engine, reader
+
+    engine = reader(make_engine(url))
+    try:
+        with engine.connect() as conn:
+            rows = conn.execute(text("SELECT status, count(*) FROM passages GROUP BY status"))
+            return {str(k): int(v) for k, v in rows}
+    finally:
+        engine.dispose()
+
+
 def throughput_phase(
     args: argparse.Namespace, bases: list[tuple[np.ndarray, float]], backend: str
 ) -> None:
     n = args.passages
     print(
         f"\n== end-to-end throughput, {backend}, crossmon serve --workers {args.workers}, "
-        f"{n} passages ({args.formats[0]}), {args.upload_clients} upload clients",
+        f"{n} passages ({args.formats[0]}), {args.upload_clients} upload clients, "
+        f"load average {load()}",
         flush=True,
     )
     files = [make_file(bases[i % len(bases)], 10_000_000 + i, args.formats[0]) for i in range(n)]
     with tempfile.TemporaryDirectory() as tmp, database(backend, Path(tmp)) as env:
         data_dir = Path(tmp) / "data"
+        url = env.get("CROSSMON_DATABASE_URL") or f"sqlite:///{data_dir / 'crossmon.db'}"
         with serve(data_dir, args.workers, env, args.api_workers) as base:
             key = setup_crossing(env, data_dir)
+            srv0, cli0 = descendants_cpu_s(), time.process_time()
             t0 = time.perf_counter()
             lat, wall, codes = asyncio.run(
                 upload_all(base, key, files, args.upload_clients, CTYPE[args.formats[0]])
@@ -349,13 +363,13 @@ def throughput_phase(
             print(
                 f"  uploads: {codes.get(202, 0)} accepted in {wall:.1f} s "
                 f"({n / wall:.1f}/s; p50 {pct(lat, 50) * 1e3:.0f} ms, "
-                f"p95 {pct(lat, 95) * 1e3:.0f} ms while the workers run)",
+                f"p95 {pct(lat, 95) * 1e3:.0f} ms while the workers run; load {load()})",
                 flush=True,
             )
             deadline = time.monotonic() + args.timeout_s
             next_report = time.monotonic() + 30
             while True:
-                c = passage_counts(base)
+                c = finished_counts(url)
                 finished = c.get("done", 0) + c.get("rejected", 0) + c.get("failed", 0)
                 if finished >= n or time.monotonic() > deadline:
                     break
@@ -366,40 +380,56 @@ def throughput_phase(
                         f" (load {load()})",
                         flush=True,
                     )
-                time.sleep(0.5)
+                time.sleep(0.25)
             elapsed = time.perf_counter() - t0
+            srv_cpu = descendants_cpu_s() - srv0
+            cli_cpu = time.process_time() - cli0
             print(f"  processed: {c} after {elapsed:.1f} s (load average {load()})")
-            job_times(data_dir.parent / "serve.log")
             print(
-                f"  END-TO-END THROUGHPUT {backend}: {finished / elapsed:.2f} passages/s "
-                f"({finished}/{n} passages, upload to stored result, {args.workers} workers)"
-                + ("" if finished >= n else "  ** timed out **"),
-                flush=True,
+                f"  CPU per passage, upload to stored result: server (API + {args.workers} "
+                f"workers) {srv_cpu / n * 1e3:.0f} ms, upload client {cli_cpu / n * 1e3:.0f} ms; "
+                f"CPU-bound ceiling on {os.cpu_count()} cores "
+                f"{(os.cpu_count() or 1) / max(1e-9, (srv_cpu + cli_cpu) / n):.1f} passages/s"
             )
+        job_times(data_dir.parent / "serve.log")
+        print(
+            f"  END-TO-END THROUGHPUT {backend}: {finished / elapsed:.2f} passages/s "
+            f"({finished}/{n} passages, upload to stored result, {args.workers} workers, "
+            f"load average {load()})" + ("" if finished >= n else "  ** timed out **"),
+            flush=True,
+        )
 
 
 def job_times(log_path: Path) -> None:
-    """Per-job compute and store seconds from the workers' JSON log lines."""
+    """Per-job compute and store seconds (wall and CPU) from the workers' JSON log lines."""
     import json
 
-    compute: list[float] = []
-    store: list[float] = []
+    keys = ("compute_s", "store_s", "compute_cpu_s", "store_cpu_s")
+    vals: dict[str, list[float]] = {k: [] for k in keys}
     for line in log_path.read_text(errors="replace").splitlines():
         if '"event":"job"' not in line:
             continue
         with contextlib.suppress(ValueError):
             rec = json.loads(line[line.index("{") :])
-            if "compute_s" in rec:
-                compute.append(rec["compute_s"])
-            if "store_s" in rec:
-                store.append(rec["store_s"])
-    if compute:
-        per_job = statistics.mean(compute) + (statistics.mean(store) if store else 0.0)
+            for k in keys:
+                if k in rec:
+                    vals[k].append(rec[k])
+    if not vals["compute_s"]:
+        return
+
+    def p50_95(k: str) -> str:
+        return f"p50 {pct(vals[k], 50) * 1e3:.0f} / p95 {pct(vals[k], 95) * 1e3:.0f} ms"
+
+    print(
+        f"  per job (worker log, {len(vals['compute_s'])} jobs): wall compute {p50_95('compute_s')}"
+        f", store {p50_95('store_s')}"
+    )
+    if vals["compute_cpu_s"]:
+        per_job = statistics.mean(vals["compute_cpu_s"]) + statistics.mean(vals["store_cpu_s"])
         print(
-            f"  per job (worker log, {len(compute)} jobs): compute p50 "
-            f"{pct(compute, 50) * 1e3:.0f} ms, p95 {pct(compute, 95) * 1e3:.0f} ms; store p50 "
-            f"{pct(store, 50) * 1e3:.0f} ms, p95 {pct(store, 95) * 1e3:.0f} ms; "
-            f"one worker's ceiling {1.0 / per_job:.1f} passages/s"
+            f"  per job CPU: compute {p50_95('compute_cpu_s')}, store + alert hook "
+            f"{p50_95('store_cpu_s')}; mean {per_job * 1e3:.0f} ms, i.e. one core's ceiling "
+            f"{1.0 / per_job:.1f} passages/s"
         )
 
 

@@ -385,7 +385,7 @@ class Worker:
         """
         from worker.jobs import PermanentJobError
 
-        t0 = time.monotonic()
+        t0, c0 = time.monotonic(), time.process_time()
         try:
             ctx = JobContext(
                 job=job,
@@ -397,7 +397,7 @@ class Worker:
                 read_session_factory=self.read_session_factory,
             )
             store = self.handler(ctx)
-            t1 = time.monotonic()
+            t1, c1 = time.monotonic(), time.process_time()
 
             def txn() -> None:
                 with self.session_factory() as session, session.begin():
@@ -419,6 +419,9 @@ class Worker:
                 "outcome": "ok",
                 "compute_s": round(t1 - t0, 3),
                 "store_s": round(time.monotonic() - t1, 3),
+                # CPU of this process (one math thread): comparable on a loaded machine.
+                "compute_cpu_s": round(c1 - c0, 4),
+                "store_cpu_s": round(time.process_time() - c1, 4),
                 **status,
             }
         except MemoryError:
