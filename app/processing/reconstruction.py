@@ -265,11 +265,13 @@ def conv_path_pays(n_samples: int, n_fft: int, n_bins: int) -> bool:
     """True when the convolution path is cheaper than the two N-point transforms.
 
     Cost model in real-FFT sample units: rfft + irfft of L, plus two complex FFTs of about
-    T/2 + 2K for the chirp-z (a complex FFT costs about two real ones), against two real FFTs
-    of N. A 20 % margin keeps it on the N-point path where the two are close.
+    L/4 + 2K for the chirp-z (a complex FFT costs about two real ones), against two real FFTs
+    of N, which also pay for zero-padding and full-length temporaries. Calibrated at 20 kHz
+    (N = 2^19, thread CPU time, interleaved): convolution 26.5 vs padded 30.8 ms at T = 130 000,
+    41.5 vs 43.9 at 200 000, 58.4 vs 52.3 at 260 000 (there L > N, excluded anyway).
     """
     n_conv = conv_length(n_samples)
-    return 2 * n_conv + 4 * (n_conv // 4 + 2 * n_bins) < 0.8 * 2 * n_fft and n_conv <= n_fft
+    return 2 * n_conv + 4 * (n_conv // 4 + 2 * n_bins) < 1.2 * 2 * n_fft and n_conv <= n_fft
 
 
 def full_band_conv(a_detrended: np.ndarray, fs_hz: float, n_fft: int) -> np.ndarray:
@@ -1028,7 +1030,7 @@ def reconstruct_displacement(
         raise ValueError(f"unknown method {method!r}")
 
     prob = CutoffProblem(spec, n_fft, n, fs_hz, q, p_max, crit_op, score, low_spec)
-    t_search = time.perf_counter()
+    t_search = time.thread_time()
     if cutoff_hz is not None or cutoff_search == "exhaustive":
         if cutoff_hz is not None:
             p_opt = max(0, int(np.floor(cutoff_hz * n_fft / fs_hz + 1e-9)))
@@ -1049,7 +1051,7 @@ def reconstruct_displacement(
     else:
         raise ValueError(f"unknown cutoff_search {cutoff_search!r}")
 
-    params["search_s"] = time.perf_counter() - t_search  # incl. the final inverse FFT
+    params["search_s"] = time.thread_time() - t_search  # CPU s, incl. the final inverse FFT
     base_c = final_op.apply(dc)
     base = _interp_regular(base_c, q, n)
     disp = d_int - base
