@@ -139,76 +139,120 @@ def five_second(p: syn.SyntheticPassage) -> np.ndarray:
 
 
 def fft_pair_ms(n: int, n_fft: int) -> float:
-    """One rfft + irfft of the zero-padded length: the load-independent unit of cost."""
+    """One rfft + irfft of the zero-padded length (thread CPU time): the unit of cost."""
     from scipy import fft as sfft
 
     x = np.random.default_rng(0).standard_normal(n)
-    t0 = time.perf_counter()
+    t0 = time.thread_time()
     sfft.irfft(sfft.rfft(x, n=n_fft, workers=1), n=n_fft, workers=1)
-    return (time.perf_counter() - t0) * 1e3
+    return (time.thread_time() - t0) * 1e3
+
+
+def _load() -> str:
+    try:
+        return "/".join(f"{x:.1f}" for x in os.getloadavg())
+    except OSError:
+        return "n/a"
 
 
 def timing(repeats: int) -> None:
+    """Interleaved timing in one process, thread CPU time (the machine may be shared).
+
+    Every repeat runs, for every passage, the default (exhaustive) and the two-stage scan back
+    to back, for the robust and the paper method, first as a plain call (impacts detected
+    inside) and then with the wheel-impact times supplied as the pipeline does
+    (``axle_times_s``), so load changes hit all variants alike.
+    """
+    from app.processing import reconstruction as rec
+    from app.processing.impacts import find_wheel_impacts
+
     specs = syn.validation_specs(8, seed=99)
     passages = [syn.simulate_passage(noise=syn.NoiseParams(), **s) for s in specs]
-    rows: dict[str, list[float]] = defaultdict(list)
-    search: dict[str, list[float]] = defaultdict(list)
+    accs = [five_second(p) for p in passages]
+    impacts = [find_wheel_impacts(a, p.fs_hz) for a, p in zip(accs, passages, strict=True)]
+    variants = [
+        ("robust", "exhaustive", False),
+        ("robust", "two_stage", False),
+        ("paper", "exhaustive", False),
+        ("paper", "two_stage", False),
+        ("robust", "exhaustive", True),
+        ("robust", "two_stage", True),
+    ]
+    # One-time constants of the convolution path (kernel spectrum, chirp-z constants): the
+    # first call for a new length ladder step pays them; measure that once, then warm up.
+    for cache in (rec._fdi_kernel, rec._fdi_kernel_spectrum, rec._czt_constants):
+        cache.cache_clear()
+    p0 = passages[0]
+    t0 = time.thread_time()
+    reconstruct_displacement(accs[0], p0.fs_hz, p0.speed_mps)
+    cold_ms = (time.thread_time() - t0) * 1e3
+    t0 = time.thread_time()
+    reconstruct_displacement(accs[0], p0.fs_hz, p0.speed_mps)
+    warm_ms = (time.thread_time() - t0) * 1e3
+    load_start = _load()
+    cpu: dict[tuple, list[list[float]]] = {v: [[] for _ in passages] for v in variants}
+    search: dict[tuple, list[list[float]]] = {v: [[] for _ in passages] for v in variants}
+    objective: dict[tuple, list[float]] = {v: [0.0] * len(passages) for v in variants}
+    visited: list[int] = []
     units: list[float] = []
-    worse = 0
-    checks = 0
-    visited = []
-    for p in passages:
-        acc = five_second(p)
-        for method in ("robust", "paper"):
-            j_exh = np.inf
-            for how in ("exhaustive", "two_stage"):
-                ts, ss = [], []
-                for _ in range(repeats):
-                    units.append(fft_pair_ms(acc.size, 2**19))
-                    t0 = time.perf_counter()
-                    r = reconstruct_displacement(
-                        acc, p.fs_hz, p.speed_mps, method=method, cutoff_search=how
-                    )
-                    ts.append(time.perf_counter() - t0)
-                    ss.append(r.params["search_s"])
-                rows[f"{method:6s} {how}"].append(float(np.median(ts)) * 1e3)
-                search[f"{method:6s} {how}"].append(float(np.median(ss)) * 1e3)
-                if how == "exhaustive":
-                    j_exh = r.objective
-                else:
+    for _ in range(repeats):
+        units.append(fft_pair_ms(accs[0].size, 2**19))
+        for i, (acc, p) in enumerate(zip(accs, passages, strict=True)):
+            for v in variants:
+                method, how, given = v
+                kw = {"axle_times_s": impacts[i]} if given else {}
+                t0 = time.thread_time()
+                r = reconstruct_displacement(
+                    acc, p.fs_hz, p.speed_mps, method=method, cutoff_search=how, **kw
+                )
+                cpu[v][i].append(time.thread_time() - t0)
+                search[v][i].append(r.params["search_s"])
+                objective[v][i] = r.objective
+                if how == "two_stage":
                     visited.append(r.params.get("visited", 0))
-                    checks += 1
-                    worse += int(j_exh > r.objective * (1 + 1e-9) + 1e-15)
+    load_end = _load()
     unit = float(np.median(units))
-    print("\n== timing: median per 5 s / 20 kHz passage (single-threaded), 8 passages x", repeats)
+
+    def med(d: dict, v: tuple) -> float:
+        return float(np.median([np.median(x) for x in d[v]])) * 1e3
+
     print(
-        f"reference: one rfft+irfft pair of N = 2^19 takes {unit:.1f} ms on this machine now "
-        "(~17 ms when idle); 'pairs' = time / that"
+        f"\n== timing: median over 8 passages (5 s / 20 kHz) of the median of {repeats} "
+        "interleaved repeats; thread CPU time, single-threaded"
     )
-    print(f"{'':24s} {'total ms':>9s} {'pairs':>6s} {'search ms':>10s} {'pairs':>6s}")
-    for k in rows:
-        tot, sea = float(np.median(rows[k])), float(np.median(search[k]))
-        print(f"{k:24s} {tot:9.1f} {tot / unit:6.2f} {sea:10.1f} {sea / unit:6.2f}")
-    for m in ("robust", "paper"):
-        ex, two = np.median(rows[f"{m:6s} exhaustive"]), np.median(rows[f"{m:6s} two_stage"])
-        sex, stwo = np.median(search[f"{m:6s} exhaustive"]), np.median(search[f"{m:6s} two_stage"])
-        print(
-            f"{m}: two-stage / exhaustive = {two / ex:.1f}x in total, "
-            f"{stwo / sex:.1f}x for the cut-off search itself (incl. the final inverse FFT)"
-        )
+    print(
+        f"load average (1/5/15 min) at start {load_start}, at end {load_end}, {os.cpu_count()} CPUs"
+    )
+    print(f"one rfft+irfft pair of N = 2^19 (the two-stage scan's unit) takes {unit:.1f} ms now")
+    print(f"{'method / search':34s} {'total ms':>9s} {'pairs':>6s} {'search ms':>10s}")
+    for v in variants:
+        method, how, given = v
+        name = f"{method} {how}" + (" (impacts given)" if given else "")
+        tot = med(cpu, v)
+        print(f"{name:34s} {tot:9.1f} {tot / unit:6.2f} {med(search, v):10.1f}")
+    for method, given in (("robust", False), ("paper", False), ("robust", True)):
+        ex, two = med(cpu, (method, "exhaustive", given)), med(cpu, (method, "two_stage", given))
+        tag = f"{method}" + (", impacts given" if given else "")
+        print(f"{tag}: two-stage / exhaustive = {two / ex:.1f}x in total (target >= 10x, <= 40 ms)")
     print(
         f"two-stage scan visited a median {np.median(visited):.0f} candidates "
-        "(one inverse FFT each)"
+        "(one N-point inverse FFT each, from the N-point spectrum)"
     )
+    worse = checks = 0
+    for method in ("robust", "paper"):
+        for i in range(len(passages)):
+            j_exh = objective[(method, "exhaustive", False)][i]
+            j_two = objective[(method, "two_stage", False)][i]
+            checks += 1
+            worse += int(j_exh > j_two * (1 + 1e-9) + 1e-15)
     print(
         f"exhaustive optimum worse than two-stage on the same criterion: {worse} of {checks} "
         "(must be 0)"
     )
-    try:
-        load = os.getloadavg()
-        print(f"machine load average while timing: {load[0]:.1f} ({os.cpu_count()} CPUs)")
-    except OSError:
-        pass
+    print(
+        f"first default call in a fresh process (kernel + chirp-z constants for this length "
+        f"step computed): {cold_ms:.1f} ms; the same call again: {warm_ms:.1f} ms"
+    )
 
 
 MEM_CHILD = r"""
