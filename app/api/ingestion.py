@@ -288,7 +288,7 @@ def ingest_bytes(
                 keys_repo.touch(session, key_id)
             session.commit()
         except IntegrityError:
-            # A dialect without ON CONFLICT lost the race against a concurrent upload.
+            # Defensive: the insert skips conflicts, but a raced UNIQUE violation means the same.
             session.rollback()
             existing = ingest.find_stored(session, crossing_id, sha)
             session.rollback()

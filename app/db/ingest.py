@@ -11,8 +11,19 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from sqlalchemy import ColumnElement, Insert, and_, case, exists, func, insert, or_, select
-from sqlalchemy.dialects import postgresql, sqlite
+from sqlalchemy import (
+    ColumnElement,
+    TextClause,
+    and_,
+    bindparam,
+    case,
+    exists,
+    func,
+    insert,
+    or_,
+    select,
+    text,
+)
 from sqlalchemy.orm import Session
 
 from app.db import queue
@@ -52,19 +63,44 @@ def known_hashes(session: Session, crossing_id: int) -> set[str]:
     return set(session.scalars(select(Passage.sha256).where(Passage.crossing_id == crossing_id)))
 
 
-def _insert_passage(dialect: str) -> Insert:
-    """``INSERT INTO passages ... ON CONFLICT (crossing_id, sha256) DO NOTHING RETURNING id``."""
+_PASSAGE_COLUMNS = (
+    "crossing_id",
+    "recorded_at",
+    "received_at",
+    "sha256",
+    "size_bytes",
+    "format",
+    "storage_key",
+    "status",
+    "fs_hz",
+    "duration_s",
+    "metadata",
+    "updated_at",
+    "uploaded_by_key_id",
+    "uploaded_by_user_id",
+)
+
+
+def _insert_passage() -> TextClause:
+    """``INSERT INTO passages ... ON CONFLICT (crossing_id, sha256) DO NOTHING RETURNING id``.
+
+    Plain SQL that SQLite (>= 3.35) and PostgreSQL both accept, with the columns' own types
+    bound (UTC datetimes, JSON). Written out because SQLAlchemy's dialect ``insert()
+    .on_conflict_do_nothing()`` has no cache key and is compiled again on every execution.
+    """
     table = Passage.__table__
-    ins = {"sqlite": sqlite.insert, "postgresql": postgresql.insert}.get(dialect)
-    if ins is None:  # no ON CONFLICT: the UNIQUE constraint raises, the caller handles it
-        return insert(table).returning(table.c.id)
-    stmt = ins(table).on_conflict_do_nothing(index_elements=["crossing_id", "sha256"])
-    return stmt.returning(table.c.id)
+    names = ", ".join(_PASSAGE_COLUMNS)
+    values = ", ".join(f":{c}" for c in _PASSAGE_COLUMNS)
+    sql = (
+        f"INSERT INTO {table.name} ({names}) VALUES ({values}) "
+        "ON CONFLICT (crossing_id, sha256) DO NOTHING RETURNING id"
+    )
+    return text(sql).bindparams(*(bindparam(c, type_=table.c[c].type) for c in _PASSAGE_COLUMNS))
 
 
-# Built once: executing a prepared statement with a parameter dict skips SQLAlchemy's
-# per-call construction and coercion of ``.values(...)`` (a third of the insert's CPU).
-_PASSAGE_INSERTS = {d: _insert_passage(d) for d in ("sqlite", "postgresql", "default")}
+_PASSAGE_INSERT = _insert_passage()
+# Cached by SQLAlchemy after the first execution; executed with a parameter dict, which skips
+# the per-call construction and coercion of ``.values(...)``.
 _JOB_INSERT = insert(Job.__table__)
 
 
@@ -87,16 +123,14 @@ def add_passage(
     """Insert a queued passage and its analysis job (no commit); ``None`` for a duplicate.
 
     A duplicate (same crossing and sha256 already stored, or committed meanwhile by a
-    concurrent upload) inserts nothing: ``ON CONFLICT DO NOTHING`` on SQLite and PostgreSQL,
-    where PostgreSQL waits for the concurrent transaction and only skips if it committed. The
-    UNIQUE constraint stays the arbiter; on another dialect it raises ``IntegrityError``.
-    Two Core statements, no ORM unit of work: this is the upload's hot path.
+    concurrent upload) inserts nothing: ``ON CONFLICT DO NOTHING``, where PostgreSQL waits
+    for the concurrent transaction and only skips if it committed. The UNIQUE constraint is
+    the arbiter. Two Core statements, no ORM unit of work: this is the upload's hot path.
     """
     now = utcnow()
     conn = session.connection()
-    stmt = _PASSAGE_INSERTS.get(conn.dialect.name, _PASSAGE_INSERTS["default"])
     passage_id = conn.execute(
-        stmt,
+        _PASSAGE_INSERT,
         {
             "crossing_id": crossing_id,
             "recorded_at": recorded_at,
