@@ -177,7 +177,7 @@ def _czt_constants(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Bluestein constants for bins -K..K (K = n_bins - 1) of a packed record of ``half``."""
     k_max = n_bins - 1
-    m = sfft.next_fast_len(half + 2 * k_max)
+    m = _fast_len(half + 2 * k_max)
     j = np.arange(-(half - 1), 2 * k_max + 1)
     g = np.zeros(m, dtype=complex)
     g[j % m] = np.conj(_chirp(j - k_max, n_fft))
@@ -250,12 +250,20 @@ def _fdi_kernel_spectrum(n_fft: int, fs_hz: float, n_conv: int) -> np.ndarray:
     return g
 
 
+def _fast_len(n: int) -> int:
+    """Smallest 256 * (5-smooth) >= n: pocketfft is ~20 % slower on odd-heavy sizes such as
+    3^10 = 59049, which is what ``next_fast_len`` returns for a chirp-z of 5 s at 20 kHz."""
+    if n <= 4096:
+        return sfft.next_fast_len(int(n), real=True)
+    return 256 * sfft.next_fast_len(-(-int(n) // 256), real=True)
+
+
 def conv_length(n_samples: int) -> int:
     """Convolution FFT length L >= 2T - 1 for a T-sample record: the next ladder step."""
     need = max(2 * int(n_samples) - 1, 16)
     e = int(np.ceil(_STEPS_PER_OCTAVE * np.log2(need) - 1e-9))
     while True:
-        n_conv = sfft.next_fast_len(int(np.ceil(2.0 ** (e / _STEPS_PER_OCTAVE))), real=True)
+        n_conv = _fast_len(int(np.ceil(2.0 ** (e / _STEPS_PER_OCTAVE))))
         if n_conv >= need:
             return n_conv
         e += 1
