@@ -24,7 +24,7 @@ from app.processing.passage_file import Recording
 from app.processing.result import Axle, Bogie, PassageResult, SpeedSource
 
 # Bump the suffix on ANY change that alters results (stored results are keyed by it).
-ALGORITHM_VERSION = "crossmon-0.1.0+robust-6"
+ALGORITHM_VERSION = "crossmon-0.1.0+robust-7"
 
 
 @dataclass(frozen=True)
@@ -68,6 +68,16 @@ class ProcessingParams:
     identified_speed_rel_uncertainty : float
         Nominal relative uncertainty recorded for an identified speed (identification gives
         none; 0.5 % is the acceptance target of identification, issue 4).
+    void_burst_reach_m, void_min_bursts : float, int
+        Flag ``"void_contact_bursts"`` (a voided sleeper closing and reopening its gap, i.e. a
+        hanging sleeper) when at least ``void_min_bursts`` low-frequency bursts that are not
+        wheel impacts (:func:`app.processing.impacts.find_bursts`) lie within
+        ``void_burst_reach_m`` of a wheel impact.
+    max_rel_disp_uncertainty : float
+        Flag ``"displacement_uncertain"`` when the robust reconstruction's expected RMS error
+        (square root of its cut-off criterion, mm) exceeds this fraction of the passage
+        maximum: then the passage maximum can be tens of % off (measured: +10 to +63 % on
+        noisy synthetic passages so flagged, within 6 % on all but one of those not flagged).
     """
 
     sensor_range_g: float = 50.0
@@ -89,6 +99,9 @@ class ProcessingParams:
     speed_restart_mps: float = 20.0
     max_speed_rel_uncertainty: float = 0.05
     identified_speed_rel_uncertainty: float = 0.005
+    void_burst_reach_m: float = 4.0
+    void_min_bursts: int = 2
+    max_rel_disp_uncertainty: float = 0.08
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready dict (tuples as lists)."""
@@ -128,6 +141,16 @@ def _speed_from_main_impacts(
         if not np.isfinite(v) or v <= 0:
             return None
     return est
+
+
+def _void_contact(
+    void_times_s: np.ndarray, wheel_times_s: np.ndarray, speed_mps: float, p: ProcessingParams
+) -> bool:
+    """True if enough void-contact bursts lie near the wheels (a hanging sleeper)."""
+    if void_times_s.size < p.void_min_bursts or wheel_times_s.size == 0:
+        return False
+    dist_m = np.abs(void_times_s[:, None] - wheel_times_s[None, :]).min(axis=1) * speed_mps
+    return int(np.sum(dist_m <= p.void_burst_reach_m)) >= p.void_min_bursts
 
 
 def _rejected(
@@ -208,8 +231,10 @@ def analyse_passage(
             transient_end_s=scr.transient_end_s,
         )
 
-    # Impacts once: they mark the axles for the robust at-rest mask and for axles.py.
-    impact_times = np.asarray(impacts.find_wheel_impacts(a, fs), dtype=float)
+    # Impacts once: they mark the axles for the robust at-rest mask and for axles.py. Bursts
+    # of a voided sleeper closing its gap are set apart (their energy is below 300 Hz).
+    bursts = impacts.find_bursts(a, fs)
+    impact_times = np.asarray(bursts.wheel_times_s, dtype=float)
     envelope = impacts.impact_envelope(a, fs)
     idx = np.clip(np.round(impact_times * fs).astype(int), 0, a.size - 1)
     impact_strength = envelope[idx]
@@ -271,6 +296,9 @@ def analyse_passage(
     if uncertainty is not None and uncertainty > p.max_speed_rel_uncertainty * v:
         flags.append("speed_uncertain")
 
+    hanging = _void_contact(bursts.void_times_s, impact_times, v, p)
+    if hanging:
+        flags.append("void_contact_bursts")
     try:
         rec = reconstruction.reconstruct_displacement(
             a, fs, v, method=p.method, axle_times_s=impact_times
@@ -310,6 +338,17 @@ def analyse_passage(
     flags += det.flags + ind.flags
     if ind.max_disp_mm is not None and ind.max_disp_mm > p.disp_limit_mm:
         flags.append("max_disp_above_limit")
+    expected_rms_mm = float(np.sqrt(max(float(rec.objective), 0.0)))
+    if (
+        p.method == "robust"
+        and ind.max_disp_mm is not None
+        and np.isfinite(expected_rms_mm)
+        and expected_rms_mm > p.max_rel_disp_uncertainty * abs(ind.max_disp_mm)
+    ):
+        # The criterion is the expected mean-square error of the result (robust method): a
+        # large one means noise wander or a basin misfit (e.g. a hanging sleeper) that the
+        # passage maximum, and so the 3 mm alarm, inherits.
+        flags.append("displacement_uncertain")
 
     return PassageResult(
         status="ok",
