@@ -73,11 +73,6 @@ class ProcessingParams:
         hanging sleeper) when at least ``void_min_bursts`` low-frequency bursts that are not
         wheel impacts (:func:`app.processing.impacts.find_bursts`) lie within
         ``void_burst_reach_m`` of a wheel impact.
-    max_rel_disp_uncertainty : float
-        Flag ``"displacement_uncertain"`` when the robust reconstruction's expected RMS error
-        (square root of its cut-off criterion, mm) exceeds this fraction of the passage
-        maximum: then the passage maximum can be tens of % off (measured: +10 to +63 % on
-        noisy synthetic passages so flagged, within 6 % on all but one of those not flagged).
     """
 
     sensor_range_g: float = 50.0
@@ -101,7 +96,6 @@ class ProcessingParams:
     identified_speed_rel_uncertainty: float = 0.005
     void_burst_reach_m: float = 4.0
     void_min_bursts: int = 2
-    max_rel_disp_uncertainty: float = 0.08
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready dict (tuples as lists)."""
@@ -338,17 +332,6 @@ def analyse_passage(
     flags += det.flags + ind.flags
     if ind.max_disp_mm is not None and ind.max_disp_mm > p.disp_limit_mm:
         flags.append("max_disp_above_limit")
-    expected_rms_mm = float(np.sqrt(max(float(rec.objective), 0.0)))
-    if (
-        p.method == "robust"
-        and ind.max_disp_mm is not None
-        and np.isfinite(expected_rms_mm)
-        and expected_rms_mm > p.max_rel_disp_uncertainty * abs(ind.max_disp_mm)
-    ):
-        # The criterion is the expected mean-square error of the result (robust method): a
-        # large one means noise wander or a basin misfit (e.g. a hanging sleeper) that the
-        # passage maximum, and so the 3 mm alarm, inherits.
-        flags.append("displacement_uncertain")
 
     return PassageResult(
         status="ok",
