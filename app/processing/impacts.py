@@ -210,8 +210,12 @@ def find_bursts(
     )
     high, low = burst_band_strengths(acc_g, fs_hz, t, highpass_hz=highpass_hz, split_hz=split_hz)
     wheel = high >= min_band_ratio * low
-    if min_band_ratio > 0 and np.any(wheel):
+    if np.any(wheel):
         wheel |= high >= wheel_high_fraction * float(np.median(high[wheel]))
+    if min_band_ratio <= 0 or split_hz >= 0.8 * fs_hz / 2.0 or not np.any(wheel):
+        # No classification without a high band to look at (low sample rate), or when nothing
+        # looks like a wheel (e.g. a sensor low-passed below the split): every burst a wheel.
+        wheel = np.ones(t.size, dtype=bool)
     return Bursts(wheel_times_s=t[wheel], void_times_s=t[~wheel], high_g=high, low_g=low)
 
 

@@ -115,3 +115,16 @@ def test_sound_track_not_flagged() -> None:
     assert len(r.axles) == n_true
     assert "void_contact_bursts" not in r.flags
     assert abs(r.max_disp_mm - true_max) <= 0.03 * true_max
+
+
+def test_no_high_band_keeps_every_burst() -> None:
+    # a sensor low-passed below the split has no wheel/rail band to classify by: the bursts are
+    # then all kept as wheels (the former behaviour) instead of all being dropped
+    from scipy import signal
+
+    p = syn.simulate_passage("regional", 30.0, track=syn.TrackParams(25.0, "soft"), seed=1)
+    sos = signal.butter(8, 200.0, fs=p.fs_hz, output="sos")
+    a = signal.sosfiltfilt(sos, p.acc_g)
+    kept = find_wheel_impacts(a, p.fs_hz)
+    assert kept.size > 0
+    np.testing.assert_array_equal(kept, find_wheel_impacts(a, p.fs_hz, min_band_ratio=0.0))
