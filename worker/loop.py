@@ -55,6 +55,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from app.db import queue
 from app.db.session import make_engine, make_session_factory, reader
 from worker.executor import Executor, ExecutorDiedError, JobTimeoutError, SharedFloat
+from worker.threads import single_threaded_math
 
 log = logging.getLogger("crossmon.worker")
 
@@ -228,6 +229,7 @@ class Worker:
     """One worker process's loop (see the module docstring)."""
 
     def __init__(self, config: WorkerConfig, *, handler: Handler | None = None) -> None:
+        single_threaded_math()  # one process per core; BLAS threads would oversubscribe
         self.config = config
         self.worker_id = config.worker_id or (
             f"{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:6]}"
@@ -383,7 +385,7 @@ class Worker:
         """
         from worker.jobs import PermanentJobError
 
-        t0 = time.monotonic()
+        t0, c0 = time.monotonic(), time.process_time()
         try:
             ctx = JobContext(
                 job=job,
@@ -395,7 +397,7 @@ class Worker:
                 read_session_factory=self.read_session_factory,
             )
             store = self.handler(ctx)
-            t1 = time.monotonic()
+            t1, c1 = time.monotonic(), time.process_time()
 
             def txn() -> None:
                 with self.session_factory() as session, session.begin():
@@ -417,6 +419,9 @@ class Worker:
                 "outcome": "ok",
                 "compute_s": round(t1 - t0, 3),
                 "store_s": round(time.monotonic() - t1, 3),
+                # CPU of this process (one math thread): comparable on a loaded machine.
+                "compute_cpu_s": round(c1 - c0, 4),
+                "store_cpu_s": round(time.process_time() - c1, 4),
                 **status,
             }
         except MemoryError:
@@ -555,6 +560,7 @@ def run_pool(config: WorkerConfig, concurrency: int, *, restart_delay_s: float =
     Returns 0 when every child ended cleanly, 1 otherwise.
     """
     configure_logging()
+    single_threaded_math()  # inherited by the spawned children before they load numpy
     if concurrency <= 1:
         return run_worker(config)
     ctx = mp.get_context("spawn")  # fresh interpreters: no inherited connections or locks
