@@ -221,6 +221,25 @@ def _audit_user_upload(
         session.commit()
 
 
+# OpenAPI links: the passage_id of an upload is the {passage_id} of the reads (clients and
+# stateful API testers such as schemathesis follow them).
+_PASSAGE_LINKS = {
+    "links": {
+        name: {
+            "operationId": operation_id,
+            "parameters": {"passage_id": "$response.body#/passage_id"},
+            "description": description,
+        }
+        for name, operation_id, description in (
+            ("GetPassage", "get_passage_api_v1_passages__passage_id__get", "status and result"),
+            ("GetRaw", "get_raw_api_v1_passages__passage_id__raw_get", "the stored file"),
+            ("GetDisplacement", "get_displacement_api_v1_passages__passage_id__displacement_get",
+             "reconstructed displacement"),
+        )
+    }
+}
+
+
 def _accepted(outcome: IngestOutcome) -> UploadAccepted:
     return UploadAccepted(
         passage_id=outcome.passage_id,
@@ -237,7 +256,9 @@ def _accepted(outcome: IngestOutcome) -> UploadAccepted:
     response_model=UploadAccepted,
     summary="Upload one passage file (gateway key)",
     responses={
-        200: {"model": UploadAccepted, "description": "Already stored: the existing passage"},
+        202: _PASSAGE_LINKS,
+        200: {"model": UploadAccepted, "description": "Already stored: the existing passage",
+              **_PASSAGE_LINKS},
         **problem_responses(400, 401, 403, 404, 413, 415, 422, 429),
     },
     openapi_extra=_UPLOAD_BODY,

@@ -1,8 +1,9 @@
 """Schemathesis against the OpenAPI document (SQLite): no 5xx, responses match their
 schemas, status codes and content types are documented, Allow headers and undeclared
 methods are right, schema-violating requests are refused. Auth is supplied by the test
-(admin token, gateway key), so the two auth-probing checks are left to the access-control
-suite of issue 6."""
+(admin token, gateway key), so the auth-probing checks are left to the access-control suite:
+``ignored_auth`` in tests/security/test_openapi_auth.py, ``object_level_authorization`` with
+five identities in tests/security/test_object_authorization.py."""
 
 from __future__ import annotations
 
