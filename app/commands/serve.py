@@ -54,14 +54,36 @@ def _pool_main(config: dict[str, Any], concurrency: int, parent_pid: int) -> Non
     """Child process: the worker pool, stopped when the server process goes away."""
     from worker.loop import WorkerConfig, run_pool
 
-    def watch_parent() -> None:
-        # kill -9 of the server must not leave orphan workers behind.
+    _exit_with_parent(parent_pid)
+    sys.exit(run_pool(WorkerConfig(**config), concurrency))
+
+
+def _exit_with_parent(parent_pid: int, sig: int = signal.SIGTERM) -> None:
+    """Signal this process ``sig`` once ``parent_pid`` is gone (a watcher thread).
+
+    ``kill -9`` of ``crossmon serve`` must not leave its children running: the worker pool
+    would keep claiming jobs, and API processes would keep answering on the shared socket.
+    """
+
+    def watch() -> None:
         while os.getppid() == parent_pid:
             time.sleep(1.0)
-        os.kill(os.getpid(), signal.SIGTERM)
+        os.kill(os.getpid(), sig)
 
-    threading.Thread(target=watch_parent, daemon=True).start()
-    sys.exit(run_pool(WorkerConfig(**config), concurrency))
+    threading.Thread(target=watch, name="watch-parent", daemon=True).start()
+
+
+def api_app() -> Any:
+    """App factory of each API process of ``serve --api-workers N`` (N > 1).
+
+    uvicorn's supervisor spawns the processes; each builds its app from the environment that
+    :func:`run` exported (migrations already applied, worker pool already started, both by
+    the parent, once) and exits by itself if the supervisor is killed.
+    """
+    from app.main import create_app
+
+    _exit_with_parent(os.getppid())
+    return create_app()
 
 
 def start_workers(settings: Any, concurrency: int) -> Any:
@@ -103,7 +125,7 @@ def run(args: argparse.Namespace) -> int:
     os.environ.setdefault("CROSSMON_DATA_DIR", str(settings.data_dir))
     # Several API processes need an import string: each builds its app from the environment
     # (CROSSMON_DATA_DIR was exported above, CROSSMON_DATABASE_URL is inherited).
-    app: Any = create_app(settings) if args.api_workers <= 1 else "app.main:create_app"
+    app: Any = create_app(settings) if args.api_workers <= 1 else "app.commands.serve:api_app"
     workers = start_workers(settings, args.workers)
     print(
         f"crossmon: API on http://{args.host}:{args.port} (docs /docs, {args.api_workers} API "

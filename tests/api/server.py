@@ -38,7 +38,12 @@ def cli(*args: str, env: dict[str, str] | None = None, timeout: float = 60) -> s
 
 @contextlib.contextmanager
 def serve(
-    data_dir: Path, *, workers: int = 0, env: dict[str, str] | None = None, timeout: float = 60
+    data_dir: Path,
+    *,
+    workers: int = 0,
+    api_workers: int = 1,
+    env: dict[str, str] | None = None,
+    timeout: float = 60,
 ) -> Iterator[tuple[str, subprocess.Popen]]:
     """``crossmon serve`` on a free port; yields (base URL, process); stops it afterwards."""
     port = free_port()
@@ -55,6 +60,8 @@ def serve(
             str(data_dir),
             "--workers",
             str(workers),
+            "--api-workers",
+            str(api_workers),
             "--no-access-log",
         ],
         env={**os.environ, **(env or {})},
@@ -78,8 +85,9 @@ def serve(
             time.sleep(0.1)
         yield base, proc
     finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGTERM)
+        if proc.poll() is None or api_workers > 1:  # children may outlive a killed parent
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGTERM)
             try:
                 proc.wait(30)
             except subprocess.TimeoutExpired:
