@@ -139,12 +139,32 @@ def burst_band_strengths(
     # (the padding, ~10 periods of the lowest band edge, covers the filters' transients).
     pad = max(round(10.0 / highpass_hz * fs_hz), 4 * m)
     half = max(1, round(search_s * fs_hz))
-    sos_lo = signal.butter(
-        2, [highpass_hz / nyq, min(low_band_top_hz / nyq, 0.9)], btype="bandpass", output="sos"
-    )
-    sos_hi = signal.butter(2, min(split_hz / nyq, 0.9), btype="highpass", output="sos")
-    for i, ti in enumerate(t):
-        c = round(ti * fs_hz)
+    sos_lo = _band_sos(highpass_hz / nyq, min(low_band_top_hz / nyq, 0.9))
+    sos_hi = _highpass_sos(min(split_hz / nyq, 0.9))
+    centres = [round(ti * fs_hz) for ti in t]
+    # Bursts whose excerpt lies inside the record all have the same excerpt length and search
+    # window: filter them as the rows of one array (row by row the same arithmetic as one call
+    # per excerpt, without ~30 small filter calls per passage). Edge bursts go one by one.
+    inner = [
+        i for i, c in enumerate(centres) if c - half - pad >= 0 and c + half + pad + 1 <= a.size
+    ]
+    if len(inner) > 1:
+        seg_len = 2 * (half + pad) + 1
+        rows = np.stack(
+            [a[centres[i] - half - pad : centres[i] - half - pad + seg_len] for i in inner]
+        )
+        w = slice(pad, pad + 2 * half + 1)
+        for sos, out in ((sos_lo, low), (sos_hi, high)):
+            f = signal.sosfiltfilt(sos, rows, axis=-1)
+            np.multiply(f, f, out=f)
+            e = uniform_filter1d(f, size=m, axis=-1, mode="nearest")[:, w]
+            out[inner] = np.sqrt(e.max(axis=1))
+        done = set(inner)
+    else:
+        done = set()
+    for i, c in enumerate(centres):
+        if i in done:
+            continue
         lo_i, hi_i = max(0, c - half - pad), min(a.size, c + half + pad + 1)
         seg = a[lo_i:hi_i]
         if seg.size < 16:
@@ -154,6 +174,12 @@ def burst_band_strengths(
         e_hi = uniform_filter1d(signal.sosfiltfilt(sos_hi, seg) ** 2, size=m, mode="nearest")[w]
         low[i], high[i] = float(np.sqrt(e_lo.max())), float(np.sqrt(e_hi.max()))
     return high, low
+
+
+@lru_cache(maxsize=8)
+def _band_sos(lo: float, hi: float) -> np.ndarray:
+    """2nd-order Butterworth band-pass sections, cached (see :func:`_highpass_sos`)."""
+    return signal.butter(2, [lo, hi], btype="bandpass", output="sos")
 
 
 @dataclass(frozen=True)
