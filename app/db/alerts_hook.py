@@ -45,27 +45,46 @@ def config_for(crossing: Crossing, base: rules.AlertConfig = DEFAULT_CONFIG) -> 
     return dataclasses.replace(base, limit_mm=float(limit))
 
 
-def _silent_config(session: Session, crossing_id: int, cfg: rules.AlertConfig) -> rules.AlertConfig:
-    """``cfg`` with the silent threshold adapted to the crossing's recent traffic."""
+RECENT_PASSAGES = 50  # the silent threshold adapts to the mean gap between these
+
+
+def _silent_inputs(
+    session: Session, crossing_id: int, cfg: rules.AlertConfig
+) -> tuple[dt.datetime | None, rules.AlertConfig]:
+    """The crossing's last passage time and ``cfg`` with the silent threshold adapted to its
+    recent traffic, from one query (the newest of the recent passages is the last seen)."""
     stmt = (
         select(Passage.recorded_at)
         .where(Passage.crossing_id == crossing_id)
         .order_by(Passage.recorded_at.desc())
-        .limit(50)
+        .limit(RECENT_PASSAGES)
     )
     times = list(session.scalars(stmt))
-    return dataclasses.replace(
+    silent_cfg = dataclasses.replace(
         cfg, silent_after_h=rules.silent_threshold_h(times, cfg.silent_after_h)
     )
+    return _utc(times[0]) if times else None, silent_cfg
+
+
+def _utc(v: dt.datetime | str | None) -> dt.datetime | None:
+    if isinstance(v, str):  # an aggregate over SQLite's text column
+        return pd.Timestamp(v, tz="UTC").to_pydatetime()
+    if v is not None and v.tzinfo is None:
+        return v.replace(tzinfo=dt.UTC)
+    return v
+
+
+def _silent_config(session: Session, crossing_id: int, cfg: rules.AlertConfig) -> rules.AlertConfig:
+    """``cfg`` with the silent threshold adapted to the crossing's recent traffic."""
+    return _silent_inputs(session, crossing_id, cfg)[1]
 
 
 def _last_seen(session: Session, crossing_id: int) -> dt.datetime | None:
-    v = session.scalar(
-        select(func.max(Passage.recorded_at)).where(Passage.crossing_id == crossing_id)
+    return _utc(
+        session.scalar(
+            select(func.max(Passage.recorded_at)).where(Passage.crossing_id == crossing_id)
+        )
     )
-    if isinstance(v, str):
-        return pd.Timestamp(v, tz="UTC").to_pydatetime()
-    return v
 
 
 def displacement_projection(
@@ -99,7 +118,7 @@ def evaluate_crossing(
     cfg = config_for(crossing, base)
     states = {s.kind: s for s in q.rule_states(session, crossing.id)}
     prev = {k: s.level for k, s in states.items()}
-    last_seen = _last_seen(session, crossing.id)
+    last_seen, silent_cfg = _silent_inputs(session, crossing.id, cfg)
     data_now = last_seen or network_now
 
     disp = q.last_valid_values(session, crossing.id, "max_disp_mm", cfg.window_passages)
@@ -140,7 +159,7 @@ def evaluate_crossing(
         pd.Timestamp(last_seen) if last_seen else None,
         pd.Timestamp(network_now),
         prev.get("silent", "ok"),  # type: ignore[arg-type]
-        _silent_config(session, crossing.id, cfg),
+        silent_cfg,
     )
     return q.apply_evaluation(
         session,
@@ -159,22 +178,49 @@ def check_silence(
     skip: int | None = None,
     base: rules.AlertConfig = DEFAULT_CONFIG,
 ) -> None:
-    """Re-check the silent rule of every crossing but ``skip``; write only on a level change."""
+    """Re-check the silent rule of every crossing but ``skip``; write only on a level change.
+
+    Bounded by the network size, not its history: a crossing whose stored silent state is
+    ``ok`` with a ``last_seen`` less than ``base.silent_after_h`` before ``network_now`` is
+    skipped without a query. That is exact: its last passage can only be newer than the
+    stored one (passages are added, never removed), and the adapted threshold is never below
+    ``base.silent_after_h``, so the rule would again say ``ok`` and nothing would be written.
+    """
     states = {s.crossing_id: s for s in q.rule_states(session) if s.kind == "silent"}
+    now_ts = pd.Timestamp(network_now)
+    if now_ts.tzinfo is None:
+        now_ts = now_ts.tz_localize("UTC")
     for crossing in q.list_crossings(session):
         if crossing.id == skip:
             continue
+        state = states.get(crossing.id)
+        prev = state.level if state is not None else "ok"
+        if prev == "ok" and _quiet_for_h(state, now_ts) < base.silent_after_h:
+            continue
         cfg = config_for(crossing, base)
-        last = _last_seen(session, crossing.id)
-        prev = states[crossing.id].level if crossing.id in states else "ok"
+        last, silent_cfg = _silent_inputs(session, crossing.id, cfg)
         r = rules.silent_rule(
             pd.Timestamp(last) if last else None,
             pd.Timestamp(network_now),
             prev,  # type: ignore[arg-type]
-            _silent_config(session, crossing.id, cfg),
+            silent_cfg,
         )
         if r.level != prev:
             q.apply_evaluation(session, crossing.id, [r], data_time=network_now)
+
+
+def _quiet_for_h(state: object | None, now: pd.Timestamp) -> float:
+    """Hours from the ``last_seen`` stored with a silent state to ``now``; inf if unknown."""
+    last = ((getattr(state, "details", None) or {}) if state is not None else {}).get("last_seen")
+    if not last:
+        return float("inf")
+    try:
+        t = pd.Timestamp(last)
+    except (ValueError, TypeError):
+        return float("inf")
+    if t.tzinfo is None:
+        t = t.tz_localize("UTC")
+    return (now - t).total_seconds() / 3600.0
 
 
 def on_result_stored(session: Session, passage_id: int) -> None:

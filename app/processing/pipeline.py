@@ -253,7 +253,7 @@ def analyse_passage(
         uncertainty = p.identified_speed_rel_uncertainty * v
     else:
         try:
-            est = speed.estimate_speed(a, fs)
+            est = speed.estimate_speed(a, fs, impact_times_s=impact_times)
         except (ValueError, FloatingPointError) as err:
             est, why = None, str(err)
         else:

@@ -103,7 +103,9 @@ def _first_burst_per_wheel(t_s: np.ndarray, min_interval_s: float) -> np.ndarray
     return np.asarray(kept)
 
 
-def estimate_speed(acc_g: np.ndarray, fs_hz: float) -> SpeedEstimate:
+def estimate_speed(
+    acc_g: np.ndarray, fs_hz: float, *, impact_times_s: np.ndarray | None = None
+) -> SpeedEstimate:
     """Estimate the train speed from the sleeper acceleration alone.
 
     Parameters
@@ -112,6 +114,9 @@ def estimate_speed(acc_g: np.ndarray, fs_hz: float) -> SpeedEstimate:
         Sleeper acceleration, g (after the wake-up transient cut).
     fs_hz : float
         Sampling rate, Hz.
+    impact_times_s : ndarray or None
+        ``find_wheel_impacts(acc_g, fs_hz)`` if the caller already has it (s); found here
+        otherwise. The pipeline passes its own so the impacts are searched once per passage.
 
     Returns
     -------
@@ -119,4 +124,6 @@ def estimate_speed(acc_g: np.ndarray, fs_hz: float) -> SpeedEstimate:
         Speed from the within-bogie impact interval and a 2.75 +- 0.25 m wheelbase; the
         uncertainty is the half-range implied by that wheelbase range (about 9 %).
     """
-    return speed_from_impacts(find_wheel_impacts(acc_g, fs_hz))
+    if impact_times_s is None:
+        impact_times_s = find_wheel_impacts(acc_g, fs_hz)
+    return speed_from_impacts(impact_times_s)

@@ -1,0 +1,61 @@
+"""The alert hook's cost is bounded by the network, and the bounded silence check is exact."""
+
+from __future__ import annotations
+
+import datetime as dt
+
+from sqlalchemy import event, select
+
+from app.db import monitoring as q
+from app.db.alerts_hook import on_result_stored
+from app.db.models import Crossing
+from tests.web.helpers import T0, add_results
+
+
+def _statements(engine, fn) -> int:
+    n = [0]
+
+    def count(*_a: object) -> None:
+        n[0] += 1
+
+    event.listen(engine, "before_cursor_execute", count)
+    try:
+        fn()
+    finally:
+        event.remove(engine, "before_cursor_execute", count)
+    return n[0]
+
+
+def test_silence_check_skips_fresh_crossings_and_still_finds_silent_ones(
+    engine, session_factory
+) -> None:
+    def evaluate(pid: int) -> None:
+        with session_factory() as s, s.begin():
+            on_result_stored(s, pid)
+
+    # The first evaluation of a crossing alone in the network.
+    solo = _statements(engine, lambda: evaluate(add_results(session_factory, "SOLO", 3)[-1]))
+    # 12 crossings evaluated once at T0 + 9 h (fresh: silent "ok", last seen then).
+    codes = [f"X-{k:02d}" for k in range(12)]
+    last_ids = {}
+    for code in codes:
+        last_ids[code] = add_results(session_factory, code, 10, start=T0)[-1]
+        with session_factory() as s, s.begin():
+            on_result_stored(s, last_ids[code])
+    # A busy crossing goes on 10 h later: every other crossing is still fresh (< 24 h).
+    busy = add_results(session_factory, "BUSY", 3, start=T0 + dt.timedelta(hours=19))
+    few = _statements(engine, lambda: evaluate(busy[-1]))
+    # The same work as alone: no query per fresh crossing (was two each).
+    assert few <= solo + 1
+    # 40 h later the others have been quiet for 47 h: each is checked and found silent.
+    late = add_results(session_factory, "LATE", 1, start=T0 + dt.timedelta(hours=56))
+    many = _statements(engine, lambda: evaluate(late[-1]))
+    assert many >= few + 2 * len(codes)  # at least one read and one write per silent crossing
+    with session_factory() as s:
+        states = {(r.crossing_id, r.kind): r.level for r in q.rule_states(s)}
+        ids = dict(s.execute(select(Crossing.code, Crossing.id)).all())
+    assert all(states[(ids[c], "silent")] == "warning" for c in [*codes, "BUSY", "SOLO"])
+    assert states[(ids["LATE"], "silent")] == "ok"
+    # Once silent they are re-checked every time (a silent level is never skipped).
+    again = add_results(session_factory, "AGAIN", 1, start=T0 + dt.timedelta(hours=57))
+    assert _statements(engine, lambda: evaluate(again[-1])) >= few + len(codes)
