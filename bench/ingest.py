@@ -2,8 +2,9 @@
 
 Prints
 
-1. upload latency p50/p95/max (and uploads/s) for ~400 KB passage files at 1, 10 and 50
-   concurrent clients, with ``serve --workers 0`` so that the figure is the API's own;
+1. upload latency p50/p95/max (and uploads/s, server and client CPU per upload) for ~400 KB
+   passage files at 1, 10 and 50 concurrent clients, with ``serve --workers 0`` so that the
+   figure is the API's own, once per ``--latency-api-workers`` (default 1 and 2 processes);
 2. end-to-end throughput (passages/s from the first upload to the last stored result) with
    ``serve --workers 2`` on SQLite and on PostgreSQL, for ``--passages`` (default 2000)
    synthetic passages.
@@ -280,9 +281,11 @@ def pct(values: list[float], q: float) -> float:
 # --- phases ----------------------------------------------------------------------------------
 
 
-def latency_phase(args: argparse.Namespace, bases: list[tuple[np.ndarray, float]]) -> None:
+def latency_phase(
+    args: argparse.Namespace, bases: list[tuple[np.ndarray, float]], api_workers: int
+) -> None:
     print(
-        f"\n== upload latency, crossmon serve --workers 0 --api-workers {args.api_workers}, "
+        f"\n== upload latency, crossmon serve --workers 0 --api-workers {api_workers}, "
         f"backend {args.latency_backend}, "
         f"load average {load()}"
     )
@@ -294,7 +297,7 @@ def latency_phase(args: argparse.Namespace, bases: list[tuple[np.ndarray, float]
     seq = 0
     with tempfile.TemporaryDirectory() as tmp, database(args.latency_backend, Path(tmp)) as env:
         data_dir = Path(tmp) / "data"
-        with serve(data_dir, 0, env, args.api_workers) as base:
+        with serve(data_dir, 0, env, api_workers) as base:
             key = setup_crossing(env, data_dir)
             for fmt in args.formats:
                 for conc in args.concurrency:
@@ -456,6 +459,13 @@ def main() -> int:
     ap.add_argument("--passages", type=int, default=2000)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--api-workers", type=int, default=1, help="crossmon serve --api-workers")
+    ap.add_argument(
+        "--latency-api-workers",
+        nargs="+",
+        type=int,
+        default=[1, 2],
+        help="latency: one run per value of crossmon serve --api-workers (default 1 2)",
+    )
     ap.add_argument("--upload-clients", type=int, default=4)
     ap.add_argument("--timeout-s", type=float, default=1800)
     args = ap.parse_args()
@@ -469,7 +479,8 @@ def main() -> int:
         f"{os.cpu_count()} CPUs"
     )
     if args.phase in ("latency", "all"):
-        latency_phase(args, bases)
+        for api_workers in args.latency_api_workers or [args.api_workers]:
+            latency_phase(args, bases, api_workers)
     if args.phase in ("throughput", "all"):
         for backend in args.backends:
             throughput_phase(args, bases, backend)
