@@ -289,10 +289,11 @@ async def upload_passage(
         fs_hz=fs_hz,
         **_ingest_kwargs(request, gw),
     )
-    await run_in_threadpool(
-        _audit_user_upload, request, gw, "passage.upload", f"passage:{outcome.passage_id}",
-        {"duplicate": outcome.duplicate, "sha256": outcome.sha256},
-    )
+    if gw.key_id is None:  # gateway uploads are not audited: spare them the threadpool hop
+        await run_in_threadpool(
+            _audit_user_upload, request, gw, "passage.upload", f"passage:{outcome.passage_id}",
+            {"duplicate": outcome.duplicate, "sha256": outcome.sha256},
+        )
     response.status_code = 200 if outcome.duplicate else 202
     return _accepted(outcome)
 
