@@ -11,11 +11,12 @@ Call :func:`store_result` in the transaction that also ran the fenced
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from typing import Any
 
-from sqlalchemy import insert, select, update
+from sqlalchemy import bindparam, insert, select, update
 from sqlalchemy.orm import Session
 
 from app.db.models import Passage, utcnow
@@ -91,6 +92,49 @@ def result_values(result: PassageResult) -> dict[str, Any]:
     return values
 
 
+@functools.cache
+def _statements(columns: tuple[str, ...]) -> tuple[Any, Any, Any, Any]:
+    """The four statements of :func:`store_result` for a set of result columns, built once.
+
+    Every value is a bound parameter (``k_*``: keys of the WHERE clauses, ``v_*``: column
+    values), so a statement is constructed and its cache key computed once per process rather
+    than per job (building ``.values(**30 columns)`` with the JSON payloads and hashing it cost
+    more CPU than executing the statements).
+    """
+    t, pt = ResultRow.__table__, Passage.__table__
+    key = bindparam("k_passage_id"), bindparam("k_version")
+    clear = (
+        update(t)
+        .where(t.c.passage_id == key[0], t.c.algorithm_version != key[1], t.c.is_current)
+        .values(is_current=False)
+    )
+    set_cols = [c for c in columns if c not in ("passage_id", "algorithm_version")]
+    replace = (
+        update(ResultRow)
+        .where(ResultRow.passage_id == key[0], ResultRow.algorithm_version == key[1])
+        .values({c: bindparam(f"v_{c}") for c in set_cols})
+        .returning(ResultRow)
+        .execution_options(populate_existing=True, synchronize_session=False)
+    )
+    add = insert(ResultRow).values({c: bindparam(f"v_{c}") for c in columns}).returning(ResultRow)
+    passage = (
+        update(pt)
+        .where(pt.c.id == key[0])
+        .values({c: bindparam(f"p_{c}") for c in _PASSAGE_COLUMNS})
+    )
+    return clear, replace, add, passage
+
+
+_PASSAGE_COLUMNS = (
+    "status",
+    "reject_reason",
+    "algorithm_version",
+    "fs_hz",
+    "duration_s",
+    "updated_at",
+)
+
+
 def store_result(
     session: Session, passage_id: int, result: PassageResult, *, job_id: int | None = None
 ) -> ResultRow:
@@ -105,50 +149,33 @@ def store_result(
         algorithm_version=result.algorithm_version,
         job_id=job_id,
         created_at=utcnow(),
+        is_current=True,
     )
+    clear, replace, add, passage = _statements(tuple(values))
+    key = {"k_passage_id": passage_id, "k_version": result.algorithm_version}
+    params = {f"v_{k}": v for k, v in values.items()}
     # Clear the other versions' current flag first (the partial unique index allows one),
-    # then upsert ours as current: a new version inserts, the same version replaces in place.
-    session.execute(
-        update(ResultRow)
-        .where(
-            ResultRow.passage_id == passage_id,
-            ResultRow.algorithm_version != result.algorithm_version,
-            ResultRow.is_current,
-        )
-        .values(is_current=False)
-        .execution_options(synchronize_session=False)
-    )
-    # Same version again: replace that row in place; else insert. Both statements are
-    # cacheable (ON CONFLICT DO UPDATE is not, in SQLAlchemy 2.0, and recompiling it per job
-    # cost more than the extra round trip). Two writers racing on the same (passage, version)
-    # can only come from two jobs of one passage; the loser gets an IntegrityError from the
-    # unique constraint, its attempt fails and its retry takes the UPDATE path.
-    values["is_current"] = True
-    replace = {k: v for k, v in values.items() if k not in ("passage_id", "algorithm_version")}
-    row = session.scalars(
-        update(ResultRow)
-        .where(
-            ResultRow.passage_id == passage_id,
-            ResultRow.algorithm_version == result.algorithm_version,
-        )
-        .values(**replace)
-        .returning(ResultRow)
-        .execution_options(populate_existing=True, synchronize_session=False)
-    ).one_or_none()
+    # then store ours as current: the same version again replaces that row in place, a new
+    # version inserts. (ON CONFLICT DO UPDATE would save a round trip but is not cacheable in
+    # SQLAlchemy 2.0: recompiling it per job cost more.) Two writers racing on the same
+    # (passage, version) can only come from two jobs of one passage; the loser gets an
+    # IntegrityError from the unique constraint, its attempt fails and its retry takes the
+    # UPDATE path.
+    session.execute(clear, key)
+    row = session.scalars(replace, {**key, **params}).one_or_none()
     if row is None:
-        row = session.scalars(insert(ResultRow).values(**values).returning(ResultRow)).one()
+        row = session.scalars(add, params).one()
     session.execute(
-        update(Passage)
-        .where(Passage.id == passage_id)
-        .values(
-            status="done" if result.status == "ok" else "rejected",
-            reject_reason=result.reject_reason,
-            algorithm_version=result.algorithm_version,
-            fs_hz=values["fs_hz"],
-            duration_s=values["duration_s"],
-            updated_at=utcnow(),
-        )
-        .execution_options(synchronize_session=False)
+        passage,
+        {
+            "k_passage_id": passage_id,
+            "p_status": "done" if result.status == "ok" else "rejected",
+            "p_reject_reason": result.reject_reason,
+            "p_algorithm_version": result.algorithm_version,
+            "p_fs_hz": values["fs_hz"],
+            "p_duration_s": values["duration_s"],
+            "p_updated_at": utcnow(),
+        },
     )
     return row
 

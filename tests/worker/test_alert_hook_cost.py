@@ -7,7 +7,7 @@ import datetime as dt
 from sqlalchemy import event, select
 
 from app.db import monitoring as q
-from app.db.alerts_hook import on_result_stored
+from app.db.alerts_hook import network_clock, on_result_stored
 from app.db.models import Crossing
 from tests.web.helpers import T0, add_results
 
@@ -59,3 +59,31 @@ def test_silence_check_skips_fresh_crossings_and_still_finds_silent_ones(
     # Once silent they are re-checked every time (a silent level is never skipped).
     again = add_results(session_factory, "AGAIN", 1, start=T0 + dt.timedelta(hours=57))
     assert _statements(engine, lambda: evaluate(again[-1])) >= few + len(codes)
+
+
+def test_network_clock_is_the_newest_passage_by_index_seeks(engine, session_factory) -> None:
+    add_results(session_factory, "A-1", 5, start=T0)
+    add_results(session_factory, "B-1", 3, start=T0 + dt.timedelta(days=2))
+    add_results(session_factory, "C-1", 4, start=T0 + dt.timedelta(days=1))
+    newest = T0 + dt.timedelta(days=2, hours=2)
+    seen: list[tuple[str, object]] = []
+
+    def record(_conn, _cur, statement, parameters, *_a) -> None:
+        seen.append((statement, parameters))
+
+    with session_factory() as s, s.begin():
+        s.add(Crossing(code="EMPTY", design="EV-60E"))  # a crossing without passages
+        s.flush()
+        assert q.network_max_recorded_at(s) == newest
+        event.listen(engine, "before_cursor_execute", record)
+        try:
+            assert network_clock(s) == newest
+        finally:
+            event.remove(engine, "before_cursor_execute", record)
+        if engine.dialect.name == "sqlite":  # one seek per crossing, not a scan of passages
+            ((sql, params),) = seen
+            plan = " ".join(
+                str(r[-1])
+                for r in s.connection().exec_driver_sql(f"EXPLAIN QUERY PLAN {sql}", params)
+            )
+            assert "SEARCH passages USING COVERING INDEX" in plan and "crossing_id=?" in plan, plan
