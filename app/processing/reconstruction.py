@@ -106,23 +106,50 @@ def fft_length(n_samples: int, fs_hz: float, max_resolution_hz: float = 0.04) ->
     return 1 << int(np.ceil(np.log2(need)))
 
 
-def _fdi_factor(n_fft: int, fs_hz: float) -> np.ndarray:
-    """-g0 / omega^2 for every rfft bin (0 at DC), mm/s^2 per g times s^2; cached, read-only.
+_FACTOR_CACHE_MAX_N = 1 << 20  # cache -g0/omega^2 up to 4 MB; longer records stream it
+
+
+def _fdi_factor(n_fft: int, fs_hz: float, n_bins: int | None = None) -> np.ndarray:
+    """-g0 / omega^2 for rfft bins 0..n_bins-1 (0 at DC), mm/s^2 per g times s^2; read-only.
 
     Computing it is three full-length temporaries, more than the multiply that uses it, and it
-    only depends on (N, fs).
+    only depends on (N, fs), so it is cached for N <= 2^20. Beyond, caching it would add 16 MB
+    or more to the peak memory of a long record (N = 2^22 at 120 s); there it is computed for
+    the bins asked for (:func:`_apply_fdi_factor` streams it in blocks).
     """
-    return _fdi_factor_cached(int(n_fft), float(fs_hz))
+    n_all = n_fft // 2 + 1
+    n_bins = n_all if n_bins is None else min(int(n_bins), n_all)
+    if n_fft <= _FACTOR_CACHE_MAX_N:
+        return _fdi_factor_cached(int(n_fft), float(fs_hz))[:n_bins]
+    return _fdi_factor_block(int(n_fft), float(fs_hz), 0, n_bins)
+
+
+def _fdi_factor_block(n_fft: int, fs_hz: float, k0: int, k1: int) -> np.ndarray:
+    omega = 2.0 * np.pi * fs_hz / n_fft * np.arange(k0, k1)
+    fac = np.empty(k1 - k0)
+    with np.errstate(divide="ignore"):
+        np.divide(-G0_MPS2 * 1000.0, omega * omega, out=fac)
+    if k0 == 0 and k1 > 0:
+        fac[0] = 0.0
+    return fac
 
 
 @lru_cache(maxsize=2)
 def _fdi_factor_cached(n_fft: int, fs_hz: float) -> np.ndarray:
-    omega = 2.0 * np.pi * fs_hz / n_fft * np.arange(1, n_fft // 2 + 1)
-    fac = np.empty(n_fft // 2 + 1)
-    fac[0] = 0.0
-    np.divide(-G0_MPS2 * 1000.0, omega * omega, out=fac[1:])
+    fac = _fdi_factor_block(n_fft, fs_hz, 0, n_fft // 2 + 1)
     fac.flags.writeable = False
     return fac
+
+
+def _apply_fdi_factor(spec: np.ndarray, n_fft: int, fs_hz: float) -> None:
+    """spec *= -g0/omega^2 in place (cached factor, or in blocks for long records)."""
+    if n_fft <= _FACTOR_CACHE_MAX_N:
+        spec *= _fdi_factor_cached(int(n_fft), float(fs_hz))[: spec.size]
+        return
+    block = 1 << 16
+    for k0 in range(0, spec.size, block):
+        k1 = min(spec.size, k0 + block)
+        spec[k0:k1] *= _fdi_factor_block(int(n_fft), float(fs_hz), k0, k1)
 
 
 def displacement_spectrum(acc_g: np.ndarray, fs_hz: float, n_fft: int) -> np.ndarray:
@@ -144,7 +171,7 @@ def displacement_spectrum(acc_g: np.ndarray, fs_hz: float, n_fft: int) -> np.nda
         is zero (H[0] = 0 in Eq. 7).
     """
     spec = sfft.rfft(quadratic_detrend(acc_g), n=n_fft, workers=1)
-    spec *= _fdi_factor(n_fft, fs_hz)
+    _apply_fdi_factor(spec, n_fft, fs_hz)
     return spec
 
 
@@ -278,6 +305,8 @@ def conv_path_pays(n_samples: int, n_fft: int, n_bins: int) -> bool:
     (N = 2^19, thread CPU time, interleaved): convolution 26.5 vs padded 30.8 ms at T = 130 000,
     41.5 vs 43.9 at 200 000, 58.4 vs 52.3 at 260 000 (there L > N, excluded anyway).
     """
+    if n_fft > _FACTOR_CACHE_MAX_N:  # bounded cache memory: long records take the N path
+        return False
     n_conv = conv_length(n_samples)
     return 2 * n_conv + 4 * (n_conv // 4 + 2 * n_bins) < 1.2 * 2 * n_fft and n_conv <= n_fft
 
@@ -706,6 +735,7 @@ class CutoffProblem:
         """
         if chunk is None:
             chunk = int(np.clip(1_000_000 // max(1, self.nc.size), 4, 256))
+            chunk = max(8, chunk // 8 * 8)  # whole phasor blocks (blk below): no spare rows
         run = self.coarse(self.spec)
         scores = np.empty(self.p_max)
         amp = (2.0 / self.n_fft) * self.delta
@@ -726,7 +756,9 @@ class CutoffProblem:
             ph = (z_a[:, None, :] * z_b[None, :, :]).reshape(n_a * blk, -1)[:m]
             a = amp[k0 : k0 + m, None]
             cand = ph.real * a.real
-            cand -= ph.imag * a.imag  # Re(amp * phasor), the bin's sinusoid
+            im = np.multiply(ph.imag, a.imag, out=ph.real)  # reuse ph: no third buffer
+            cand -= im  # Re(amp * phasor), the bin's sinusoid
+            del ph, im
             np.cumsum(cand, axis=0, out=cand)
             np.subtract(run[None, :], cand, out=cand)
             ps = np.arange(k0 + 1, k0 + m + 1)
@@ -946,7 +978,7 @@ def reconstruct_displacement(
     if use_conv:
         a_det = quadratic_detrend(acc_g)
         spec = low_bins(a_det, n_fft, n_bins)
-        spec *= _fdi_factor(n_fft, fs_hz)[:n_bins]
+        spec *= _fdi_factor(n_fft, fs_hz, n_bins)
     else:
         spec = displacement_spectrum(acc_g, fs_hz, n_fft)
     params: dict[str, Any] = {
