@@ -132,6 +132,8 @@ def test_exhaustive_equals_brute_force(method: str) -> None:
     assert scores.shape == brute.shape == (p_max,)
     np.testing.assert_allclose(scores, brute, rtol=1e-7, atol=1e-12)
     assert int(np.argmin(scores)) == int(np.argmin(brute))
+    # Small chunks (several phasor blocks per chunk, a partial last chunk) give the same scores.
+    np.testing.assert_allclose(prob.exhaustive(chunk=12), brute, rtol=1e-7, atol=1e-12)
     # The full-rate displacement of any candidate from the exhaustive path is exact too.
     p = p_max // 2
     _, d_brute, _ = prob.candidate(p)
@@ -204,3 +206,16 @@ def test_convolution_path_equals_padded(method: str) -> None:
         reconstruct_displacement(
             a_g, FS, 40.0, cutoff_search="two_stage", fft_path="convolution", **kw
         )
+
+
+def test_fdi_factor_streamed_for_long_records() -> None:
+    # Above 2^20 bins the factor is applied in blocks instead of being cached: same spectrum.
+    rng = np.random.default_rng(9)
+    n_fft = 2**21
+    a = rng.normal(0, 1.0, 20_000)
+    spec = displacement_spectrum(a, FS, n_fft)
+    omega = 2.0 * np.pi * FS / n_fft * np.arange(1, n_fft // 2 + 1)
+    ref = np.fft.rfft(quadratic_detrend(a), n_fft)
+    ref[0] = 0.0
+    ref[1:] *= -G0_MPS2 * 1000.0 / omega**2
+    np.testing.assert_allclose(spec, ref, rtol=1e-12, atol=1e-12 * np.max(np.abs(ref)))
