@@ -8,6 +8,8 @@ offline.
 
 URL map (see docs/dashboard.md):
   pages   /  /crossings/{code}  /passages/{id}  /upload  /alerts
+  forms   /alerts/{id}/acknowledge|resolve  /passages/{id}/reference[/remove]
+          /crossings/{code}/reprocess   (app/web/reference_forms.py)
   data    /data/crossings/{code}/trend|band|summary   /data/passages/{id}/figure
   export  /export/passages.csv  /export/maintenance.csv  /export/alerts.csv
           /export/passages/{id}/displacement.csv
@@ -34,7 +36,7 @@ from app.db import monitoring as q
 from app.db import users as users_repo
 from app.db.models import Crossing, Passage, PassageResult
 from app.monitoring.alerts import LifecycleError
-from app.web import exports, figures, service
+from app.web import exports, figures, reference_forms, service
 from app.web.deps import ReadSession, WriteSession, parse_time
 
 WEB_DIR = Path(__file__).resolve().parent
@@ -188,7 +190,7 @@ def crossing_page(
     speed = {k: v for k, v in (("vmin", vmin), ("vmax", vmax)) if v is not None}
     qs_band = urlencode({**filt, **speed}, doseq=True)
     back = f"/crossings/{c.code}" + (f"?{request.url.query}" if request.url.query else "")
-    return _page(
+    page = _page(
         request,
         "crossing.html",
         c=c,
@@ -207,7 +209,9 @@ def crossing_page(
         qs_trend=qs_trend,
         qs_band=qs_band,
         back_url=back,
+        **reference_forms.crossing_context(request, session, c),
     )
+    return reference_forms.clear_flash(request, page)
 
 
 @router.get("/passages/{passage_id}", response_class=HTMLResponse)
@@ -221,7 +225,9 @@ def passage_page(request: Request, passage_id: int, session: ReadSession) -> HTM
             PassageResult.passage_id == p.id, PassageResult.is_current.is_(True)
         )
     )
-    return _page(request, "passage.html", p=p, c=c, r=r)
+    page = _page(request, "passage.html", p=p, c=c, r=r,
+                 **reference_forms.passage_context(request, session, p, r))
+    return reference_forms.clear_flash(request, page)
 
 
 @router.get("/upload", response_class=HTMLResponse)
@@ -374,3 +380,4 @@ def passage_figure_data(request: Request, passage_id: int, session: ReadSession)
 
 router.include_router(data_router)
 router.include_router(exports.router)
+router.include_router(reference_forms.router)  # label / remove references, reprocess
