@@ -94,10 +94,18 @@ schemathesis.openapi.format(
 )
 @schemathesis.serializer("application/x-tar")
 def _raw_body(_ctx, value):  # type: ignore[no-untyped-def]
-    """Send the generated archive as it is (coverage values of other types as their JSON)."""
+    """Send the generated archive as it is (coverage values of other types as their JSON).
+
+    Registered for the whole test session: the other schemathesis tests' random binary
+    bodies for application/x-tar (schemathesis' ``Binary``, raw bytes in ``.data``) go out
+    unchanged too.
+    """
     if value is None:
         return None
-    return value.encode() if isinstance(value, str) else json.dumps(value).encode()
+    data = getattr(value, "data", value)
+    if isinstance(data, bytes | bytearray):
+        return bytes(data)
+    return data.encode() if isinstance(data, str) else json.dumps(data).encode()
 
 
 schemathesis.openapi.format(
