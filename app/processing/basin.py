@@ -115,14 +115,11 @@ def fit_basins(
         return BasinFit(1.0, 0.0, np.zeros(t.size), 1.0)
 
     zr, zi = np.ascontiguousarray(z.real), np.ascontiguousarray(z.imag)
-    # Re(z_ki^* z_kj) per bin, shared by every beta of both scans: the Gram matrices of all
-    # betas are then one (n_beta x K) @ (K x n^2) product. Long trains (K n^2 large) keep the
-    # per-beta loop, whose memory is O(K n).
+    # The Gram matrices of all betas of a scan are one batched product
+    # (zr^T diag(w_b) zr + zi^T diag(w_b) zi); long trains (K n^2 large) keep the per-beta loop,
+    # whose memory is O(K n).
     batched = k.size * t.size * t.size <= 2_000_000
-    if batched:
-        outer = (zr[:, :, None] * zr[:, None, :] + zi[:, :, None] * zi[:, None, :]).reshape(
-            k.size, -1
-        )
+    zrt, zit = zr.T[None, :, :], zi.T[None, :, :]
 
     def scan_loop(betas: np.ndarray, deltas: np.ndarray) -> tuple[float, float, float, np.ndarray]:
         # Reference form (one Cholesky per beta); used when a Gram matrix is not definite.
@@ -150,7 +147,8 @@ def fit_basins(
             return scan_loop(betas, deltas)
         nb, nd, na = betas.size, deltas.size, t.size
         g = winkler_spectrum((om / v)[None, :], betas[:, None]) * (fs_hz / v)  # (nb, K)
-        gm = ((wt * g * g) @ outer).reshape(nb, na, na)
+        w = (wt * g * g)[:, None, :]  # (nb, 1, K)
+        gm = (zrt * w) @ zr + (zit * w) @ zi  # (nb, n, n)
         reg = 1e-12 * np.trace(gm, axis1=1, axis2=2) / na
         gm[:, np.arange(na), np.arange(na)] += reg[:, None]
         shift = np.exp(1j * np.outer(om, deltas) / v)  # (K, n_delta)
