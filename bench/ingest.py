@@ -241,6 +241,62 @@ async def upload_all(
     return latencies, wall, codes
 
 
+async def raw_upload_all(
+    base: str, key: str, files: list[bytes], concurrency: int, ctype: str
+) -> tuple[list[float], float, dict[int, int]]:
+    """Same as :func:`upload_all` with a minimal HTTP/1.1 keep-alive client on raw sockets.
+
+    httpx costs 2-7 ms of CPU per 400 KB upload (more with more connections) on the same two
+    cores as the server, and its connection pool queues requests of its own: at 50 clients
+    the server saw p95 0.5 s while httpx reported 3-4 s. This client costs next to nothing,
+    so the latency measured is the server's (plus the loopback).
+    """
+    host, _, port = base.removeprefix("http://").partition(":")
+    latencies: list[float] = []
+    codes: dict[int, int] = {}
+    queue: asyncio.Queue[bytes] = asyncio.Queue()
+    for f in files:
+        queue.put_nowait(f)
+    path = f"/api/v1/crossings/{CODE}/passages"
+
+    async def one_client() -> None:
+        reader, writer = await asyncio.open_connection(host, int(port))
+        try:
+            while not queue.empty():
+                data = queue.get_nowait()
+                head = (
+                    f"POST {path} HTTP/1.1\r\nHost: {host}:{port}\r\n"
+                    f"Authorization: Bearer {key}\r\nContent-Type: {ctype}\r\n"
+                    f"Content-Length: {len(data)}\r\n\r\n"
+                ).encode()
+                t = time.perf_counter()
+                writer.write(head)
+                writer.write(data)
+                await writer.drain()
+                status = int((await reader.readline()).split()[1])
+                length, close = 0, False
+                while (line := await reader.readline()) not in (b"\r\n", b""):
+                    name, _, value = line.decode("latin-1").partition(":")
+                    if name.lower() == "content-length":
+                        length = int(value)
+                    elif name.lower() == "connection" and "close" in value.lower():
+                        close = True
+                body = await reader.readexactly(length)
+                latencies.append(time.perf_counter() - t)
+                codes[status] = codes.get(status, 0) + 1
+                if status >= 300:
+                    print(f"  upload refused: {status} {body[:200]!r}", file=sys.stderr)
+                if close:
+                    writer.close()
+                    reader, writer = await asyncio.open_connection(host, int(port))
+        finally:
+            writer.close()
+
+    t0 = time.perf_counter()
+    await asyncio.gather(*(one_client() for _ in range(concurrency)))
+    return latencies, time.perf_counter() - t0, codes
+
+
 def load() -> str:
     """The 1/5/15-minute load average: figures taken on a busy machine are not comparable."""
     return "/".join(f"{x:.1f}" for x in os.getloadavg())
@@ -286,7 +342,7 @@ def latency_phase(
 ) -> None:
     print(
         f"\n== upload latency, crossmon serve --workers 0 --api-workers {api_workers}, "
-        f"backend {args.latency_backend}, "
+        f"backend {args.latency_backend}, client {args.client}, "
         f"load average {load()}"
     )
     print(
@@ -294,6 +350,7 @@ def latency_phase(
         f"{'p95 ms':>8} {'max ms':>8} {'uploads/s':>10} {'srv CPU ms':>10} {'cli CPU ms':>10}"
         "  load 1/5/15 min"
     )
+    upload = raw_upload_all if args.client == "raw" else upload_all
     seq = 0
     with tempfile.TemporaryDirectory() as tmp, database(args.latency_backend, Path(tmp)) as env:
         data_dir = Path(tmp) / "data"
@@ -307,10 +364,10 @@ def latency_phase(
                         files.append(make_file(bases[seq % len(bases)], seq, fmt))
                         seq += 1
                     # Warm-up (connections, first-request imports) is not measured.
-                    asyncio.run(upload_all(base, key, files[:conc], conc, CTYPE[fmt]))
+                    asyncio.run(upload(base, key, files[:conc], conc, CTYPE[fmt]))
                     srv0, cli0 = descendants_cpu_s(), time.process_time()
                     lat, wall, codes = asyncio.run(
-                        upload_all(base, key, files[conc:], conc, CTYPE[fmt])
+                        upload(base, key, files[conc:], conc, CTYPE[fmt])
                     )
                     # Per upload: the server process(es) and this client (same two cores).
                     srv_ms = (descendants_cpu_s() - srv0) / n * 1e3
@@ -459,6 +516,12 @@ def main() -> int:
     ap.add_argument("--passages", type=int, default=2000)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--api-workers", type=int, default=1, help="crossmon serve --api-workers")
+    ap.add_argument(
+        "--client",
+        choices=["raw", "httpx"],
+        default="raw",
+        help="latency: load generator (raw: minimal keep-alive HTTP/1.1 client, ~free; httpx)",
+    )
     ap.add_argument(
         "--latency-api-workers",
         nargs="+",
