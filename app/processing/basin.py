@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import linalg
+from scipy.ndimage import uniform_filter1d
 
 
 @dataclass(frozen=True)
@@ -67,6 +68,8 @@ def fit_basins(
     band_hz: tuple[float, float] = (3.0, 15.0),
     weight_exponent: float = 2.0,
     max_bins: int = 800,
+    noise_psd: float = 0.0,
+    n_samples: int = 0,
 ) -> BasinFit:
     """Fit per-axle Winkler basins to a displacement spectrum.
 
@@ -110,12 +113,12 @@ def fit_basins(
     y = spec[k]
     wt = om**weight_exponent
     z = np.exp(-1j * np.outer(om, t))  # (K, n_axles)
-    yy = float(np.sum(wt * np.abs(y) ** 2))
-    if yy <= 0 or t.size == 0:
+    if float(np.sum(wt * np.abs(y) ** 2)) <= 0 or t.size == 0:
         return BasinFit(1.0, 0.0, np.zeros(t.size), 1.0)
 
-    def scan(betas: np.ndarray, deltas: np.ndarray) -> tuple[float, float, float, np.ndarray]:
-        best = (np.inf, 1.0, 0.0, np.zeros(t.size))
+    def scan(betas: np.ndarray, deltas: np.ndarray, wt: np.ndarray) -> tuple:
+        yy = float(np.sum(wt * np.abs(y) ** 2))
+        best = (np.inf, 1.0, 0.0, np.zeros(t.size), yy)
         shift = np.exp(1j * np.outer(om, deltas) / v)  # (K, n_delta)
         for b in betas:
             g = winkler_spectrum(om / v, float(b)) * (fs_hz / v)  # sampled-DFT scale
@@ -128,17 +131,26 @@ def fit_basins(
                 continue
             p = linalg.cho_solve(cf, rhs, check_finite=False)
             res = yy - np.sum(rhs * p, axis=0)
-            j = int(np.argmin(res))
-            if res[j] < best[0]:
-                best = (float(res[j]), float(b), float(deltas[j]), p[:, j].copy())
+            jj = int(np.argmin(res))
+            if res[jj] < best[0]:
+                best = (float(res[jj]), float(b), float(deltas[jj]), p[:, jj].copy(), yy)
         return best
 
-    # Coarse grid, then a finer one around the best (the residual is smooth in both).
-    res, b, dl, p = scan(np.arange(0.5, 1.6001, 0.15), np.arange(-0.8, 0.8001, 0.1))
-    res, b, dl, p = scan(
-        np.clip(b + np.arange(-0.1, 0.1001, 0.025), 0.3, 2.5),
-        dl + np.arange(-0.075, 0.0751, 0.025),
-    )
+    def two_scans(wt: np.ndarray) -> tuple:
+        # Coarse grid, then a finer one around the best (the residual is smooth in both).
+        best = scan(np.arange(0.5, 1.6001, 0.15), np.arange(-0.8, 0.8001, 0.1), wt)
+        return scan(
+            np.clip(best[1] + np.arange(-0.1, 0.1001, 0.025), 0.3, 2.5),
+            best[2] + np.arange(-0.075, 0.0751, 0.025),
+            wt,
+        )
+
+    res, b, dl, p, yy = two_scans(wt)
+    if noise_psd > 0 and n_samples > 0:
+        m1 = basin_spectrum(BasinFit(b, dl, p, 0.0), k, n_fft, fs_hz, v, t)
+        noise = n_samples * fs_hz * 0.5 * noise_psd / om**4
+        wt2 = wt / (1.0 + noise / np.maximum(np.abs(m1) ** 2, 1e-300))
+        res, b, dl, p, yy = two_scans(wt2)
     return BasinFit(b, dl, p, res / yy)
 
 
@@ -157,3 +169,65 @@ def basin_spectrum(
     phase = np.exp(-1j * om * fit.delta_m / v)
     z = np.exp(-1j * np.outer(om, np.asarray(axle_times_s, dtype=np.float64)))
     return g * phase * (z @ fit.amplitude_mm)
+
+
+def shrink_residual(
+    measured: np.ndarray,
+    fit: BasinFit,
+    bins: np.ndarray,
+    n_fft: int,
+    n_samples: int,
+    fs_hz: float,
+    speed_mps: float,
+    axle_times_s: np.ndarray,
+    noise_psd: float,
+    *,
+    smooth_hz: float = 1.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Wiener-type estimate of measured bins above f_p: model + W (measured - model).
+
+    Why: above the cut-off the reconstruction used the measured bins as they are, so the doubly
+    integrated noise between f_p and a few tens of Hz (variance ~ f_p^-3) stayed in the
+    result, and the per-axle maxima pick it up. What the basin model does not explain there
+    (dynamic response, misfit) has power S_r, the noise has the known power N (at-rest PSD /
+    omega^4); the minimum mean-square-error combination keeps a share W = S_r / (S_r + N) of
+    the residual. S_r is estimated by spectral subtraction from |measured - model|^2 smoothed
+    over ``smooth_hz`` (floored at 0); without noise W = 1 and nothing changes.
+
+    Parameters
+    ----------
+    measured : ndarray, complex, shape (K,)
+        Displacement spectrum at ``bins`` (DFT scale of ``displacement_spectrum``), mm.
+    fit : BasinFit
+        Fitted basins.
+    bins : ndarray of int, shape (K,)
+        Consecutive bin indices (all > 0).
+    n_fft, n_samples : int
+        N and the recording length T (samples).
+    fs_hz, speed_mps : float
+        Sampling rate, Hz; speed, m/s.
+    axle_times_s : ndarray
+        Axle (impact) times used by the fit, s.
+    noise_psd : float
+        One-sided acceleration noise PSD measured at rest, (mm/s^2)^2/Hz.
+    smooth_hz : float
+        Width of the moving average of the residual power, Hz (results were flat for
+        0.3-4 Hz on the dev sets).
+
+    Returns
+    -------
+    change : ndarray, complex, shape (K,)
+        New minus measured value per bin, mm (add it to the spectrum).
+    weight : ndarray, shape (K,)
+        W per bin.
+    """
+    k = np.asarray(bins)
+    om = 2.0 * np.pi * fs_hz / n_fft * k
+    m = basin_spectrum(fit, k, n_fft, fs_hz, speed_mps, axle_times_s)
+    r = measured - m
+    noise = n_samples * fs_hz * 0.5 * noise_psd / om**4  # E|D_k|^2 of the noise, mm^2
+    size = max(1, round(smooth_hz * n_fft / fs_hz))
+    pr = uniform_filter1d(np.abs(r) ** 2, size=size, mode="nearest")
+    sr = np.maximum(pr - noise, 0.0)
+    w = sr / np.maximum(sr + noise, 1e-300)
+    return (w - 1.0) * r, w

@@ -40,7 +40,7 @@ from app.processing.at_rest import (
     quadratic_detrend,
     segments,
 )
-from app.processing.basin import basin_spectrum, fit_basins
+from app.processing.basin import basin_spectrum, fit_basins, shrink_residual
 
 G0_MPS2 = 9.80665  # standard gravity, m/s^2 per g
 
@@ -345,6 +345,7 @@ def _restoration_bias(
     acc_g: np.ndarray,
     rest: np.ndarray,
     p_max: int,
+    psd: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray, float, float]:
     """Expected mean-square error (mm^2 over the record) added by restoring each bin 1..p_max.
 
@@ -352,7 +353,8 @@ def _restoration_bias(
     (3-15 Hz: misfit energy minus the expected noise energy, over the model energy) and assumed
     to hold in the restored bins; the noise expectation per bin comes from the at-rest PSD.
     """
-    psd = _rest_noise_psd(acc_g, fs_hz, rest)
+    if psd is None:
+        psd = _rest_noise_psd(acc_g, fs_hz, rest)
     k0 = int(np.ceil(3.0 * n_fft / fs_hz))
     k1 = min(model.size - 1, int(np.floor(15.0 * n_fft / fs_hz)))
     k = np.arange(1, max(p_max + 1, k1) + 1)
@@ -574,12 +576,14 @@ def reconstruct_displacement(
     axle_times_s: np.ndarray | None = None,
     basin_half_length_m: float = 5.0,
     basin_restore: bool = True,
-    basin_band_hz: tuple[float, float] = (3.0, 15.0),
+    basin_band_hz: tuple[float, float] | None = None,
     pin_baseline: bool = True,
     baseline_wavelength_m: float = 10.0,
     coarse_hz: float = 300.0,
     max_resolution_hz: float = 0.04,
     cutoff_hz: float | None = None,
+    basin_gls: bool = True,
+    shrink_fmax_hz: float = 80.0,
 ) -> Reconstruction:
     """Reconstruct sleeper displacement from sleeper acceleration.
 
@@ -605,8 +609,10 @@ def reconstruct_displacement(
         are within 0.2 % of their peak beyond 5 m; at 4 m the uplift lobe is still ~3 %).
     basin_restore : bool
         Robust: replace the removed bins by the fitted Winkler basins (:mod:`.basin`).
-    basin_band_hz : (float, float)
-        Robust: band of the basin fit, Hz.
+    basin_band_hz : (float, float), optional
+        Robust: band of the basin fit, Hz. Default 3-15 Hz, scaled by speed / 40 m/s above
+        40 m/s (a fixed band of wavelengths, 2.7-13 m, where the basin's spectrum has its knee;
+        never lower than 3 Hz, where the doubly integrated noise swamps the bins).
     pin_baseline : bool
         Robust: subtract the smoothing-spline baseline through the at-rest samples.
     baseline_wavelength_m : float
@@ -617,6 +623,13 @@ def reconstruct_displacement(
         Largest bin spacing of the zero-padded FFT, Hz.
     cutoff_hz : float, optional
         Fix f_p instead of searching (the criterion is still reported).
+    basin_gls : bool
+        Robust: refit the basins with the bins weighted by their expected signal-to-noise ratio
+        (generalised least squares with the at-rest noise PSD; :func:`.basin.fit_basins`).
+    shrink_fmax_hz : float
+        Robust: above f_p and up to this frequency, the measured bins are replaced by the
+        Wiener-type estimate model + W (measured - model) (:func:`.basin.shrink_residual`);
+        0 disables it.
 
     Returns
     -------
@@ -631,6 +644,7 @@ def reconstruct_displacement(
     if fmax_hz is None:
         fmax_hz = 2.0 if method == "paper" else 4.0
     low_spec: np.ndarray | None = None
+    fit = None
     n_fft = fft_length(n, fs_hz, max_resolution_hz)
     q = _decimation(fs_hz, coarse_hz, n_fft)
     fs_c = fs_hz / q
@@ -670,11 +684,24 @@ def reconstruct_displacement(
             params["mask"] = "envelope_2m_2pct (no impacts found)"
         rest_c = rest[::q]
         if basin_restore and axle_times_s.size:
-            fit = fit_basins(spec, n_fft, fs_hz, speed_mps, axle_times_s, band_hz=basin_band_hz)
+            if basin_band_hz is None:
+                scale = max(1.0, speed_mps / 40.0)
+                basin_band_hz = (3.0 * scale, 15.0 * scale)
+            noise_psd = _rest_noise_psd(acc_g, fs_hz, rest)
+            fit = fit_basins(
+                spec,
+                n_fft,
+                fs_hz,
+                speed_mps,
+                axle_times_s,
+                band_hz=basin_band_hz,
+                noise_psd=noise_psd if basin_gls else 0.0,
+                n_samples=n,
+            )
             k15 = max(p_max, int(np.floor(15.0 * n_fft / fs_hz)))
             model = basin_spectrum(fit, np.arange(k15 + 1), n_fft, fs_hz, speed_mps, axle_times_s)
             bias_k, tail_k, rho, noise_psd = _restoration_bias(
-                spec, model, n_fft, n, fs_hz, acc_g, rest, p_max
+                spec, model, n_fft, n, fs_hz, acc_g, rest, p_max, psd=noise_psd
             )
             spec[0] = model[0]  # the DC the integration cannot see
             low_spec = model[1 : p_max + 1]
@@ -739,6 +766,23 @@ def reconstruct_displacement(
     else:
         raise ValueError(f"unknown cutoff_search {cutoff_search!r}")
 
+    k_hi = min(spec.size - 1, int(np.floor(shrink_fmax_hz * n_fft / fs_hz)))
+    if fit is not None and k_hi > p_opt + 1:
+        # Above f_p: model + W (measured - model) instead of the raw bins (see basin.py). The
+        # change is band-limited below shrink_fmax_hz, so it is added in the time domain from
+        # one small inverse FFT on a grid >= 16x that band (linear interpolation error < 1 %
+        # of the correction); the search result and its objective are left as they are.
+        k = np.arange(p_opt + 1, k_hi + 1)
+        change, w = shrink_residual(
+            spec[k], fit, k, n_fft, n, fs_hz, speed_mps, axle_times_s, params["noise_psd_mm2_s4_hz"]
+        )
+        q2 = min(q, _decimation(fs_hz, 16.0 * shrink_fmax_hz, n_fft))
+        part = np.zeros(n_fft // q2 // 2 + 1, dtype=complex)
+        part[k] = change
+        corr = sfft.irfft(part, n=n_fft // q2, workers=1)[: -(-n // q2)] / q2
+        d_int = d_int + np.interp(np.arange(n), np.arange(corr.size) * q2, corr)
+        dc = dc + corr[:: q // q2][: dc.size]
+        params.update(shrink_fmax_hz=shrink_fmax_hz, shrink_mean_weight=float(np.mean(w)))
     params["search_s"] = time.perf_counter() - t_search  # incl. the final inverse FFT
     base_c = final_op.apply(dc)
     base = np.interp(np.arange(n), prob.nc, base_c)
