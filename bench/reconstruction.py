@@ -83,26 +83,44 @@ def summary(errs: list[float]) -> str:
     )
 
 
-def accuracy(n: int, all_methods: bool) -> dict[str, list]:
+def accuracy(
+    n: int, all_methods: bool, fresh_seed: int | None = None, sensitivity: bool = False
+) -> dict[str, list]:
     meths = methods()
     if not all_methods:
         meths = {k: v for k, v in meths.items() if not k.startswith(PEERS)}
-    sets = {
+    sets: dict[str, tuple[int, bool | syn.NoiseParams]] = {
         "tuning (seed 11, paper noise)": (TUNE_SEED, True),
         "held-out (seed 2027, paper noise)": (HELDOUT_SEED, True),
         "clean (seed 11, no noise)": (TUNE_SEED, False),
     }
+    if fresh_seed is not None:
+        sets[f"fresh (seed {fresh_seed}, paper noise)"] = (fresh_seed, True)
+        sets[f"fresh clean (seed {fresh_seed}, no noise)"] = (fresh_seed, False)
+    if sensitivity:
+        # Sensitivity to the reading of the paper's sine (5 % of the white noise's RMS instead
+        # of its peak); not the validation figure (docs/reconstruction.md).
+        rms = syn.NoiseParams(sine_reference="rms")
+        sets["sensitivity: tuning (seed 11, sine 5 % of RMS)"] = (TUNE_SEED, rms)
+        sets["sensitivity: held-out (seed 2027, sine 5 % of RMS)"] = (HELDOUT_SEED, rms)
     per_class: dict[str, list] = defaultdict(list)
+    flags: dict[str, list[tuple[float, bool]]] = defaultdict(list)
     for set_name, (seed, noise) in sets.items():
         errs: dict[str, list[float]] = defaultdict(list)
         t0 = time.perf_counter()
+        paper_noise = noise is True and seed in (TUNE_SEED, HELDOUT_SEED)
         for p in syn.iter_validation_set(n, seed=seed, noise=noise):
             for name, fn in meths.items():
                 if not noise and name.startswith(PEERS):
                     continue
-                e = rel_error(p, fn(p))  # type: ignore[operator]
+                if name.startswith("robust (default"):
+                    r = reconstruct_displacement(p.acc_g, p.fs_hz, p.speed_mps)
+                    e = rel_error(p, r.disp_mm)
+                    flags[set_name].append((e, bool(r.params.get("uncertain", False))))
+                else:
+                    e = rel_error(p, fn(p))  # type: ignore[operator]
                 errs[name].append(e)
-                if name.startswith("robust (default") and noise:
+                if name.startswith("robust (default") and paper_noise:
                     tr = p.track
                     per_class[f"pad={tr.pad}"].append(e)
                     per_class[f"voided={'yes' if tr.voided_sleepers else 'no'}"].append(e)
@@ -125,7 +143,17 @@ def accuracy(n: int, all_methods: bool) -> dict[str, list]:
         for name in meths:
             if errs[name]:
                 print(f"{name:40s} {summary(errs[name])}")
-    print("\n== default method per class (both noisy sets pooled)")
+    print("\n== default method: passages flagged params['uncertain'] (they still count above)")
+    for set_name, rows in flags.items():
+        e = np.array([r[0] for r in rows])
+        f = np.array([r[1] for r in rows])
+        parts = [f"{f.sum():3d} of {f.size:3d} flagged"]
+        for label, sel in (("flagged", f), ("not flagged", ~f)):
+            if sel.any():
+                a = np.abs(e[sel]) * 100
+                parts.append(f"{label} median {np.median(a):.2f} p90 {np.percentile(a, 90):.2f} %")
+        print(f"{set_name:52s} " + "; ".join(parts))
+    print("\n== default method per class (tuning and held-out paper-noise sets pooled)")
     print(f"{'class':24s} {'median%':>8s} {'p90%':>8s} {'mean±%':>9s} {'n':>4s}")
     for cls in sorted(per_class):
         print(f"{cls:24s} {summary(per_class[cls])}")
@@ -267,10 +295,14 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5, help="timing repeats per passage")
     ap.add_argument("--no-peers", action="store_true", help="skip the time-domain peers")
     ap.add_argument("--skip", default="", help="comma list of: accuracy,timing,memory")
+    ap.add_argument("--fresh-seed", type=int, default=None, help="add a set with this seed")
+    ap.add_argument(
+        "--sensitivity", action="store_true", help="add the sets with the sine at 5 %% of RMS"
+    )
     args = ap.parse_args()
     skip = set(args.skip.split(",")) - {""}
     if "accuracy" not in skip:
-        accuracy(args.n, not args.no_peers)
+        accuracy(args.n, not args.no_peers, args.fresh_seed, args.sensitivity)
     if "timing" not in skip:
         timing(args.repeats)
     if "memory" not in skip:

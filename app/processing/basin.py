@@ -44,12 +44,17 @@ class BasinFit:
         Peak of each axle's own basin, mm (the superposition is what is compared).
     residual : float
         Weighted residual of the fit (relative to the weighted data energy).
+    amplitude_rel_std : float
+        Standard deviation of the mean amplitude caused by the measured noise, relative to the
+        mean amplitude (linear error propagation through the weighted fit, including the
+        uncertainty of beta and delta); NaN without a noise PSD.
     """
 
     beta_per_m: float
     delta_m: float
     amplitude_mm: np.ndarray
     residual: float
+    amplitude_rel_std: float = float("nan")
 
 
 def winkler_spectrum(xi_per_m: np.ndarray, beta_per_m: float) -> np.ndarray:
@@ -92,6 +97,11 @@ def fit_basins(
         that against the dynamic response leaking into the top of the band).
     max_bins : int
         At most this many bins are used (every k-th bin for long recordings).
+    noise_psd : float
+        One-sided acceleration noise PSD measured at rest, (mm/s^2)^2/Hz; > 0 enables the
+        generalised-least-squares refit and the uncertainty estimate.
+    n_samples : int
+        Recording length T, samples (scale of the noise power per bin).
 
     Notes
     -----
@@ -136,22 +146,68 @@ def fit_basins(
                 best = (float(res[jj]), float(b), float(deltas[jj]), p[:, jj].copy(), yy)
         return best
 
-    def two_scans(wt: np.ndarray) -> tuple:
-        # Coarse grid, then a finer one around the best (the residual is smooth in both).
-        best = scan(np.arange(0.5, 1.6001, 0.15), np.arange(-0.8, 0.8001, 0.1), wt)
+    def fine_scan(b: float, dl: float, wt: np.ndarray, half: float = 0.1) -> tuple:
         return scan(
-            np.clip(best[1] + np.arange(-0.1, 0.1001, 0.025), 0.3, 2.5),
-            best[2] + np.arange(-0.075, 0.0751, 0.025),
+            np.clip(b + np.arange(-half, half + 1e-4, 0.025), 0.3, 2.5),
+            dl + np.arange(-0.075, 0.0751, 0.025),
             wt,
         )
 
-    res, b, dl, p, yy = two_scans(wt)
-    if noise_psd > 0 and n_samples > 0:
-        m1 = basin_spectrum(BasinFit(b, dl, p, 0.0), k, n_fft, fs_hz, v, t)
-        noise = n_samples * fs_hz * 0.5 * noise_psd / om**4
-        wt2 = wt / (1.0 + noise / np.maximum(np.abs(m1) ** 2, 1e-300))
-        res, b, dl, p, yy = two_scans(wt2)
-    return BasinFit(b, dl, p, res / yy)
+    # Coarse grid, then a finer one around the best (the residual is smooth in both).
+    best = scan(np.arange(0.5, 1.6001, 0.15), np.arange(-0.8, 0.8001, 0.1), wt)
+    res, b, dl, p, yy = fine_scan(best[1], best[2], wt)
+    if noise_psd <= 0 or n_samples <= 0:
+        return BasinFit(b, dl, p, res / yy)
+    # Generalised least squares: the doubly integrated noise has the known power N_k (at-rest
+    # PSD / omega^4) and swamps the lowest bins of the band on noisy passages, where omega^2
+    # alone still gives them weight and pulls beta. Refit with omega^2 / (1 + N_k / |M_k|^2)
+    # (M_k: the first fit), i.e. omega^2 where the basin dominates, omega^2 x SNR where the
+    # noise does.
+    m1 = basin_spectrum(BasinFit(b, dl, p, 0.0), k, n_fft, fs_hz, v, t)
+    noise = n_samples * fs_hz * 0.5 * noise_psd / om**4
+    wt2 = wt / (1.0 + noise / np.maximum(np.abs(m1) ** 2, 1e-300))
+    # The reweighting moves the optimum by a few grid steps at most: a fine scan around it.
+    res, b, dl, p, yy = fine_scan(b, dl, wt2, half=0.15)
+    rel_std = _amplitude_rel_std(
+        b, dl, p, om, z, fs_hz, v, wt2, noise, n_fft / (n_samples * stride)
+    )
+    return BasinFit(b, dl, p, res / yy, rel_std)
+
+
+def _amplitude_rel_std(
+    beta: float,
+    delta: float,
+    amp: np.ndarray,
+    om: np.ndarray,
+    z: np.ndarray,
+    fs_hz: float,
+    v: float,
+    wt: np.ndarray,
+    noise: np.ndarray,
+    oversampling: float,
+) -> float:
+    """Relative std of the mean amplitude from the noise, by linear error propagation.
+
+    Jacobian of the model w.r.t. (P_1..P_n, beta, delta) at the optimum; sandwich covariance
+    H^-1 (J^H W N W J / 2) H^-1 with H = Re(J^H W J); ``oversampling`` (N / T per used bin)
+    accounts for the correlation of neighbouring bins of the zero-padded spectrum.
+    """
+    ph = np.exp(-1j * om * delta / v)
+    g = winkler_spectrum(om / v, beta) * (fs_hz / v)
+    db = 1e-4 * beta
+    dg = (winkler_spectrum(om / v, beta + db) - winkler_spectrum(om / v, beta - db)) / (2 * db)
+    zp = z @ amp
+    jac = np.column_stack(
+        [(g * ph)[:, None] * z, dg * (fs_hz / v) * ph * zp, g * ph * zp * (-1j * om / v)]
+    )
+    h = ((jac.conj().T * wt) @ jac).real
+    m = ((jac.conj().T * (wt * wt * noise)) @ jac).real / 2.0
+    hi = np.linalg.pinv(h)
+    grad = np.zeros(jac.shape[1])
+    grad[: amp.size] = 1.0 / amp.size
+    var = float(grad @ hi @ m @ hi @ grad) * oversampling
+    mean = float(np.mean(amp))
+    return float(np.sqrt(max(var, 0.0)) / mean) if mean > 0 else float("inf")
 
 
 def basin_spectrum(

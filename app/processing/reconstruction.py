@@ -584,6 +584,7 @@ def reconstruct_displacement(
     cutoff_hz: float | None = None,
     basin_gls: bool = True,
     shrink_fmax_hz: float = 80.0,
+    uncertain_above: float = 0.10,
 ) -> Reconstruction:
     """Reconstruct sleeper displacement from sleeper acceleration.
 
@@ -630,6 +631,9 @@ def reconstruct_displacement(
         Robust: above f_p and up to this frequency, the measured bins are replaced by the
         Wiener-type estimate model + W (measured - model) (:func:`.basin.shrink_residual`);
         0 disables it.
+    uncertain_above : float
+        Robust: ``params["uncertain"]`` is set when ``params["disp_rel_uncertainty"]`` (the
+        estimated relative standard error of the restored basins) exceeds this.
 
     Returns
     -------
@@ -712,8 +716,15 @@ def reconstruct_displacement(
                 basin_residual=fit.residual,
                 basin_band_hz=list(basin_band_hz),
                 basin_relative_error=rho,
+                basin_amplitude_rel_std=fit.amplitude_rel_std,
                 noise_psd_mm2_s4_hz=noise_psd,
             )
+            # Per-passage relative uncertainty of the restored basins: noise propagated
+            # through the fit, combined with the measured model misfit (both relative to the
+            # basin amplitude). A screening aid, see docs/reconstruction.md for how well it
+            # ranks the actual errors.
+            unc = float(np.hypot(fit.amplitude_rel_std, np.sqrt(rho)))
+            params.update(disp_rel_uncertainty=unc, uncertain=bool(not unc <= uncertain_above))
         else:
             bias_k = np.zeros(p_max)
             tail_k = np.zeros(p_max + 1)

@@ -25,10 +25,10 @@ TUNE_SEED = 11  # the set the method was developed on
 HELDOUT_SEED = 2027  # never used for tuning
 
 # What the default reaches (measured by bench/reconstruction.py, see docs/reconstruction.md).
-NOISY_MEDIAN = 0.06  # measured 4.78 % (issue target 2 %)
-NOISY_P90 = 0.17  # measured 14.82 % (issue target 5 %)
-CLEAN_MEDIAN = 0.005  # measured 0.22 % (issue target 0.5 %)
-CLEAN_P90 = 0.015  # measured 0.99 %
+NOISY_MEDIAN = 0.045  # measured 3.36 % (issue target 2 %; 4.78 % before the GLS/Wiener step)
+NOISY_P90 = 0.13  # measured 10.77 % (issue target 5 %; 14.82 % before)
+CLEAN_MEDIAN = 0.005  # measured 0.26 % (issue target 0.5 %)
+CLEAN_P90 = 0.01  # measured 0.53 %
 
 
 def _rel_error(p: syn.SyntheticPassage, disp_mm: np.ndarray) -> float:

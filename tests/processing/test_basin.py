@@ -1,0 +1,83 @@
+"""Basin restoration: GLS fit under noise, Wiener-type residual shrinkage, uncertainty."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import fft as sfft
+
+from app.processing.basin import BasinFit, basin_spectrum, fit_basins, shrink_residual
+from app.processing.reconstruction import fft_length
+
+FS = 2000.0
+V = 40.0
+AXLES = np.array([1.0, 1.07, 1.5, 1.57, 2.4, 2.47, 2.9, 2.97])
+TRUE = BasinFit(1.0, 0.1, np.array([1.0, 1.1, 0.9, 1.0, 1.2, 1.0, 1.0, 0.95]), 0.0)
+
+
+def _spectra(noise_std_mm_s2: float, seed: int = 0) -> tuple[np.ndarray, np.ndarray, int, int]:
+    """Displacement spectrum of the TRUE basins + doubly integrated white noise; its PSD."""
+    n = int(4.0 * FS)
+    n_fft = fft_length(n, FS)
+    bins = np.arange(n_fft // 2 + 1)
+    spec = basin_spectrum(TRUE, bins, n_fft, FS, V, AXLES)
+    noise = np.random.default_rng(seed).normal(0.0, noise_std_mm_s2, n)
+    om = 2.0 * np.pi * FS / n_fft * bins[1:]
+    nspec = sfft.rfft(noise, n=n_fft)
+    spec[1:] += -nspec[1:] / om**2
+    spec[0] = 0.0
+    psd = 2.0 * noise_std_mm_s2**2 / FS  # one-sided, (mm/s^2)^2/Hz
+    return spec, np.array([psd]), n, n_fft
+
+
+def test_fit_recovers_basins_without_noise() -> None:
+    spec, _, _, n_fft = _spectra(0.0)
+    fit = fit_basins(spec, n_fft, FS, V, AXLES)
+    assert abs(fit.beta_per_m - TRUE.beta_per_m) < 0.03
+    assert abs(fit.delta_m - TRUE.delta_m) < 0.03
+    np.testing.assert_allclose(fit.amplitude_mm, TRUE.amplitude_mm, rtol=0.03)
+    assert np.isnan(fit.amplitude_rel_std)  # no noise PSD given: no uncertainty estimate
+
+
+def test_gls_fit_under_noise_and_its_uncertainty() -> None:
+    stds = []
+    errs = []
+    for level in (300.0, 1200.0):
+        e, s = [], []
+        for seed in range(4):
+            spec, psd, n, n_fft = _spectra(level, seed)
+            fit = fit_basins(spec, n_fft, FS, V, AXLES, noise_psd=float(psd[0]), n_samples=n)
+            e.append(np.mean(fit.amplitude_mm) / np.mean(TRUE.amplitude_mm) - 1.0)
+            s.append(fit.amplitude_rel_std)
+        errs.append(np.sqrt(np.mean(np.square(e))))
+        stds.append(float(np.median(s)))
+    # The mean amplitude stays close at the lower level, and the estimated uncertainty grows
+    # with the noise and is of the size of the actual scatter (within a factor of 3).
+    assert errs[0] < 0.05
+    assert stds[1] > 2.0 * stds[0] > 0.0
+    for err, std in zip(errs, stds, strict=True):
+        assert std / 3.0 < max(err, 1e-3) < 3.0 * std
+
+
+def test_shrink_without_noise_changes_nothing() -> None:
+    spec, _, n, n_fft = _spectra(0.0)
+    k = np.arange(int(4.0 * n_fft / FS), int(60.0 * n_fft / FS))
+    measured = spec[k] + 0.01 * np.exp(1j * k)  # a residual the model does not explain
+    change, w = shrink_residual(measured, TRUE, k, n_fft, n, FS, V, AXLES, 0.0)
+    assert np.all(w == 1.0)
+    assert np.all(change == 0.0)
+
+
+def test_shrink_removes_noise_where_it_dominates() -> None:
+    spec, psd, n, n_fft = _spectra(1200.0, seed=5)
+    k = np.arange(int(4.0 * n_fft / FS), int(60.0 * n_fft / FS))
+    model = basin_spectrum(TRUE, k, n_fft, FS, V, AXLES)  # the exact model: residual = noise
+    change, w = shrink_residual(spec[k], TRUE, k, n_fft, n, FS, V, AXLES, float(psd[0]))
+    before = np.sum(np.abs(spec[k] - model) ** 2)
+    after = np.sum(np.abs(spec[k] + change - model) ** 2)
+    assert after < 0.3 * before
+    assert np.all((w >= 0.0) & (w <= 1.0))
+    # Where a real residual is much stronger than the noise it is kept (W close to 1).
+    strong = spec[k] + 50.0 * np.sqrt(n * FS * 0.5 * psd[0]) / (2 * np.pi * 30.0) ** 2
+    _, w2 = shrink_residual(strong, TRUE, k, n_fft, n, FS, V, AXLES, float(psd[0]))
+    hi = (k * FS / n_fft > 20.0) & (k * FS / n_fft < 40.0)
+    assert np.median(w2[hi]) > 0.9
