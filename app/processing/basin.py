@@ -223,8 +223,13 @@ def basin_spectrum(
     om = 2.0 * np.pi * fs_hz / n_fft * np.asarray(bins, dtype=np.float64)
     g = winkler_spectrum(om / v, fit.beta_per_m) * (fs_hz / v)
     phase = np.exp(-1j * om * fit.delta_m / v)
-    z = np.exp(-1j * np.outer(om, np.asarray(axle_times_s, dtype=np.float64)))
-    return g * phase * (z @ fit.amplitude_mm)
+    t = np.asarray(axle_times_s, dtype=np.float64)
+    # Blocks of bins keep the (bins x axles) phasor matrix small for long recordings.
+    step = max(1, 2**18 // max(1, t.size))
+    zp = np.empty(om.size, dtype=complex)
+    for a in range(0, om.size, step):
+        zp[a : a + step] = np.exp(-1j * np.outer(om[a : a + step], t)) @ fit.amplitude_mm
+    return g * phase * zp
 
 
 def shrink_residual(

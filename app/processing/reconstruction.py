@@ -791,7 +791,9 @@ def reconstruct_displacement(
         part = np.zeros(n_fft // q2 // 2 + 1, dtype=complex)
         part[k] = change
         corr = sfft.irfft(part, n=n_fft // q2, workers=1)[: -(-n // q2)] / q2
-        d_int = d_int + np.interp(np.arange(n), np.arange(corr.size) * q2, corr)
+        grid = np.arange(corr.size) * q2
+        for a in range(0, n, 1 << 18):  # in place, in blocks: no full-length temporaries
+            d_int[a : a + (1 << 18)] += np.interp(np.arange(a, min(n, a + (1 << 18))), grid, corr)
         dc = dc + corr[:: q // q2][: dc.size]
         params.update(shrink_fmax_hz=shrink_fmax_hz, shrink_mean_weight=float(np.mean(w)))
     params["search_s"] = time.perf_counter() - t_search  # incl. the final inverse FFT
