@@ -24,7 +24,7 @@ from app.processing.passage_file import Recording
 from app.processing.result import Axle, Bogie, PassageResult, SpeedSource
 
 # Bump the suffix on ANY change that alters results (stored results are keyed by it).
-ALGORITHM_VERSION = "crossmon-0.1.0+robust-6"
+ALGORITHM_VERSION = "crossmon-0.1.0+robust-7"
 
 
 @dataclass(frozen=True)
