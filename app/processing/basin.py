@@ -17,6 +17,11 @@ band where the acceleration carries the basin with a good signal-to-noise ratio 
 weighted by omega^2), and its spectrum replaces the bins below f_p. Everything above f_p,
 including the dynamic (impact) response, still comes from the measurement.
 
+With the measured at-rest noise PSD the fit is redone with noise-aware weights (generalised
+least squares) and reports the noise-induced uncertainty of the mean amplitude; above f_p,
+:func:`shrink_residual` gives the Wiener-type estimate model + W (measured - model) instead of
+the raw bins (docs/reconstruction.md, "Accuracy step").
+
 Limits: voided sleepers make the basin non-linear in the load and wider than a Winkler line; the
 restored low band is then biased (a few % to ~20 % at 3 fully voided sleepers on stiff fixings).
 """
@@ -141,9 +146,9 @@ def fit_basins(
                 continue
             p = linalg.cho_solve(cf, rhs, check_finite=False)
             res = yy - np.sum(rhs * p, axis=0)
-            jj = int(np.argmin(res))
-            if res[jj] < best[0]:
-                best = (float(res[jj]), float(b), float(deltas[jj]), p[:, jj].copy(), yy)
+            j = int(np.argmin(res))
+            if res[j] < best[0]:
+                best = (float(res[j]), float(b), float(deltas[j]), p[:, j].copy(), yy)
         return best
 
     def fine_scan(b: float, dl: float, wt: np.ndarray, half: float = 0.1) -> tuple:
