@@ -17,6 +17,11 @@ band where the acceleration carries the basin with a good signal-to-noise ratio 
 weighted by omega^2), and its spectrum replaces the bins below f_p. Everything above f_p,
 including the dynamic (impact) response, still comes from the measurement.
 
+With the measured at-rest noise PSD the fit is redone with noise-aware weights (generalised
+least squares) and reports the noise-induced uncertainty of the mean amplitude; above f_p,
+:func:`shrink_residual` gives the Wiener-type estimate model + W (measured - model) instead of
+the raw bins (docs/reconstruction.md, "Accuracy step").
+
 Limits: voided sleepers make the basin non-linear in the load and wider than a Winkler line; the
 restored low band is then biased (a few % to ~20 % at 3 fully voided sleepers on stiff fixings).
 """
@@ -27,6 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import linalg
+from scipy.ndimage import uniform_filter1d
 
 
 @dataclass(frozen=True)
@@ -43,12 +49,17 @@ class BasinFit:
         Peak of each axle's own basin, mm (the superposition is what is compared).
     residual : float
         Weighted residual of the fit (relative to the weighted data energy).
+    amplitude_rel_std : float
+        Standard deviation of the mean amplitude caused by the measured noise, relative to the
+        mean amplitude (linear error propagation through the weighted fit, including the
+        uncertainty of beta and delta); NaN without a noise PSD.
     """
 
     beta_per_m: float
     delta_m: float
     amplitude_mm: np.ndarray
     residual: float
+    amplitude_rel_std: float = float("nan")
 
 
 def winkler_spectrum(xi_per_m: np.ndarray, beta_per_m: float) -> np.ndarray:
@@ -67,6 +78,8 @@ def fit_basins(
     band_hz: tuple[float, float] = (3.0, 15.0),
     weight_exponent: float = 2.0,
     max_bins: int = 800,
+    noise_psd: float = 0.0,
+    n_samples: int = 0,
 ) -> BasinFit:
     """Fit per-axle Winkler basins to a displacement spectrum.
 
@@ -89,6 +102,11 @@ def fit_basins(
         that against the dynamic response leaking into the top of the band).
     max_bins : int
         At most this many bins are used (every k-th bin for long recordings).
+    noise_psd : float
+        One-sided acceleration noise PSD measured at rest, (mm/s^2)^2/Hz; > 0 enables the
+        generalised-least-squares refit and the uncertainty estimate.
+    n_samples : int
+        Recording length T, samples (scale of the noise power per bin).
 
     Notes
     -----
@@ -110,8 +128,7 @@ def fit_basins(
     y = spec[k]
     wt = om**weight_exponent
     z = np.exp(-1j * np.outer(om, t))  # (K, n_axles)
-    yy = float(np.sum(wt * np.abs(y) ** 2))
-    if yy <= 0 or t.size == 0:
+    if float(np.sum(wt * np.abs(y) ** 2)) <= 0 or t.size == 0:
         return BasinFit(1.0, 0.0, np.zeros(t.size), 1.0)
 
     zr, zi = np.ascontiguousarray(z.real), np.ascontiguousarray(z.imag)
@@ -121,9 +138,10 @@ def fit_basins(
     batched = k.size * t.size * t.size <= 2_000_000
     zrt, zit = zr.T[None, :, :], zi.T[None, :, :]
 
-    def scan_loop(betas: np.ndarray, deltas: np.ndarray) -> tuple[float, float, float, np.ndarray]:
+    def scan_loop(betas: np.ndarray, deltas: np.ndarray, wt: np.ndarray) -> tuple:
         # Reference form (one Cholesky per beta); used when a Gram matrix is not definite.
-        best = (np.inf, 1.0, 0.0, np.zeros(t.size))
+        yy = float(np.sum(wt * np.abs(y) ** 2))
+        best = (np.inf, 1.0, 0.0, np.zeros(t.size), yy)
         shift = np.exp(1j * np.outer(om, deltas) / v)  # (K, n_delta)
         for b in betas:
             g = winkler_spectrum(om / v, float(b)) * (fs_hz / v)  # sampled-DFT scale
@@ -138,13 +156,14 @@ def fit_basins(
             res = yy - np.sum(rhs * p, axis=0)
             j = int(np.argmin(res))
             if res[j] < best[0]:
-                best = (float(res[j]), float(b), float(deltas[j]), p[:, j].copy())
+                best = (float(res[j]), float(b), float(deltas[j]), p[:, j].copy(), yy)
         return best
 
-    def scan(betas: np.ndarray, deltas: np.ndarray) -> tuple[float, float, float, np.ndarray]:
-        """Best (residual, beta, delta, amplitudes) on the grid, all betas at once."""
+    def scan(betas: np.ndarray, deltas: np.ndarray, wt: np.ndarray) -> tuple:
+        """Best (residual, beta, delta, amplitudes, weighted energy) on the grid, all betas."""
         if not batched:
-            return scan_loop(betas, deltas)
+            return scan_loop(betas, deltas, wt)
+        yy = float(np.sum(wt * np.abs(y) ** 2))
         nb, nd, na = betas.size, deltas.size, t.size
         g = winkler_spectrum((om / v)[None, :], betas[:, None]) * (fs_hz / v)  # (nb, K)
         w = (wt * g * g)[:, None, :]  # (nb, 1, K)
@@ -158,19 +177,74 @@ def fit_basins(
         try:
             np.linalg.cholesky(gm)  # same definiteness test as the reference form
         except np.linalg.LinAlgError:
-            return scan_loop(betas, deltas)
+            return scan_loop(betas, deltas, wt)
         p = np.linalg.solve(gm, rhs)  # (nb, n, nd)
         res = yy - np.sum(rhs * p, axis=1)  # (nb, nd)
         ib, jd = np.unravel_index(int(np.argmin(res)), res.shape)
-        return float(res[ib, jd]), float(betas[ib]), float(deltas[jd]), p[ib, :, jd].copy()
+        return float(res[ib, jd]), float(betas[ib]), float(deltas[jd]), p[ib, :, jd].copy(), yy
+
+    def fine_scan(b: float, dl: float, wt: np.ndarray, half: float = 0.1) -> tuple:
+        return scan(
+            np.clip(b + np.arange(-half, half + 1e-4, 0.025), 0.3, 2.5),
+            dl + np.arange(-0.075, 0.0751, 0.025),
+            wt,
+        )
 
     # Coarse grid, then a finer one around the best (the residual is smooth in both).
-    res, b, dl, p = scan(np.arange(0.5, 1.6001, 0.15), np.arange(-0.8, 0.8001, 0.1))
-    res, b, dl, p = scan(
-        np.clip(b + np.arange(-0.1, 0.1001, 0.025), 0.3, 2.5),
-        dl + np.arange(-0.075, 0.0751, 0.025),
+    best = scan(np.arange(0.5, 1.6001, 0.15), np.arange(-0.8, 0.8001, 0.1), wt)
+    res, b, dl, p, yy = fine_scan(best[1], best[2], wt)
+    if noise_psd <= 0 or n_samples <= 0:
+        return BasinFit(b, dl, p, res / yy)
+    # Generalised least squares: the doubly integrated noise has the known power N_k (at-rest
+    # PSD / omega^4) and swamps the lowest bins of the band on noisy passages, where omega^2
+    # alone still gives them weight and pulls beta. Refit with omega^2 / (1 + N_k / |M_k|^2)
+    # (M_k: the first fit), i.e. omega^2 where the basin dominates, omega^2 x SNR where the
+    # noise does.
+    m1 = basin_spectrum(BasinFit(b, dl, p, 0.0), k, n_fft, fs_hz, v, t)
+    noise = n_samples * fs_hz * 0.5 * noise_psd / om**4
+    wt2 = wt / (1.0 + noise / np.maximum(np.abs(m1) ** 2, 1e-300))
+    # The reweighting moves the optimum by a few grid steps at most: a fine scan around it.
+    res, b, dl, p, yy = fine_scan(b, dl, wt2, half=0.15)
+    rel_std = _amplitude_rel_std(
+        b, dl, p, om, z, fs_hz, v, wt2, noise, n_fft / (n_samples * stride)
     )
-    return BasinFit(b, dl, p, res / yy)
+    return BasinFit(b, dl, p, res / yy, rel_std)
+
+
+def _amplitude_rel_std(
+    beta: float,
+    delta: float,
+    amp: np.ndarray,
+    om: np.ndarray,
+    z: np.ndarray,
+    fs_hz: float,
+    v: float,
+    wt: np.ndarray,
+    noise: np.ndarray,
+    oversampling: float,
+) -> float:
+    """Relative std of the mean amplitude from the noise, by linear error propagation.
+
+    Jacobian of the model w.r.t. (P_1..P_n, beta, delta) at the optimum; sandwich covariance
+    H^-1 (J^H W N W J / 2) H^-1 with H = Re(J^H W J); ``oversampling`` (N / T per used bin)
+    accounts for the correlation of neighbouring bins of the zero-padded spectrum.
+    """
+    ph = np.exp(-1j * om * delta / v)
+    g = winkler_spectrum(om / v, beta) * (fs_hz / v)
+    db = 1e-4 * beta
+    dg = (winkler_spectrum(om / v, beta + db) - winkler_spectrum(om / v, beta - db)) / (2 * db)
+    zp = z @ amp
+    jac = np.column_stack(
+        [(g * ph)[:, None] * z, dg * (fs_hz / v) * ph * zp, g * ph * zp * (-1j * om / v)]
+    )
+    h = ((jac.conj().T * wt) @ jac).real
+    m = ((jac.conj().T * (wt * wt * noise)) @ jac).real / 2.0
+    hi = np.linalg.pinv(h)
+    grad = np.zeros(jac.shape[1])
+    grad[: amp.size] = 1.0 / amp.size
+    var = float(grad @ hi @ m @ hi @ grad) * oversampling
+    mean = float(np.mean(amp))
+    return float(np.sqrt(max(var, 0.0)) / mean) if mean > 0 else float("inf")
 
 
 def basin_spectrum(
@@ -186,5 +260,72 @@ def basin_spectrum(
     om = 2.0 * np.pi * fs_hz / n_fft * np.asarray(bins, dtype=np.float64)
     g = winkler_spectrum(om / v, fit.beta_per_m) * (fs_hz / v)
     phase = np.exp(-1j * om * fit.delta_m / v)
-    z = np.exp(-1j * np.outer(om, np.asarray(axle_times_s, dtype=np.float64)))
-    return g * phase * (z @ fit.amplitude_mm)
+    t = np.asarray(axle_times_s, dtype=np.float64)
+    # Blocks of bins keep the (bins x axles) phasor matrix small for long recordings.
+    step = max(1, 2**18 // max(1, t.size))
+    zp = np.empty(om.size, dtype=complex)
+    for a in range(0, om.size, step):
+        zp[a : a + step] = np.exp(-1j * np.outer(om[a : a + step], t)) @ fit.amplitude_mm
+    return g * phase * zp
+
+
+def shrink_residual(
+    measured: np.ndarray,
+    fit: BasinFit,
+    bins: np.ndarray,
+    n_fft: int,
+    n_samples: int,
+    fs_hz: float,
+    speed_mps: float,
+    axle_times_s: np.ndarray,
+    noise_psd: float,
+    *,
+    smooth_hz: float = 1.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Wiener-type estimate of measured bins above f_p: model + W (measured - model).
+
+    Why: above the cut-off the reconstruction used the measured bins as they are, so the doubly
+    integrated noise between f_p and a few tens of Hz (variance ~ f_p^-3) stayed in the
+    result, and the per-axle maxima pick it up. What the basin model does not explain there
+    (dynamic response, misfit) has power S_r, the noise has the known power N (at-rest PSD /
+    omega^4); the minimum mean-square-error combination keeps a share W = S_r / (S_r + N) of
+    the residual. S_r is estimated by spectral subtraction from |measured - model|^2 smoothed
+    over ``smooth_hz`` (floored at 0); without noise W = 1 and nothing changes.
+
+    Parameters
+    ----------
+    measured : ndarray, complex, shape (K,)
+        Displacement spectrum at ``bins`` (DFT scale of ``displacement_spectrum``), mm.
+    fit : BasinFit
+        Fitted basins.
+    bins : ndarray of int, shape (K,)
+        Consecutive bin indices (all > 0).
+    n_fft, n_samples : int
+        N and the recording length T (samples).
+    fs_hz, speed_mps : float
+        Sampling rate, Hz; speed, m/s.
+    axle_times_s : ndarray
+        Axle (impact) times used by the fit, s.
+    noise_psd : float
+        One-sided acceleration noise PSD measured at rest, (mm/s^2)^2/Hz.
+    smooth_hz : float
+        Width of the moving average of the residual power, Hz (results were flat for
+        0.3-4 Hz on the dev sets).
+
+    Returns
+    -------
+    change : ndarray, complex, shape (K,)
+        New minus measured value per bin, mm (add it to the spectrum).
+    weight : ndarray, shape (K,)
+        W per bin.
+    """
+    k = np.asarray(bins)
+    om = 2.0 * np.pi * fs_hz / n_fft * k
+    m = basin_spectrum(fit, k, n_fft, fs_hz, speed_mps, axle_times_s)
+    r = measured - m
+    noise = n_samples * fs_hz * 0.5 * noise_psd / om**4  # E|D_k|^2 of the noise, mm^2
+    size = max(1, round(smooth_hz * n_fft / fs_hz))
+    pr = uniform_filter1d(np.abs(r) ** 2, size=size, mode="nearest")
+    sr = np.maximum(pr - noise, 0.0)
+    w = sr / np.maximum(sr + noise, 1e-300)
+    return (w - 1.0) * r, w
