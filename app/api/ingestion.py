@@ -20,6 +20,7 @@ uploads of the same content end as one passage and one job.
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import datetime as dt
 import fcntl
@@ -151,11 +152,51 @@ def _outcome(passage: Any, duplicate: bool) -> IngestOutcome:
     return IngestOutcome(passage.id, passage.status, duplicate, passage.sha256)
 
 
+class FifoSlots:
+    """A counting semaphore that admits waiting threads in arrival order.
+
+    ``threading.Semaphore`` lets a newcomer overtake a waiter that was just woken, which then
+    waits again at the back of the queue; under load a few uploads wait many turns (a long
+    p95 tail). Here ``release`` hands the slot directly to the oldest waiter.
+    """
+
+    def __init__(self, slots: int) -> None:
+        if slots < 1:
+            raise ValueError("slots must be >= 1")
+        self._free = slots
+        self._waiters: collections.deque[threading.Lock] = collections.deque()
+        self._mutex = threading.Lock()
+
+    def acquire(self) -> None:
+        with self._mutex:
+            if self._free > 0 and not self._waiters:
+                self._free -= 1
+                return
+            baton = threading.Lock()
+            baton.acquire()
+            self._waiters.append(baton)
+        baton.acquire()  # released by release(): the slot is ours
+
+    def release(self) -> None:
+        with self._mutex:
+            if self._waiters:
+                self._waiters.popleft().release()
+            else:
+                self._free += 1
+
+    def __enter__(self) -> FifoSlots:
+        self.acquire()
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.release()
+
+
 # Hashing and parsing hold the GIL most of the time. The threadpool runs up to 40 uploads at
 # once; letting all of them into the CPU part only makes them take turns on the GIL (5 ms
 # switch interval) while every request's latency grows. Two slots keep one upload computing
 # while another waits for its fsync.
-_CPU_SLOTS = threading.BoundedSemaphore(int(os.environ.get("CROSSMON_UPLOAD_CPU_SLOTS", "2")))
+_CPU_SLOTS = FifoSlots(2)
 
 
 class WriteGate:
@@ -165,14 +206,14 @@ class WriteGate:
     from its busy handler, sleeping 1, 2, 5, 10, 15, 20, 25 ... ms between tries. Ten
     concurrent uploads then spend more time asleep than the ~1 ms their transaction needs.
     Waiting on a lock instead wakes the next writer as soon as the previous one committed:
-    a ``threading.Lock`` between threads, and an ``flock`` on ``<database>-uploads.lock``
+    a FIFO lock between threads, and an ``flock`` on ``<database>-uploads.lock``
     between the API processes of ``serve --api-workers N`` (the kernel wakes the waiter).
     Workers and CLI commands do not take it: SQLite's own lock stays the arbiter, the gate
     only makes the API's writers queue instead of poll. PostgreSQL needs no gate (row locks).
     """
 
     def __init__(self, lock_file: Path | None, *, serialise: bool) -> None:
-        self._lock = threading.Lock() if serialise else None
+        self._lock = FifoSlots(1) if serialise else None
         self._lock_file = lock_file
         self._fd: int | None = None
 

@@ -75,3 +75,48 @@ def test_same_content_other_crossing_is_a_new_passage(api):
     assert a.status_code == b.status_code == 202
     assert a.json()["passage_id"] != b.json()["passage_id"]
     assert api.counts() == (2, 2)
+
+
+def test_fifo_slots_admit_in_arrival_order_and_bound_concurrency():
+    import threading
+    import time
+
+    from app.api.ingestion import FifoSlots
+
+    slots = FifoSlots(1)
+    order: list[int] = []
+    slots.acquire()  # held: every thread below has to queue
+    threads = []
+    for i in range(6):
+        t = threading.Thread(target=lambda i=i: (slots.acquire(), order.append(i), slots.release()))
+        t.start()
+        threads.append(t)
+        deadline = time.monotonic() + 5
+        while len(slots._waiters) < i + 1:  # wait until it queued before starting the next
+            assert time.monotonic() < deadline
+            time.sleep(0.001)
+    slots.release()
+    for t in threads:
+        t.join(5)
+    assert order == list(range(6))
+
+    two = FifoSlots(2)
+    inside = peak = 0
+    lock = threading.Lock()
+
+    def work() -> None:
+        nonlocal inside, peak
+        with two:
+            with lock:
+                inside += 1
+                peak = max(peak, inside)
+            time.sleep(0.005)
+            with lock:
+                inside -= 1
+
+    workers = [threading.Thread(target=work) for _ in range(8)]
+    for t in workers:
+        t.start()
+    for t in workers:
+        t.join(5)
+    assert peak == 2 and inside == 0
