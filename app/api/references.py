@@ -32,6 +32,9 @@ router = APIRouter(prefix="/crossings", tags=["references"])
 
 # A type is a short printable name: "X2", "X31", "X2/X31", "freight", "regional 2-car".
 TYPE_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9 _./+\-]{0,63}$"
+# A reference's known speed, m/s: walking pace to 360 km/h (outside it a label is a typo; a
+# near-zero speed would stretch the reference without bound).
+REFERENCE_SPEED_MPS = (5.0, 100.0)
 ReferenceId = Annotated[int, Path(ge=1, le=2**63 - 1, description="Reference (label) id")]
 
 
@@ -45,7 +48,7 @@ class ReferenceCreate(BaseModel):
         description="Optional; with a subtype, train_type is the class (e.g. X2/X31 + X2)",
     )
     speed_mps: float | None = Field(
-        default=None, gt=0, le=150, allow_inf_nan=False,
+        default=None, ge=REFERENCE_SPEED_MPS[0], le=REFERENCE_SPEED_MPS[1], allow_inf_nan=False,
         description="The train's known speed, m/s; default: the file's speed_mps metadata",
     )
 
@@ -118,7 +121,7 @@ def _known_speed(body: ReferenceCreate, passage: Passage) -> tuple[float, str]:
         speed = float(raw) if raw is not None else math.nan
     except (TypeError, ValueError):
         speed = math.nan
-    if not (math.isfinite(speed) and 0 < speed <= 150):
+    if not (math.isfinite(speed) and REFERENCE_SPEED_MPS[0] <= speed <= REFERENCE_SPEED_MPS[1]):
         # An estimated speed is no reference: its error (median 3.5 %) would pass into
         # every identified speed.
         raise ProblemError(

@@ -192,6 +192,9 @@ def test_label_refusals(api: Api, tok, files) -> None:
     for bad in (
         {"passage_id": pid, "train_type": "", "speed_mps": 40.0},
         {"passage_id": pid, "train_type": "X2", "speed_mps": -1.0},
+        # a near-zero speed stretched the reference without bound (schemathesis found 5e-324)
+        {"passage_id": pid, "train_type": "X2", "speed_mps": 5e-324},
+        {"passage_id": pid, "train_type": "X2", "speed_mps": 101.0},
         {"passage_id": pid, "train_type": "X2", "speed_mps": "40"},
         {"passage_id": pid, "train_type": "X2", "speed_mps": 40.0, "extra": 1},
         {"passage_id": pid, "train_type": "X2\n", "speed_mps": 40.0},
