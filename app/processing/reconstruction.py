@@ -645,6 +645,34 @@ def _restoration_bias(
 # --------------------------------------------------------------------------------------------
 
 
+_PHASOR_BLOCK = 8
+
+
+def _block_phasors(n_fft: int, q: int, n_coarse: int) -> tuple[np.ndarray, np.ndarray]:
+    """exp(i theta b) for b < _PHASOR_BLOCK and exp(i theta _PHASOR_BLOCK) on the coarse grid.
+
+    Cached for short records (<= 8192 coarse samples, 0.1 MB each); long ones compute them.
+    """
+    if n_coarse <= 8192:
+        return _block_phasors_cached(int(n_fft), int(q), int(n_coarse))
+    return _block_phasors_compute(n_fft, q, n_coarse)
+
+
+@lru_cache(maxsize=16)
+def _block_phasors_cached(n_fft: int, q: int, n_coarse: int) -> tuple[np.ndarray, np.ndarray]:
+    z_b, z_blk = _block_phasors_compute(n_fft, q, n_coarse)
+    z_b.flags.writeable = False
+    z_blk.flags.writeable = False
+    return z_b, z_blk
+
+
+def _block_phasors_compute(n_fft: int, q: int, n_coarse: int) -> tuple[np.ndarray, np.ndarray]:
+    theta = 2.0 * np.pi / n_fft * np.arange(0, n_coarse * q, q)
+    z_b = np.exp(1j * theta[None, :] * np.arange(_PHASOR_BLOCK)[:, None])
+    z_blk = np.exp(1j * theta * _PHASOR_BLOCK)
+    return z_b, z_blk
+
+
 class CutoffProblem:
     """All cut-off candidates of one passage, on a shared coarse grid.
 
@@ -740,11 +768,10 @@ class CutoffProblem:
         scores = np.empty(self.p_max)
         amp = (2.0 / self.n_fft) * self.delta
         theta = 2.0 * np.pi / self.n_fft * self.nc
-        blk = 8
+        blk = _PHASOR_BLOCK
         # exp(i theta b), b < blk, exact; rows of a chunk are exp(i theta (k0+1)) (exact) times
         # exp(i theta blk a) (short cumprod) times these: at most ~20 rounding steps per phasor.
-        z_b = np.exp(1j * theta[None, :] * np.arange(blk)[:, None])
-        z_blk = np.exp(1j * theta * blk)
+        z_b, z_blk = _block_phasors(self.n_fft, self.q, self.nc.size)
         for k0 in range(0, self.p_max, chunk):
             m = min(chunk, self.p_max - k0)
             n_a = -(-m // blk)
@@ -759,7 +786,8 @@ class CutoffProblem:
             im = np.multiply(ph.imag, a.imag, out=ph.real)  # reuse ph: no third buffer
             cand -= im  # Re(amp * phasor), the bin's sinusoid
             del ph, im
-            np.cumsum(cand, axis=0, out=cand)
+            for i in range(1, m):  # cumulative sum over bins, row by row (2.5x np.cumsum's time)
+                np.add(cand[i - 1], cand[i], out=cand[i])
             np.subtract(run[None, :], cand, out=cand)
             ps = np.arange(k0 + 1, k0 + m + 1)
             d_bd = self.baseline.apply(cand)
