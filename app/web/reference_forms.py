@@ -44,6 +44,7 @@ LABELLING_ROLES = ("engineer", "admin")
 FLASH_COOKIE = "crossmon_flash"
 FLASH_MAX_AGE_S = 60  # read by the page the redirect leads to, a moment later
 FLASH_MAX_CHARS = 600  # a cookie holds ~4 kB; a problem detail is one or two sentences
+FORM_KEYS = ("train_type", "train_type_other", "train_subtype", "speed_mps")
 # Names of the API body's fields as the form labels them, for validation messages.
 _FIELD_NAMES = {"train_type": "Train type", "train_subtype": "Subtype", "speed_mps": "Speed"}
 PassageIdPath = Annotated[int, Path(ge=1, le=2**63 - 1)]
@@ -52,8 +53,12 @@ PassageIdPath = Annotated[int, Path(ge=1, le=2**63 - 1)]
 # ------------------------------------------------------------------------------ flash
 
 
-def _set_flash(response: Response, request: Request, path: str, kind: str, text: str) -> None:
-    value = json.dumps({"kind": kind, "text": text[:FLASH_MAX_CHARS]})
+def _set_flash(
+    response: Response, request: Request, path: str, kind: str, text: str,
+    form: dict[str, str] | None = None,
+) -> None:
+    value = json.dumps({"kind": kind, "text": text[:FLASH_MAX_CHARS],
+                        "form": {k: v[:64] for k, v in (form or {}).items() if k in FORM_KEYS}})
     response.set_cookie(
         FLASH_COOKIE, base64.urlsafe_b64encode(value.encode()).decode(),
         max_age=FLASH_MAX_AGE_S, path=path, httponly=True, samesite="lax",
@@ -62,7 +67,8 @@ def _set_flash(response: Response, request: Request, path: str, kind: str, text:
 
 
 def read_flash(request: Request) -> dict[str, str] | None:
-    """The outcome message left for this page (``{"kind": "ok"|"error", "text"}``), or None."""
+    """The outcome message left for this page, or None: ``{"kind": "ok"|"error", "text",
+    "form"}``, ``form`` being what a refused form held (shown again to be corrected)."""
     raw = request.cookies.get(FLASH_COOKIE)
     if not raw:
         return None
@@ -72,7 +78,12 @@ def read_flash(request: Request) -> dict[str, str] | None:
         return None
     if not isinstance(value, dict) or value.get("kind") not in ("ok", "error"):
         return None
-    return {"kind": value["kind"], "text": str(value.get("text", ""))[:FLASH_MAX_CHARS]}
+    form = value.get("form") if isinstance(value.get("form"), dict) else {}
+    return {
+        "kind": value["kind"],
+        "text": str(value.get("text", ""))[:FLASH_MAX_CHARS],
+        "form": {k: str(v)[:64] for k, v in form.items() if k in FORM_KEYS},
+    }
 
 
 def clear_flash(request: Request, response: Response) -> Response:
@@ -85,9 +96,12 @@ def clear_flash(request: Request, response: Response) -> Response:
     return response
 
 
-def _back(request: Request, path: str, kind: str, text: str, anchor: str = "") -> Response:
+def _back(
+    request: Request, path: str, kind: str, text: str, anchor: str = "",
+    form: dict[str, str] | None = None,
+) -> Response:
     response = RedirectResponse(path + anchor, status_code=303)
-    _set_flash(response, request, path, kind, text)
+    _set_flash(response, request, path, kind, text, form)
     return response
 
 
@@ -123,6 +137,8 @@ def passage_context(
         "ref_can_label": can_label(request),
         "ref_types": TRAIN_TYPES,
         "ref_speed": _speed_default(result),
+        # Left empty, the API takes the file's speed_mps metadata (the label says "file").
+        "ref_file_speed": (passage.file_metadata or {}).get("speed_mps"),
         "flash": read_flash(request),
     }
 
@@ -185,38 +201,41 @@ def label_from_page(
     speed_mps: Annotated[str, Form(max_length=32)] = "",
 ) -> Response:
     """Label the passage as a reference (``POST /api/v1/crossings/{code}/references``)."""
+    entered = {"train_type": train_type, "train_type_other": train_type_other,
+               "train_subtype": train_subtype, "speed_mps": speed_mps}
     _passage, crossing = _passage_crossing(read, passage_id)
     # Plain values only: the API handler rolls the read session back (expiring the rows).
     page, code = f"/passages/{passage_id}", crossing.code
-    other = train_type_other.strip()
-    if train_type != "other" and train_type.strip() and other:
-        return _back(request, page, "error", f"Train type: choose “other” to use {other!r}, "
-                     "or clear the other type.", "#reference")
-    kind = other if train_type == "other" else train_type.strip()
+    # A chosen type wins; the text field counts with "other" (or nothing chosen).
+    chosen = train_type.strip()
+    kind = train_type_other.strip() if chosen in ("", "other") else chosen
     if not kind:
         return _back(request, page, "error",
-                     "Train type: choose one, or choose “other” and type it.", "#reference")
+                     "Train type: choose one, or choose “other” and type it.", "#reference",
+                     entered)
     speed: float | None = None
     if speed_mps.strip():
         try:
             speed = float(speed_mps.strip().replace(",", "."))
         except ValueError:
             return _back(request, page, "error",
-                         f"Speed: not a number of m/s: {speed_mps.strip()!r}", "#reference")
+                         f"Speed: not a number of m/s: {speed_mps.strip()!r}", "#reference",
+                         entered)
     try:
         body = references_api.ReferenceCreate(
             passage_id=passage_id, train_type=kind,
             train_subtype=train_subtype.strip() or None, speed_mps=speed,
         )
     except ValidationError as err:
-        return _back(request, page, "error", _validation_message(err), "#reference")
+        return _back(request, page, "error", _validation_message(err), "#reference",
+                     entered)
     try:
         ref = references_api.label_reference(
             code=code, body=body, read=read, session=session, store=store, settings=settings,
             who=who,
         )
     except ProblemError as exc:
-        return _back(request, page, "error", exc.detail, "#reference")
+        return _back(request, page, "error", exc.detail, "#reference", entered)
     what = ref.train_type + (f" / {ref.train_subtype}" if ref.train_subtype else "")
     return _back(
         request, page, "ok",

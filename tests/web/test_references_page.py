@@ -32,10 +32,11 @@ PASSWORD = "a-long-password-1"
 X2_SPEED = 42.0
 
 
-def _synthetic(train: str, speed: float, seed: int) -> bytes:
+def _synthetic(train: str, speed: float, seed: int, meta: dict[str, str] | None = None) -> bytes:
     from app.processing.synthetic import TRAINS, passage_file_bytes, simulate_passage
 
-    return passage_file_bytes(simulate_passage(TRAINS[train], speed, seed=seed), fmt="npz")
+    return passage_file_bytes(simulate_passage(TRAINS[train], speed, seed=seed), fmt="npz",
+                              metadata=meta)
 
 
 def _one_bogie_csv(fs_hz: float = 2000.0) -> bytes:
@@ -54,6 +55,7 @@ class Site:
     x2: int  # passage id: an X2 train, result speed "estimated"
     x2_b: int  # a second X2 train
     one_bogie: int  # a valid file that cannot be a reference
+    x31_meta: int  # an X31 train whose file has speed_mps metadata (38.0)
 
     def login(self, username: str) -> str:
         """Sign in through the login form (cookie session); the session's CSRF token."""
@@ -100,7 +102,8 @@ def _store_result(client: TestClient, pid: int, speed: float, source: str) -> No
 @pytest.fixture(scope="module")
 def files() -> dict[str, bytes]:
     return {"x2": _synthetic("X2", X2_SPEED, 1), "x2_b": _synthetic("X2", 47.0, 4),
-            "one_bogie": _one_bogie_csv()}
+            "one_bogie": _one_bogie_csv(),
+            "x31_meta": _synthetic("X31", 38.0, 5, {"speed_mps": "38.0"})}
 
 
 @pytest.fixture
@@ -123,7 +126,7 @@ def site(tmp_path, files) -> Iterator[Site]:
             for role in ("viewer", "engineer", "admin"):
                 users_repo.create_user(s, f"{role}1", PASSWORD, role)
             s.commit()
-        yield Site(c, ids["x2"], ids["x2_b"], ids["one_bogie"])
+        yield Site(c, ids["x2"], ids["x2_b"], ids["one_bogie"], ids["x31_meta"])
 
 
 def _label(site: Site, pid: int, csrf: str | None, **form: str):
@@ -212,6 +215,18 @@ def test_speed_prefilled_only_from_a_known_speed(site: Site, source: str, prefil
     assert ("required" in speed) is not prefilled
 
 
+def test_empty_speed_takes_the_files_metadata(site: Site) -> None:
+    csrf = site.login("engineer1")
+    page = site.client.get(f"/passages/{site.x31_meta}").text
+    speed = re.search(r'<input type="number" name="speed_mps"[^>]*>', page).group(0)
+    assert "required" not in speed and 'placeholder="38.0"' in speed
+    assert "the speed in the file's metadata (38.0 m/s) is used" in html.unescape(page)
+    page = _follow(site, _label(site, site.x31_meta, csrf, train_type="X31", speed_mps=""))
+    assert "at 38.0 m/s" in _flash(page) and "from the file's metadata" in html.unescape(page)
+    (ref,) = site.references()
+    assert (ref["train_type"], ref["speed_mps"], ref["speed_source"]) == ("X31", 38.0, "file")
+
+
 def test_viewer_sees_the_label_read_only_and_is_refused(site: Site) -> None:
     viewer_csrf = site.login("viewer1")
     page = site.client.get(f"/passages/{site.x2}").text
@@ -274,11 +289,10 @@ def test_wrong_input_shows_the_problem_detail(site: Site) -> None:
         # (form, expected text in the message); the API's detail where the API refuses.
         ({"speed_mps": ""}, "the train's known speed is needed"),  # estimated, no metadata
         ({"speed_mps": "fast"}, "Speed: not a number of m/s: 'fast'"),
-        ({"speed_mps": "200"}, "Speed: Input should be less than or equal to 150"),
-        ({"train_type": ""}, "Train type: choose one"),
+        ({"speed_mps": "1000"}, "Speed: Input should be less than or equal to"),  # the API's
+        ({"train_type": "", "train_type_other": " "}, "Train type: choose one"),
         ({"train_type": "other", "train_type_other": "<b>X9</b>"},
          "Train type: use letters, digits, space"),
-        ({"train_type": "X2", "train_type_other": "X9"}, "choose “other” to use 'X9'"),
     ]
     for form, expected in cases:
         page = _follow(site, _label(site, site.x2, csrf, **form))
@@ -287,12 +301,24 @@ def test_wrong_input_shows_the_problem_detail(site: Site) -> None:
         assert "<b>X9</b>" not in page  # escaped, never markup
         # The form is still there to correct the input.
         assert f'action="/passages/{site.x2}/reference"' in page
+    # What was typed is shown again, to be corrected (escaped).
+    page = _follow(site, _label(site, site.x2, csrf, train_type="other", speed_mps="41.5",
+                                train_type_other="<b>X9</b>", train_subtype="long"))
+    assert '<option value="other" selected>' in page
+    assert 'name="train_type_other" maxlength="64" placeholder="e.g. X2/X31" class="mid" ' \
+        'value="&lt;b&gt;X9&lt;/b&gt;"' in page
+    assert 'value="long"' in page and 'value="41.5"' in page
+    # ... once: the next visit shows the empty form.
+    page = site.client.get(f"/passages/{site.x2}").text
+    assert 'value="41.5"' not in page and "<option value=\"other\" selected>" not in page
     page = _follow(site, _label(site, site.one_bogie, csrf))
     assert f"passage {site.one_bogie} cannot serve as a reference" in _flash(page)
     assert site.references() == [] and site.audit("reference.label") == []
 
     # Refusals of the repository's rules: already labelled, a label in two classes.
-    assert _label(site, site.x2, csrf).status_code == 303
+    # (A chosen type wins over text left in the other field.)
+    assert _label(site, site.x2, csrf, train_type_other="X9").status_code == 303
+    assert [x["train_type"] for x in site.references()] == ["X2"]
     page = _follow(site, _label(site, site.x2, csrf))
     assert "is already reference" in _flash(page)
     page = _follow(site, _label(site, site.x2_b, csrf, train_type="freight",
@@ -332,8 +358,8 @@ def test_reprocess_button_needs_the_confirmation(site: Site) -> None:
     assert jobs() == before and site.audit("reprocess") == []
     r = site.client.post(f"/crossings/{CODE}/reprocess",
                          data={"csrf_token": csrf, "confirm": "yes"}, follow_redirects=False)
-    assert _flash(_follow(site, r)).startswith(f"ok: 3 passages of {CODE} queued")
-    assert jobs() == before + 3
+    assert _flash(_follow(site, r)).startswith(f"ok: 4 passages of {CODE} queued")
+    assert jobs() == before + 4
     (event,) = site.audit("reprocess")
     assert (event.actor, event.target) == ("user:engineer1", CODE)
     assert site.client.post("/crossings/NOPE-1/reprocess",
