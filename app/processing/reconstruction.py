@@ -368,7 +368,7 @@ def low_sinusoid_sum(amp: np.ndarray, n_fft: int, n_samples: int, step: int = 64
     if p == 0:
         return np.zeros(n_samples)
     grid = n_fft // step
-    if p >= grid:
+    if 2 * p >= grid:
         raise ValueError("too many bins for the block step")
     theta = 2.0 * np.pi / n_fft
     half = step // 2
@@ -383,13 +383,15 @@ def low_sinusoid_sum(amp: np.ndarray, n_fft: int, n_samples: int, step: int = 64
     b[0] = amp * np.exp(1j * theta * k * half)
     for m in range(1, m_terms):
         b[m] = b[m - 1] * (1j * theta * k / m)
-    coef = np.zeros((m_terms, grid), dtype=complex)
+    # Only Re(D_m) is needed (s is real): an irfft of half the size of the complex ifft, whose
+    # 2/grid scale goes into the (M x step) powers.
+    coef = np.zeros((m_terms, grid // 2 + 1), dtype=complex)
     coef[:, 1 : p + 1] = b
     n_blocks = -(-n_samples // step)
-    d = sfft.ifft(coef, axis=1, workers=1)[:, :n_blocks] * grid  # (M, blocks)
+    d = sfft.irfft(coef, n=grid, axis=1, workers=1)[:, :n_blocks]  # Re(D_m) * 2 / grid
     s = np.arange(step, dtype=np.float64) - half
-    powers = s[None, :] ** np.arange(m_terms)[:, None]  # (M, step)
-    return (d.real.T @ powers).reshape(-1)[:n_samples]
+    powers = s[None, :] ** np.arange(m_terms)[:, None] * (0.5 * grid)  # (M, step)
+    return (d.T @ powers).reshape(-1)[:n_samples]
 
 
 def integrate_acceleration(
@@ -824,7 +826,7 @@ class CutoffProblem:
         """
         amp = (2.0 / self.n_fft) * self.delta[:p]
         step = 64
-        while step > 1 and self.n_fft // step <= p:
+        while step > 1 and self.n_fft // step <= 2 * p:
             step //= 2
         d = full_band - low_sinusoid_sum(amp, self.n_fft, self.n, step=step)
         d += self.spec[0].real / self.n_fft
