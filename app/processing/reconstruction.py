@@ -588,7 +588,13 @@ def _rest_noise_psd(acc_g: np.ndarray, fs_hz: float, rest: np.ndarray) -> float:
     At rest the sleeper carries no load, so what the sensor sees there is the noise floor.
     """
     segs = segments(rest)
-    pieces = [acc_g[a:b] - acc_g[a:b].mean() for a, b in segs if b - a >= 16]
+    pieces, total = [], 0
+    for a, b in segs:
+        if b - a >= 16:
+            pieces.append(acc_g[a:b] - acc_g[a:b].mean())
+            total += b - a
+            if total >= 32768:  # only the first 2^15 samples are used below
+                break
     if not pieces:
         return 0.0
     x = np.concatenate(pieces)
