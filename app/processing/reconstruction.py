@@ -22,6 +22,11 @@ removes bins 1..p), so all candidates in (0, fmax] are built from ONE inverse FF
 one batch (``cutoff_search="exhaustive"``). ``"two_stage"`` is the paper's scan (0.2 Hz steps,
 then every bin within 0.2 Hz of the best), one full inverse FFT per visited candidate, scored on
 exactly the same coarse samples with the same operator, so the two are directly comparable.
+
+The N-point transforms define the result; for short records the exhaustive (or fixed) search
+evaluates it without them (``fft_path``): the low bins from a chirp-z transform and the output
+from a length ~2T convolution with the cached FDI kernel (:func:`full_band_conv`), equal to the
+N-point result to rounding. The two-stage reference always uses the N-point transforms.
 """
 
 from __future__ import annotations
