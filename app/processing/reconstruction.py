@@ -22,6 +22,11 @@ removes bins 1..p), so all candidates in (0, fmax] are built from ONE inverse FF
 one batch (``cutoff_search="exhaustive"``). ``"two_stage"`` is the paper's scan (0.2 Hz steps,
 then every bin within 0.2 Hz of the best), one full inverse FFT per visited candidate, scored on
 exactly the same coarse samples with the same operator, so the two are directly comparable.
+
+The N-point transforms define the result; for short records the exhaustive (or fixed) search
+evaluates it without them (``fft_path``): the low bins from a chirp-z transform and the output
+from a length ~2T convolution with the cached FDI kernel (:func:`full_band_conv`), equal to the
+N-point result to rounding. The two-stage reference always uses the N-point transforms.
 """
 
 from __future__ import annotations
@@ -368,7 +373,7 @@ def low_sinusoid_sum(amp: np.ndarray, n_fft: int, n_samples: int, step: int = 64
     if p == 0:
         return np.zeros(n_samples)
     grid = n_fft // step
-    if p >= grid:
+    if 2 * p >= grid:
         raise ValueError("too many bins for the block step")
     theta = 2.0 * np.pi / n_fft
     half = step // 2
@@ -383,13 +388,15 @@ def low_sinusoid_sum(amp: np.ndarray, n_fft: int, n_samples: int, step: int = 64
     b[0] = amp * np.exp(1j * theta * k * half)
     for m in range(1, m_terms):
         b[m] = b[m - 1] * (1j * theta * k / m)
-    coef = np.zeros((m_terms, grid), dtype=complex)
+    # Only Re(D_m) is needed (s is real): an irfft of half the size of the complex ifft, whose
+    # 2/grid scale goes into the (M x step) powers.
+    coef = np.zeros((m_terms, grid // 2 + 1), dtype=complex)
     coef[:, 1 : p + 1] = b
     n_blocks = -(-n_samples // step)
-    d = sfft.ifft(coef, axis=1, workers=1)[:, :n_blocks] * grid  # (M, blocks)
+    d = sfft.irfft(coef, n=grid, axis=1, workers=1)[:, :n_blocks]  # Re(D_m) * 2 / grid
     s = np.arange(step, dtype=np.float64) - half
-    powers = s[None, :] ** np.arange(m_terms)[:, None]  # (M, step)
-    return (d.real.T @ powers).reshape(-1)[:n_samples]
+    powers = s[None, :] ** np.arange(m_terms)[:, None] * (0.5 * grid)  # (M, step)
+    return (d.T @ powers).reshape(-1)[:n_samples]
 
 
 def integrate_acceleration(
@@ -586,7 +593,13 @@ def _rest_noise_psd(acc_g: np.ndarray, fs_hz: float, rest: np.ndarray) -> float:
     At rest the sleeper carries no load, so what the sensor sees there is the noise floor.
     """
     segs = segments(rest)
-    pieces = [acc_g[a:b] - acc_g[a:b].mean() for a, b in segs if b - a >= 16]
+    pieces, total = [], 0
+    for a, b in segs:
+        if b - a >= 16:
+            pieces.append(acc_g[a:b] - acc_g[a:b].mean())
+            total += b - a
+            if total >= 32768:  # only the first 2^15 samples are used below
+                break
     if not pieces:
         return 0.0
     x = np.concatenate(pieces)
@@ -645,6 +658,34 @@ def _restoration_bias(
 # --------------------------------------------------------------------------------------------
 # Cut-off search
 # --------------------------------------------------------------------------------------------
+
+
+_PHASOR_BLOCK = 8
+
+
+def _block_phasors(n_fft: int, q: int, n_coarse: int) -> tuple[np.ndarray, np.ndarray]:
+    """exp(i theta b) for b < _PHASOR_BLOCK and exp(i theta _PHASOR_BLOCK) on the coarse grid.
+
+    Cached for short records (<= 8192 coarse samples, 0.1 MB each); long ones compute them.
+    """
+    if n_coarse <= 8192:
+        return _block_phasors_cached(int(n_fft), int(q), int(n_coarse))
+    return _block_phasors_compute(n_fft, q, n_coarse)
+
+
+@lru_cache(maxsize=16)
+def _block_phasors_cached(n_fft: int, q: int, n_coarse: int) -> tuple[np.ndarray, np.ndarray]:
+    z_b, z_blk = _block_phasors_compute(n_fft, q, n_coarse)
+    z_b.flags.writeable = False
+    z_blk.flags.writeable = False
+    return z_b, z_blk
+
+
+def _block_phasors_compute(n_fft: int, q: int, n_coarse: int) -> tuple[np.ndarray, np.ndarray]:
+    theta = 2.0 * np.pi / n_fft * np.arange(0, n_coarse * q, q)
+    z_b = np.exp(1j * theta[None, :] * np.arange(_PHASOR_BLOCK)[:, None])
+    z_blk = np.exp(1j * theta * _PHASOR_BLOCK)
+    return z_b, z_blk
 
 
 class CutoffProblem:
@@ -742,11 +783,10 @@ class CutoffProblem:
         scores = np.empty(self.p_max)
         amp = (2.0 / self.n_fft) * self.delta
         theta = 2.0 * np.pi / self.n_fft * self.nc
-        blk = 8
+        blk = _PHASOR_BLOCK
         # exp(i theta b), b < blk, exact; rows of a chunk are exp(i theta (k0+1)) (exact) times
         # exp(i theta blk a) (short cumprod) times these: at most ~20 rounding steps per phasor.
-        z_b = np.exp(1j * theta[None, :] * np.arange(blk)[:, None])
-        z_blk = np.exp(1j * theta * blk)
+        z_b, z_blk = _block_phasors(self.n_fft, self.q, self.nc.size)
         for k0 in range(0, self.p_max, chunk):
             m = min(chunk, self.p_max - k0)
             n_a = -(-m // blk)
@@ -761,7 +801,8 @@ class CutoffProblem:
             im = np.multiply(ph.imag, a.imag, out=ph.real)  # reuse ph: no third buffer
             cand -= im  # Re(amp * phasor), the bin's sinusoid
             del ph, im
-            np.cumsum(cand, axis=0, out=cand)
+            for i in range(1, m):  # cumulative sum over bins, row by row (2.5x np.cumsum's time)
+                np.add(cand[i - 1], cand[i], out=cand[i])
             np.subtract(run[None, :], cand, out=cand)
             ps = np.arange(k0 + 1, k0 + m + 1)
             d_bd = self.baseline.apply(cand)
@@ -798,7 +839,7 @@ class CutoffProblem:
         """
         amp = (2.0 / self.n_fft) * self.delta[:p]
         step = 64
-        while step > 1 and self.n_fft // step <= p:
+        while step > 1 and self.n_fft // step <= 2 * p:
             step //= 2
         d = full_band - low_sinusoid_sum(amp, self.n_fft, self.n, step=step)
         d += self.spec[0].real / self.n_fft
