@@ -23,7 +23,8 @@ Implementations
 ---------------
 ``FilesystemStore(root)`` (this module): one file per key under ``root/ab/cd/<key>``. A write
 goes to a temporary file in ``root/.tmp`` (same file system, so the rename is atomic), is
-fsync'ed, renamed into place, and the directory entry is fsync'ed too. A crash leaves either
+fsync'ed, renamed into place, and the directory entry is fsync'ed too (as are the entries of
+``ab/`` and ``ab/cd/`` in their parents when the write created them). A crash leaves either
 the whole file or nothing under its key; at worst an orphan in ``.tmp`` that
 ``FilesystemStore.cleanup_tmp`` removes (it runs when the store is opened).
 
