@@ -87,3 +87,60 @@ def test_network_clock_is_the_newest_passage_by_index_seeks(engine, session_fact
                 for r in s.connection().exec_driver_sql(f"EXPLAIN QUERY PLAN {sql}", params)
             )
             assert "SEARCH passages USING COVERING INDEX" in plan and "crossing_id=?" in plan, plan
+
+
+def test_projection_from_cached_days_equals_the_full_window(
+    engine, session_factory, monkeypatch
+) -> None:
+    from app.db import alerts_hook as hook
+    from app.db.results import store_result  # noqa: F401  (the worker's write path)
+    from app.monitoring.forecast import project_limit
+
+    # A crossing in warning, 4 passages a day for 70 days, rising towards the 3 mm limit.
+    add_results(
+        session_factory,
+        "W-1",
+        280,
+        disp_fn=lambda i: 2.3 + 0.002 * i + 0.05 * ((i * 7) % 5 - 2),
+        every=dt.timedelta(hours=6),
+    )
+    cfg = hook.DEFAULT_CONFIG
+    real = q.trend_rows
+
+    def full(s, cid, now):  # the former computation: every passage of the window
+        rows = real(
+            s, cid, now - dt.timedelta(days=cfg.trend_window_days), now + dt.timedelta(seconds=1),
+            indicators=("max_disp_mm",),
+        )  # fmt: skip
+        return project_limit(
+            rows["recorded_at"], rows["max_disp_mm"].to_numpy(float), cfg.limit_mm,
+            now=__import__("pandas").Timestamp(now), window_days=cfg.trend_window_days,
+        )  # fmt: skip
+
+    hook._DAY_CACHE.clear()
+    rows_read: list[int] = []
+
+    def counting(*a, **kw):
+        out = real(*a, **kw)
+        rows_read.append(len(out))
+        return out
+
+    monkeypatch.setattr(hook.q, "trend_rows", counting)
+    with session_factory() as s:
+        cid = s.scalar(select(Crossing.id).where(Crossing.code == "W-1"))
+    for k, now in enumerate(T0 + dt.timedelta(days=65, hours=h) for h in (0, 5, 6, 30, 31)):
+        if k == 3:  # reprocess an old day: its stored value changes, the cache must notice
+            from app.db.models import PassageResult
+
+            with session_factory() as s, s.begin():
+                r = s.scalar(select(PassageResult).where(PassageResult.passage_id == 100))
+                r.max_disp_mm = 2.95
+        rows_read.clear()
+        with session_factory() as s:
+            got = hook.displacement_projection(s, cid, cfg, now)
+            want = full(s, cid, now)
+        assert got == want, (k, got, want)
+        if k == 0:  # cold: the whole window (60 days, 4 a day)
+            assert sum(rows_read) >= 230, rows_read
+        else:  # warm: the partial first day, the newest days, a reprocessed day; no more
+            assert len(rows_read) <= 3 and sum(rows_read) <= 16, rows_read
