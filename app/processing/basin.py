@@ -62,6 +62,49 @@ class BasinFit:
     amplitude_rel_std: float = float("nan")
 
 
+_PHASOR_BLOCK = 32
+
+
+def _phasors(om0: float, dom: float, n_bins: int, t: np.ndarray) -> np.ndarray:
+    """exp(-i (om0 + dom k) t_j) for k < n_bins (rows) and every t_j (columns).
+
+    Why: the basin model and fit need this matrix on thousands of uniformly spaced bins; one
+    complex exp per element is most of their cost. Rows k = B a + b are exp(-i om0 t) times
+    exp(-i dom B t)^a (a short cumulative product, a <= ~70 for 80 Hz at 5 s) times
+    exp(-i dom b t) (exact), so only (B + 2) exps per axle are evaluated; the phase error grows
+    by ~1e-16 per product step, the same order as the rounding of the exp argument itself.
+    """
+    t = np.asarray(t, dtype=np.float64)
+    blk = _PHASOR_BLOCK
+    n_a = -(-n_bins // blk)
+    u = np.empty((n_a, t.size), dtype=complex)
+    u[0] = np.exp(-1j * om0 * t)
+    if n_a > 1:
+        u[1:] = np.exp(-1j * (dom * blk) * t)
+        np.cumprod(u, axis=0, out=u)
+    vb = np.exp(-1j * np.outer(dom * np.arange(blk), t))  # (blk, n)
+    z = (u[:, None, :] * vb[None, :, :]).reshape(n_a * blk, t.size)
+    return z[:n_bins]
+
+
+def _phasor_sum(om0: float, dom: float, n_bins: int, t: np.ndarray, amp: np.ndarray) -> np.ndarray:
+    """sum_j amp_j exp(-i (om0 + dom k) t_j) for k < n_bins, as :func:`_phasors` @ amp.
+
+    The (blocks x axles) @ (axles x B) product never forms the (bins x axles) matrix.
+    """
+    t = np.asarray(t, dtype=np.float64)
+    blk = _PHASOR_BLOCK
+    n_a = -(-n_bins // blk)
+    u = np.empty((n_a, t.size), dtype=complex)
+    u[0] = np.exp(-1j * om0 * t)
+    if n_a > 1:
+        u[1:] = np.exp(-1j * (dom * blk) * t)
+        np.cumprod(u, axis=0, out=u)
+    u *= np.asarray(amp, dtype=np.float64)
+    vb = np.exp(-1j * np.outer(dom * np.arange(blk), t))  # (blk, n)
+    return (u @ vb.T).reshape(-1)[:n_bins]
+
+
 def winkler_spectrum(xi_per_m: np.ndarray, beta_per_m: float) -> np.ndarray:
     """Fourier transform of exp(-b|x|)(cos b|x| + sin b|x|), m (real, even)."""
     b = beta_per_m
@@ -127,7 +170,8 @@ def fit_basins(
     om = 2.0 * np.pi * fs_hz / n_fft * k
     y = spec[k]
     wt = om**weight_exponent
-    z = np.exp(-1j * np.outer(om, t))  # (K, n_axles)
+    dom = 2.0 * np.pi * fs_hz / n_fft * stride  # uniform bins: phasors by products
+    z = _phasors(float(om[0]), dom, k.size, t)  # exp(-i om t), (K, n_axles)
     if float(np.sum(wt * np.abs(y) ** 2)) <= 0 or t.size == 0:
         return BasinFit(1.0, 0.0, np.zeros(t.size), 1.0)
 
@@ -136,13 +180,19 @@ def fit_basins(
     # (zr^T diag(w_b) zr + zi^T diag(w_b) zi); long trains (K n^2 large) keep the per-beta loop,
     # whose memory is O(K n).
     batched = k.size * t.size * t.size <= 2_000_000
-    zrt, zit = zr.T[None, :, :], zi.T[None, :, :]
+    # Re(conj(z_ki) z_kj) per bin, once for the three scans: each scan's Gram matrices are then
+    # one (n_beta x K) @ (K x n^2) product.
+    pair = None
+    if batched:
+        pair = zr[:, :, None] * zr[:, None, :]
+        pair += zi[:, :, None] * zi[:, None, :]
+        pair = pair.reshape(k.size, t.size * t.size)
 
     def scan_loop(betas: np.ndarray, deltas: np.ndarray, wt: np.ndarray) -> tuple:
         # Reference form (one Cholesky per beta); used when a Gram matrix is not definite.
         yy = float(np.sum(wt * np.abs(y) ** 2))
         best = (np.inf, 1.0, 0.0, np.zeros(t.size), yy)
-        shift = np.exp(1j * np.outer(om, deltas) / v)  # (K, n_delta)
+        shift = _phasors(float(om[0]), dom, k.size, -deltas / v)  # exp(i om delta / v)
         for b in betas:
             g = winkler_spectrum(om / v, float(b)) * (fs_hz / v)  # sampled-DFT scale
             gm = ((z.conj().T * (wt * g * g)) @ z).real
@@ -166,11 +216,10 @@ def fit_basins(
         yy = float(np.sum(wt * np.abs(y) ** 2))
         nb, nd, na = betas.size, deltas.size, t.size
         g = winkler_spectrum((om / v)[None, :], betas[:, None]) * (fs_hz / v)  # (nb, K)
-        w = (wt * g * g)[:, None, :]  # (nb, 1, K)
-        gm = (zrt * w) @ zr + (zit * w) @ zi  # (nb, n, n)
+        gm = ((wt * g * g) @ pair).reshape(nb, na, na)  # zr^T diag(w_b) zr + zi^T diag(w_b) zi
         reg = 1e-12 * np.trace(gm, axis1=1, axis2=2) / na
         gm[:, np.arange(na), np.arange(na)] += reg[:, None]
-        shift = np.exp(1j * np.outer(om, deltas) / v)  # (K, n_delta)
+        shift = _phasors(float(om[0]), dom, k.size, -deltas / v)  # exp(i om delta / v)
         m = (wt * y)[:, None, None] * g.T[:, :, None] * shift[:, None, :]  # (K, nb, nd)
         m = m.reshape(k.size, nb * nd)
         rhs = (zr.T @ m.real + zi.T @ m.imag).reshape(na, nb, nd).transpose(1, 0, 2)
@@ -200,7 +249,8 @@ def fit_basins(
     # alone still gives them weight and pulls beta. Refit with omega^2 / (1 + N_k / |M_k|^2)
     # (M_k: the first fit), i.e. omega^2 where the basin dominates, omega^2 x SNR where the
     # noise does.
-    m1 = basin_spectrum(BasinFit(b, dl, p, 0.0), k, n_fft, fs_hz, v, t)
+    # (basin_spectrum at the fitted bins, with the phasors already at hand)
+    m1 = winkler_spectrum(om / v, b) * (fs_hz / v) * np.exp(-1j * om * dl / v) * (z @ p)
     noise = n_samples * fs_hz * 0.5 * noise_psd / om**4
     wt2 = wt / (1.0 + noise / np.maximum(np.abs(m1) ** 2, 1e-300))
     # The reweighting moves the optimum by a few grid steps at most: a fine scan around it.
@@ -261,6 +311,12 @@ def basin_spectrum(
     g = winkler_spectrum(om / v, fit.beta_per_m) * (fs_hz / v)
     phase = np.exp(-1j * om * fit.delta_m / v)
     t = np.asarray(axle_times_s, dtype=np.float64)
+    kb = np.asarray(bins)
+    if kb.size >= 2 and t.size and np.all(np.diff(kb) == kb[1] - kb[0]):
+        # Uniform bins (every caller): phasors by blocked products, no (bins x axles) matrix.
+        dom = 2.0 * np.pi * fs_hz / n_fft * float(kb[1] - kb[0])
+        zp = _phasor_sum(float(om[0]), dom, om.size, t, fit.amplitude_mm)
+        return g * phase * zp
     # Blocks of bins keep the (bins x axles) phasor matrix small for long recordings.
     step = max(1, 2**18 // max(1, t.size))
     zp = np.empty(om.size, dtype=complex)
@@ -281,6 +337,7 @@ def shrink_residual(
     noise_psd: float,
     *,
     smooth_hz: float = 1.0,
+    model: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Wiener-type estimate of measured bins above f_p: model + W (measured - model).
 
@@ -311,6 +368,8 @@ def shrink_residual(
     smooth_hz : float
         Width of the moving average of the residual power, Hz (results were flat for
         0.3-4 Hz on the dev sets).
+    model : ndarray, complex, shape (K,), optional
+        ``basin_spectrum(fit, bins, ...)`` if the caller already has it (saves recomputing it).
 
     Returns
     -------
@@ -321,8 +380,9 @@ def shrink_residual(
     """
     k = np.asarray(bins)
     om = 2.0 * np.pi * fs_hz / n_fft * k
-    m = basin_spectrum(fit, k, n_fft, fs_hz, speed_mps, axle_times_s)
-    r = measured - m
+    if model is None:
+        model = basin_spectrum(fit, k, n_fft, fs_hz, speed_mps, axle_times_s)
+    r = measured - model
     noise = n_samples * fs_hz * 0.5 * noise_psd / om**4  # E|D_k|^2 of the noise, mm^2
     size = max(1, round(smooth_hz * n_fft / fs_hz))
     pr = uniform_filter1d(np.abs(r) ** 2, size=size, mode="nearest")

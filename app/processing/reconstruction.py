@@ -1089,7 +1089,13 @@ def reconstruct_displacement(
                 n_samples=n,
             )
             k15 = max(p_max, int(np.floor(15.0 * n_fft / fs_hz)))
-            model = basin_spectrum(fit, np.arange(k15 + 1), n_fft, fs_hz, speed_mps, axle_times_s)
+            # One model spectrum for the bias (bins 0..k15) and, after the search, the
+            # Wiener-type estimate (bins p_opt+1..k_hi <= shrink_fmax_hz): sliced, not redone.
+            k_model = max(k15, min(spec.size - 1, int(np.floor(shrink_fmax_hz * n_fft / fs_hz))))
+            model_all = basin_spectrum(
+                fit, np.arange(k_model + 1), n_fft, fs_hz, speed_mps, axle_times_s
+            )
+            model = model_all[: k15 + 1]
             bias_k, tail_k, rho, noise_psd = _restoration_bias(
                 spec, model, n_fft, n, fs_hz, acc_g, rest, p_max, psd=noise_psd
             )
@@ -1179,15 +1185,28 @@ def reconstruct_displacement(
         # of the correction); the search result and its objective are left as they are.
         k = np.arange(p_opt + 1, k_hi + 1)
         change, w = shrink_residual(
-            spec[k], fit, k, n_fft, n, fs_hz, speed_mps, axle_times_s, params["noise_psd_mm2_s4_hz"]
+            spec[k],
+            fit,
+            k,
+            n_fft,
+            n,
+            fs_hz,
+            speed_mps,
+            axle_times_s,
+            params["noise_psd_mm2_s4_hz"],
+            model=model_all[p_opt + 1 : k_hi + 1],
         )
         q2 = min(q, _decimation(fs_hz, 16.0 * shrink_fmax_hz, n_fft))
         part = np.zeros(n_fft // q2 // 2 + 1, dtype=complex)
         part[k] = change
         corr = sfft.irfft(part, n=n_fft // q2, workers=1)[: -(-n // q2)] / q2
-        grid = np.arange(corr.size) * q2
-        for a in range(0, n, 1 << 18):  # in place, in blocks: no full-length temporaries
-            d_int[a : a + (1 << 18)] += np.interp(np.arange(a, min(n, a + (1 << 18))), grid, corr)
+        # Linear interpolation from the regular grid (np.interp's arithmetic, no search), in
+        # blocks of whole grid steps: no full-length temporaries.
+        blk = (1 << 18) // q2
+        for a in range(0, corr.size, blk):
+            lo, hi = a * q2, min(n, (a + blk) * q2)
+            seg = corr[a : min(corr.size, a + blk + 1)]
+            d_int[lo:hi] += _interp_regular(seg, q2, hi - lo)
         dc = dc + corr[:: q // q2][: dc.size]
         params.update(shrink_fmax_hz=shrink_fmax_hz, shrink_mean_weight=float(np.mean(w)))
     base_c = final_op.apply(dc)
