@@ -43,7 +43,10 @@ def _sqlite_on_connect(dbapi_connection: Any, _record: Any) -> None:
         cur.execute(f"PRAGMA busy_timeout = {SQLITE_BUSY_TIMEOUT_MS}")
         cur.execute("PRAGMA journal_mode = WAL")
         cur.execute("PRAGMA foreign_keys = ON")
-        cur.execute("PRAGMA synchronous = NORMAL")  # durable across process crashes in WAL
+        # FULL: a commit is on disk before it returns, so an acknowledged upload survives a power
+        # loss, not only a process crash (NORMAL in WAL mode may lose the last commits). It costs
+        # one WAL fsync per commit (0.2 ms on this machine's disk).
+        cur.execute("PRAGMA synchronous = FULL")
     finally:
         cur.close()
 
