@@ -742,6 +742,7 @@ class CutoffProblem:
             raise ValueError("decimation must divide n_fft")
         self.nc = np.arange(0, n_samples, decimation)
         self.irffts = 0
+        self.best_coarse: np.ndarray | None = None
 
     def full_band(self) -> np.ndarray:
         """Full-rate displacement of the spectrum as given (bins 1..p_max not replaced)."""
@@ -770,6 +771,8 @@ class CutoffProblem:
 
         Candidates are built on the coarse grid as the full-band result minus cumulative sums of
         the low-bin sinusoids, ``chunk`` bins at a time (bounded memory for 120 s recordings).
+        The coarse samples of the best candidate are kept in ``self.best_coarse`` (what
+        :meth:`from_full_band` would recompute with one more small inverse FFT).
 
         Returns
         -------
@@ -787,6 +790,7 @@ class CutoffProblem:
         # exp(i theta b), b < blk, exact; rows of a chunk are exp(i theta (k0+1)) (exact) times
         # exp(i theta blk a) (short cumprod) times these: at most ~20 rounding steps per phasor.
         z_b, z_blk = _block_phasors(self.n_fft, self.q, self.nc.size)
+        best: float | None = None
         for k0 in range(0, self.p_max, chunk):
             m = min(chunk, self.p_max - k0)
             n_a = -(-m // blk)
@@ -796,18 +800,19 @@ class CutoffProblem:
                 z_a[1:] = z_blk
                 np.cumprod(z_a, axis=0, out=z_a)
             ph = (z_a[:, None, :] * z_b[None, :, :]).reshape(n_a * blk, -1)[:m]
-            a = amp[k0 : k0 + m, None]
-            cand = ph.real * a.real
-            im = np.multiply(ph.imag, a.imag, out=ph.real)  # reuse ph: no third buffer
-            cand -= im  # Re(amp * phasor), the bin's sinusoid
-            del ph, im
+            ph *= amp[k0 : k0 + m, None]  # amp * phasor: Re() is the bin's sinusoid
             for i in range(1, m):  # cumulative sum over bins, row by row (2.5x np.cumsum's time)
-                np.add(cand[i - 1], cand[i], out=cand[i])
-            np.subtract(run[None, :], cand, out=cand)
+                np.add(ph[i - 1], ph[i], out=ph[i])
+            cand = np.subtract(run[None, :], ph.real)
+            del ph
             ps = np.arange(k0 + 1, k0 + m + 1)
             d_bd = self.baseline.apply(cand)
             np.subtract(cand, d_bd, out=d_bd)
-            scores[k0 : k0 + m] = self.score(d_bd, ps)
+            sc = self.score(d_bd, ps)
+            scores[k0 : k0 + m] = sc
+            j = int(np.argmin(sc))
+            if best is None or sc[j] < best:  # first minimum, as np.argmin over all scores
+                best, self.best_coarse = float(sc[j]), cand[j].copy()
             run = cand[-1].copy()
         return scores
 
@@ -828,12 +833,18 @@ class CutoffProblem:
         score = self.score((dc - self.baseline.apply(dc))[None, :], np.array([p]))
         return float(score[0]), d, dc
 
-    def from_full_band(self, p: int, full_band: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    def from_full_band(
+        self,
+        p: int,
+        full_band: np.ndarray,
+        known: tuple[float, np.ndarray] | None = None,
+    ) -> tuple[float, np.ndarray, np.ndarray]:
         """Candidate p from the full-band output of :func:`full_band_conv`, no N-point IFFT.
 
         ``full_band`` has every bin of the spectrum except DC; candidate p is that plus the DC
         bin minus the low sinusoids of bins 1..p (:func:`low_sinusoid_sum`). Same result as
-        :meth:`candidate` to rounding, and ``self.spec`` may hold only the low bins.
+        :meth:`candidate` to rounding, and ``self.spec`` may hold only the low bins. ``known``:
+        (score, coarse samples) of candidate p if already computed (:meth:`exhaustive`).
 
         Returns (score, full-rate displacement, coarse samples).
         """
@@ -843,6 +854,8 @@ class CutoffProblem:
             step //= 2
         d = full_band - low_sinusoid_sum(amp, self.n_fft, self.n, step=step)
         d += self.spec[0].real / self.n_fft
+        if known is not None:
+            return float(known[0]), d, known[1]
         s = self.spec[: self.n_fft // (2 * self.q) + 1].copy()
         s[1 : p + 1] = self.low[:p]
         dc = self.coarse(s)
@@ -1156,17 +1169,23 @@ def reconstruct_displacement(
 
     prob = CutoffProblem(spec, n_fft, n, fs_hz, q, p_max, crit_op, score, low_spec)
     t_search = time.thread_time()
+    known: tuple[float, np.ndarray] | None = None
     if cutoff_hz is not None or cutoff_search == "exhaustive":
         if cutoff_hz is not None:
             p_opt = max(0, int(np.floor(cutoff_hz * n_fft / fs_hz + 1e-9)))
         else:
-            p_opt = int(np.argmin(prob.exhaustive())) + 1
+            scores = prob.exhaustive()
+            p_opt = int(np.argmin(scores)) + 1
+            # The search already has the winner's score and coarse samples (equal to what
+            # from_full_band recomputes, to rounding).
+            if prob.best_coarse is not None:
+                known = (float(scores[p_opt - 1]), prob.best_coarse)
         if use_conv:
             if p_opt > p_max:
                 raise ValueError("cutoff_hz above fmax_hz on the convolution path")
             prob.irffts += 1
             full = full_band_conv(a_det, fs_hz, n_fft)
-            objective, d_int, dc = prob.from_full_band(p_opt, full)
+            objective, d_int, dc = prob.from_full_band(p_opt, full, known)
             del full
         else:
             objective, d_int, dc = prob.candidate(p_opt)
