@@ -13,6 +13,8 @@ Two masks:
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 from scipy.ndimage import uniform_filter1d
 
@@ -35,12 +37,9 @@ def quadratic_detrend(x: np.ndarray) -> np.ndarray:
     if n < 3:
         return x - x.mean()
     # Normal equations of the 3-term fit, O(n): centred abscissa keeps them well conditioned.
-    # Dot products instead of temporaries; the trend is evaluated by Horner's rule.
-    u = np.linspace(-1.0, 1.0, n)
-    u2 = u * u
-    s1, s2 = float(u.sum()), float(u2.sum())
-    s3, s4 = float(u2 @ u), float(u2 @ u2)
-    m = np.array([[n, s1, s2], [s1, s2, s3], [s2, s3, s4]])
+    # Dot products instead of temporaries; the trend is evaluated by Horner's rule. The abscissa
+    # and its moments depend on n only: cached for the usual record lengths.
+    u, u2, m = _detrend_basis(n) if n <= _DETREND_CACHE_MAX_N else _detrend_basis_compute(n)
     rhs = np.array([x.sum(), x @ u, x @ u2])
     c = np.linalg.solve(m, rhs)
     trend = c[2] * u
@@ -48,6 +47,27 @@ def quadratic_detrend(x: np.ndarray) -> np.ndarray:
     trend *= u
     trend += c[0]
     return np.subtract(x, trend, out=trend)
+
+
+_DETREND_CACHE_MAX_N = 1 << 18  # 2 x 2 MB per cached length
+
+
+@lru_cache(maxsize=4)
+def _detrend_basis(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    basis = _detrend_basis_compute(n)
+    for arr in basis:
+        arr.flags.writeable = False
+    return basis
+
+
+def _detrend_basis_compute(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Abscissa u on [-1, 1], u^2 and the normal matrix of the quadratic fit for n samples."""
+    u = np.linspace(-1.0, 1.0, n)
+    u2 = u * u
+    s1, s2 = float(u.sum()), float(u2.sum())
+    s3, s4 = float(u2 @ u), float(u2 @ u2)
+    m = np.array([[n, s1, s2], [s1, s2, s3], [s2, s3, s4]])
+    return u, u2, m
 
 
 def paper_at_rest_mask(
