@@ -243,12 +243,13 @@ def low_bins(a: np.ndarray, n_fft: int, n_bins: int) -> np.ndarray:
     a = np.asarray(a, dtype=np.float64)
     half = -(-conv_length(a.size) // 4)  # >= ceil(T / 2), one value per ladder step
     g_spec, c_n, c_k, twiddle = _czt_constants(int(n_fft), half, int(n_bins))
-    z = np.zeros(half, dtype=complex)
+    # Built zero-padded to the transform length and transformed in place (no padded copy).
+    z = np.zeros(g_spec.size, dtype=complex)
     z.real[: min(a.size, half)] = a[:half]
     if a.size > half:
         z.imag[: a.size - half] = a[half:]
-    z *= c_n
-    spec = sfft.fft(z, n=g_spec.size, workers=1)
+    z[:half] *= c_n
+    spec = sfft.fft(z, workers=1, overwrite_x=True)
     spec *= g_spec
     out = sfft.ifft(spec, workers=1, overwrite_x=True)[: 2 * n_bins - 1]
     out *= c_k
