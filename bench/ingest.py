@@ -45,6 +45,7 @@ import time
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import httpx
 import numpy as np
@@ -330,6 +331,30 @@ def descendants_cpu_s(root: int | None = None) -> float:
     return total / os.sysconf("SC_CLK_TCK")
 
 
+def pg_backends_cpu_s(url: str | None) -> float:
+    """CPU seconds used so far by the PostgreSQL backends serving ``url``'s database (their
+    process titles name it); 0 for SQLite, whose work is done in the server's own processes.
+
+    Only backends alive at the time are counted, so take the difference over a run during
+    which the service keeps its connections (the workers' and the API's pools do)."""
+    if not url or not url.startswith("postgresql"):
+        return 0.0
+    from sqlalchemy.engine import make_url
+
+    name = f" {make_url(url).database} ".encode()
+    total = 0
+    for cmd in Path("/proc").glob("[0-9]*/cmdline"):
+        try:
+            if not cmd.read_bytes().startswith(b"postgres: ") or name not in cmd.read_bytes():
+                continue
+            raw = (cmd.parent / "stat").read_text()
+        except OSError:
+            continue
+        fields = raw[raw.rindex(")") + 2 :].split()
+        total += int(fields[11]) + int(fields[12])
+    return total / os.sysconf("SC_CLK_TCK")
+
+
 def pct(values: list[float], q: float) -> float:
     return float(np.percentile(np.asarray(values), q)) if values else float("nan")
 
@@ -383,20 +408,14 @@ def latency_phase(
                     )
 
 
-def finished_counts(url: str) -> dict[str, int]:
+def finished_counts(engine: Any) -> dict[str, int]:
     """Passages by status, read from the database itself (not through the API's /metrics, so
     that polling costs the two cores next to nothing while the workers run)."""
     from sqlalchemy import text
 
-    from app.db.session import make_engine, reader
-
-    engine = reader(make_engine(url))
-    try:
-        with engine.connect() as conn:
-            rows = conn.execute(text("SELECT status, count(*) FROM passages GROUP BY status"))
-            return {str(k): int(v) for k, v in rows}
-    finally:
-        engine.dispose()
+    with engine.connect() as conn:
+        rows = conn.execute(text("SELECT status, count(*) FROM passages GROUP BY status"))
+        return {str(k): int(v) for k, v in rows}
 
 
 def throughput_phase(
@@ -415,7 +434,8 @@ def throughput_phase(
         url = env.get("CROSSMON_DATABASE_URL") or f"sqlite:///{data_dir / 'crossmon.db'}"
         with serve(data_dir, args.workers, env, args.api_workers) as base:
             key = setup_crossing(env, data_dir)
-            srv0, cli0 = descendants_cpu_s(), time.process_time()
+            pg_url = env.get("CROSSMON_DATABASE_URL")
+            srv0, cli0, pg0 = descendants_cpu_s(), time.process_time(), pg_backends_cpu_s(pg_url)
             t0 = time.perf_counter()
             lat, wall, codes = asyncio.run(
                 upload_all(base, key, files, args.upload_clients, CTYPE[args.formats[0]])
@@ -426,10 +446,13 @@ def throughput_phase(
                 f"p95 {pct(lat, 95) * 1e3:.0f} ms while the workers run; load {load()})",
                 flush=True,
             )
+            from app.db.session import make_engine, reader
+
+            engine = reader(make_engine(url, pool_size=1))  # one connection, kept
             deadline = time.monotonic() + args.timeout_s
             next_report = time.monotonic() + 30
             while True:
-                c = finished_counts(url)
+                c = finished_counts(engine)
                 finished = c.get("done", 0) + c.get("rejected", 0) + c.get("failed", 0)
                 if finished >= n or time.monotonic() > deadline:
                     break
@@ -442,14 +465,18 @@ def throughput_phase(
                     )
                 time.sleep(0.25)
             elapsed = time.perf_counter() - t0
+            engine.dispose()
             srv_cpu = descendants_cpu_s() - srv0
             cli_cpu = time.process_time() - cli0
+            pg_cpu = pg_backends_cpu_s(pg_url) - pg0
             print(f"  processed: {c} after {elapsed:.1f} s (load average {load()})")
+            pg = f", PostgreSQL backends {pg_cpu / n * 1e3:.0f} ms" if pg_url else ""
             print(
                 f"  CPU per passage, upload to stored result: server (API + {args.workers} "
-                f"workers) {srv_cpu / n * 1e3:.0f} ms, upload client {cli_cpu / n * 1e3:.0f} ms; "
-                f"CPU-bound ceiling on {os.cpu_count()} cores "
-                f"{(os.cpu_count() or 1) / max(1e-9, (srv_cpu + cli_cpu) / n):.1f} passages/s"
+                f"workers) {srv_cpu / n * 1e3:.0f} ms{pg}, upload client "
+                f"{cli_cpu / n * 1e3:.0f} ms; CPU-bound ceiling on {os.cpu_count()} cores "
+                f"{(os.cpu_count() or 1) / max(1e-9, (srv_cpu + cli_cpu + pg_cpu) / n):.1f}"
+                " passages/s"
             )
         job_times(data_dir.parent / "serve.log")
         print(
