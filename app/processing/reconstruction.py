@@ -528,6 +528,16 @@ class SplineBaseline:
         ab[2] = lam * main + self.rest
         self.cb = linalg.cholesky_banded(ab, lower=False, check_finite=False)  # once
         self.wf = self.rest.astype(np.float64)
+        # U = D V with V unit upper triangular (rows of U divided by its diagonal), so that
+        # A = V^T D^2 V: the two banded triangular solves then have no division in their
+        # row-to-row dependency chain (~40 % faster for ~100 right-hand sides), and D^-2 is one
+        # vectorised scaling in between.
+        d = self.cb[2].copy()
+        self.cu = self.cb.copy()
+        self.cu[0, 2:] /= d[:-2]  # U[j-2, j] / d[j-2]
+        self.cu[1, 1:] /= d[:-1]  # U[j-1, j] / d[j-1]
+        self.cu[2] = 1.0
+        self.inv_d2 = (1.0 / (d * d))[:, None]
 
     def apply(self, m: np.ndarray) -> np.ndarray:
         """Baseline of every row of ``m`` (shape (K, Tc) or (Tc,)), same shape."""
@@ -535,11 +545,16 @@ class SplineBaseline:
             return np.zeros_like(m)
         # LAPACK directly on the Fortran-ordered transpose, solved in place: the scipy wrapper's
         # validation and copies cost as much as the solve itself for ~100 right-hand sides.
-        rhs = np.multiply(m, self.wf).T
-        sol, info = lapack.dpbtrs(self.cb, rhs, lower=0, overwrite_b=1)
+        # V^T y = W m, y <- D^-2 y, V x = y (unit diagonals, see __init__).
+        rhs = np.multiply(np.atleast_2d(m), self.wf).T
+        y, info = lapack.dtbtrs(self.cu, rhs, uplo="U", trans="T", diag="U", overwrite_b=1)
         if info != 0:
-            raise linalg.LinAlgError(f"dpbtrs failed ({info})")
-        return sol.T
+            raise linalg.LinAlgError(f"dtbtrs failed ({info})")
+        y *= self.inv_d2
+        sol, info = lapack.dtbtrs(self.cu, y, uplo="U", trans="N", diag="U", overwrite_b=1)
+        if info != 0:
+            raise linalg.LinAlgError(f"dtbtrs failed ({info})")
+        return sol.T.reshape(m.shape)
 
 
 # --------------------------------------------------------------------------------------------
