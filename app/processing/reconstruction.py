@@ -704,6 +704,30 @@ def _block_phasors_compute(n_fft: int, q: int, n_coarse: int) -> tuple[np.ndarra
     return z_b, z_blk
 
 
+def _chunk_phasors(
+    theta: np.ndarray, z_b: np.ndarray, z_blk: np.ndarray, k0: int, m: int
+) -> np.ndarray:
+    """exp(i theta k) for k = k0+1 .. k0+m (rows): exact first row, block steps, exact offsets."""
+    blk = _PHASOR_BLOCK
+    n_a = -(-m // blk)
+    z_a = np.empty((n_a, theta.size), dtype=complex)
+    z_a[0] = np.exp(1j * theta * (k0 + 1))
+    if n_a > 1:
+        z_a[1:] = z_blk
+        np.cumprod(z_a, axis=0, out=z_a)
+    return (z_a[:, None, :] * z_b[None, :, :]).reshape(n_a * blk, -1)[:m]
+
+
+@lru_cache(maxsize=2)
+def _exhaustive_phasors(n_fft: int, q: int, n_coarse: int, p_max: int) -> np.ndarray:
+    """:func:`_chunk_phasors` of bins 1..p_max on the coarse grid, cached (read-only)."""
+    theta = 2.0 * np.pi / n_fft * np.arange(0, n_coarse * q, q)
+    z_b, z_blk = _block_phasors(n_fft, q, n_coarse)
+    ph = _chunk_phasors(theta, z_b, z_blk, 0, p_max)
+    ph.flags.writeable = False
+    return ph
+
+
 class CutoffProblem:
     """All cut-off candidates of one passage, on a shared coarse grid.
 
@@ -802,21 +826,20 @@ class CutoffProblem:
         scores = np.empty(self.p_max)
         amp = (2.0 / self.n_fft) * self.delta
         theta = 2.0 * np.pi / self.n_fft * self.nc
-        blk = _PHASOR_BLOCK
         # exp(i theta b), b < blk, exact; rows of a chunk are exp(i theta (k0+1)) (exact) times
         # exp(i theta blk a) (short cumprod) times these: at most ~20 rounding steps per phasor.
         z_b, z_blk = _block_phasors(self.n_fft, self.q, self.nc.size)
         best: float | None = None
         for k0 in range(0, self.p_max, chunk):
             m = min(chunk, self.p_max - k0)
-            n_a = -(-m // blk)
-            z_a = np.empty((n_a, self.nc.size), dtype=complex)
-            z_a[0] = np.exp(1j * theta * (k0 + 1))
-            if n_a > 1:
-                z_a[1:] = z_blk
-                np.cumprod(z_a, axis=0, out=z_a)
-            ph = (z_a[:, None, :] * z_b[None, :, :]).reshape(n_a * blk, -1)[:m]
-            ph *= amp[k0 : k0 + m, None]  # amp * phasor: Re() is the bin's sinusoid
+            if k0 == 0 and m == self.p_max and m * self.nc.size <= 700_000:
+                # Short records, one chunk: the phasors depend on (N, q, Tc, p_max) only
+                # (<= 11 MB cached, 2.6 MB at 5 s / 20 kHz).
+                ph_all = _exhaustive_phasors(self.n_fft, self.q, self.nc.size, m)
+                ph = np.multiply(ph_all, amp[:, None])
+            else:
+                ph = _chunk_phasors(theta, z_b, z_blk, k0, m)
+                ph *= amp[k0 : k0 + m, None]  # amp * phasor: Re() is the bin's sinusoid
             for i in range(1, m):  # cumulative sum over bins, row by row (2.5x np.cumsum's time)
                 np.add(ph[i - 1], ph[i], out=ph[i])
             cand = np.subtract(run[None, :], ph.real)
