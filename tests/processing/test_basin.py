@@ -5,7 +5,14 @@ from __future__ import annotations
 import numpy as np
 from scipy import fft as sfft
 
-from app.processing.basin import BasinFit, basin_spectrum, fit_basins, shrink_residual
+from app.processing.basin import (
+    BasinFit,
+    _phasors,
+    basin_spectrum,
+    fit_basins,
+    shrink_residual,
+    winkler_spectrum,
+)
 from app.processing.reconstruction import fft_length
 
 FS = 2000.0
@@ -81,3 +88,33 @@ def test_shrink_removes_noise_where_it_dominates() -> None:
     _, w2 = shrink_residual(strong, TRUE, k, n_fft, n, FS, V, AXLES, float(psd[0]))
     hi = (k * FS / n_fft > 20.0) & (k * FS / n_fft < 40.0)
     assert np.median(w2[hi]) > 0.9
+
+
+def test_blocked_phasors_equal_direct_exp() -> None:
+    # The model spectrum uses blocked products for uniform bins; compare with one exp per
+    # element (the former form) on bins that span several blocks, also with a stride.
+    n_fft = 2**16
+    dom = 2.0 * np.pi * FS / n_fft
+    for bins in (np.arange(0, 2100), np.arange(37, 837, 3)):
+        om = dom * bins
+        direct = (
+            winkler_spectrum(om / V, TRUE.beta_per_m)
+            * (FS / V)
+            * np.exp(-1j * om * TRUE.delta_m / V)
+            * (np.exp(-1j * np.outer(om, AXLES)) @ TRUE.amplitude_mm)
+        )
+        got = basin_spectrum(TRUE, bins, n_fft, FS, V, AXLES)
+        assert np.max(np.abs(got - direct)) <= 1e-12 * np.max(np.abs(direct))
+    z = _phasors(float(dom * 5), dom * 2, 300, AXLES)
+    ref = np.exp(-1j * np.outer(dom * (5 + 2 * np.arange(300)), AXLES))
+    assert z.shape == ref.shape
+    assert np.max(np.abs(z - ref)) <= 1e-12
+
+
+def test_shrink_with_precomputed_model_is_the_same() -> None:
+    spec, psd, n, n_fft = _spectra(2.0)
+    k = np.arange(40, 600)
+    model = basin_spectrum(TRUE, k, n_fft, FS, V, AXLES)
+    a = shrink_residual(spec[k], TRUE, k, n_fft, n, FS, V, AXLES, float(psd[0]))
+    b = shrink_residual(spec[k], TRUE, k, n_fft, n, FS, V, AXLES, float(psd[0]), model=model)
+    assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])

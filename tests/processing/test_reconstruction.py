@@ -219,3 +219,23 @@ def test_fdi_factor_streamed_for_long_records() -> None:
     ref[0] = 0.0
     ref[1:] *= -G0_MPS2 * 1000.0 / omega**2
     np.testing.assert_allclose(spec, ref, rtol=1e-12, atol=1e-12 * np.max(np.abs(ref)))
+
+
+def test_spline_baseline_equals_dense_normal_equations() -> None:
+    # apply() solves (lam D2^T D2 + W) b = W m with unit-diagonal banded factors; compare with a
+    # dense solve of the same normal equations, for a batch and a single row.
+    rng = np.random.default_rng(3)
+    n, fs_c, fc = 400, 312.5, 4.0
+    rest = np.ones(n, dtype=bool)
+    rest[60:150] = False
+    rest[260:300] = False
+    op = SplineBaseline(rest, fs_c, fc)
+    lam = (fs_c / (2.0 * np.pi * fc)) ** 4
+    d2 = np.diff(np.eye(n), 2, axis=0)
+    a = lam * d2.T @ d2 + np.diag(rest.astype(float))
+    m = rng.standard_normal((7, n))
+    ref = np.linalg.solve(a, (m * rest).T).T
+    got = op.apply(m)
+    assert got.shape == m.shape
+    assert np.max(np.abs(got - ref)) <= 1e-8 * np.max(np.abs(ref))
+    assert np.allclose(op.apply(m[2]), got[2], rtol=0, atol=1e-12)
