@@ -26,6 +26,8 @@ Usage::
     python bench/ingest.py                       # everything
     python bench/ingest.py --phase latency
     python bench/ingest.py --phase throughput --backends sqlite --passages 500
+    python bench/ingest.py --phase throughput --passages 2000   # both backends, ~4.5 min
+                                                                # on a quiet 2-core machine
 """
 
 from __future__ import annotations
