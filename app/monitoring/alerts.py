@@ -141,7 +141,15 @@ def displacement_rule(
         if projection.date is not None and level != "alarm":
             lo = _day(projection.date_earliest)
             hi = _day(projection.date_latest) or "open"
-            msg += f"; limit projected {_day(projection.date)} (90 % range {lo} to {hi})"
+            if projection.date <= projection.now:
+                # The daily-median trend line is already above the limit while the median of
+                # the last passages is not: say so, a "projected" date in the past misleads.
+                msg += (
+                    f"; the trend of the daily medians passed the limit on "
+                    f"{_day(projection.date)} (90 % range {lo} to {hi})"
+                )
+            else:
+                msg += f"; limit projected {_day(projection.date)} (90 % range {lo} to {hi})"
     return RuleResult("displacement", level, value, threshold, msg, details)
 
 

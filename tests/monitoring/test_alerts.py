@@ -146,3 +146,18 @@ def test_silent_threshold_adapts_to_traffic():
     sparse = [t0 + pd.Timedelta(hours=12 * i) for i in range(50)]  # two a day
     assert silent_threshold_h(sparse, 24.0) == pytest.approx(9.2 * 12.0)
     assert silent_threshold_h(sparse[:2], 24.0) == 24.0
+
+
+def test_displacement_rule_message_when_the_trend_line_already_passed_the_limit():
+    # Daily medians rising past 3 mm while the last 25 passages (a robust median) stay below:
+    # the crossing date lies before "now" and must not read as a projection into the future.
+    t = pd.DatetimeIndex(
+        [pd.Timestamp("2024-01-01T12:00Z") + pd.Timedelta(days=d) for d in range(60)]
+    )
+    v = 2.0 + 0.02 * np.arange(60)  # the line reaches 3.0 mm on day 50
+    proj = project_limit(t, v, 3.0)
+    assert proj is not None and proj.date is not None and proj.date < proj.now
+    r = displacement_rule([2.9] * 25, "ok", CFG, projection=proj)
+    assert r.level == "warning"
+    assert "passed the limit on 2024-02-20" in r.message
+    assert "limit projected" not in r.message
