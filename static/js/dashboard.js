@@ -17,6 +17,23 @@
     return cache[url];
   }
 
+  // Long trends are WebGL traces. Where plotly cannot draw them (GPU disabled, remote desktop,
+  // a software renderer with a performance caveat) it leaves the plot empty with a notice; the
+  // figure is then drawn again with the same traces as SVG.
+  function asSvg(data) {
+    return data.map(function (t) {
+      return t.type === "scattergl" ? Object.assign({}, t, { type: "scatter" }) : t;
+    });
+  }
+
+  function newPlot(el, fig, config) {
+    return window.Plotly.newPlot(el, fig.data, fig.layout, config).then(function (gd) {
+      if (!gd.querySelector(".no-webgl")) { return gd; }
+      window.Plotly.purge(gd);
+      return window.Plotly.newPlot(el, asSvg(fig.data), fig.layout, config);
+    });
+  }
+
   function drawFigure(el) {
     var url = el.getAttribute("data-figure");
     var key = el.getAttribute("data-key");
@@ -26,7 +43,7 @@
       el.classList.remove("loading");
       var config = { responsive: true, displaylogo: false,
         modeBarButtonsToRemove: ["select2d", "lasso2d"] };
-      return window.Plotly.newPlot(el, fig.data, fig.layout, config);
+      return newPlot(el, fig, config);
     }).catch(function (err) {
       el.classList.remove("loading");
       el.classList.add("failed");

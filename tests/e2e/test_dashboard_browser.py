@@ -155,6 +155,8 @@ class Page:
             """() => Array.from(document.querySelectorAll('[data-figure]')).map(e => ({
                  label: e.getAttribute('aria-label'), failed: e.classList.contains('failed'),
                  traces: (e.data || []).length,
+                 // plotly's notice when a WebGL trace cannot be drawn (the plot stays empty)
+                 noWebgl: /WebGL is not supported/.test(document.body.innerText),
                  points: e._fullData && e._fullData[0] ? e._fullData[0]._length : 0,  // data trace
                  x: e.layout && e.layout.xaxis && e.layout.xaxis.title
                       ? e.layout.xaxis.title.text : '',
@@ -179,6 +181,7 @@ def _check_figures(figs: list[dict]) -> None:
     assert figs, "no figures on the page"
     for f in figs:
         assert not f["failed"], f
+        assert not f["noWebgl"], f"a plot needs WebGL, which this browser lacks: {f}"
         assert f["traces"] > 0 and f["points"] > 1, f
         assert "(" in f["x"] and ")" in f["x"], f"x axis without unit: {f}"
         assert "(" in f["y"] and ")" in f["y"], f"y axis without unit: {f}"
