@@ -72,23 +72,26 @@ def _candidate_bursts(
     snr: float,
     rel_height: float,
     highpass_hz: float,
-) -> np.ndarray:
-    """Peaks of the impact envelope that stand out of the noise (wheels and void bursts), s."""
+) -> tuple[np.ndarray, np.ndarray]:
+    """Peaks of the impact envelope that stand out of the noise (wheels and void bursts).
+
+    Returns their times, s, and the envelope at each, g.
+    """
     a = np.asarray(acc_g, dtype=np.float64)
     if a.size < 16:
-        return np.zeros(0)
+        return np.zeros(0), np.zeros(0)
     env = impact_envelope(a, fs_hz, highpass_hz=highpass_hz)
     floor = float(np.median(env))
     dist = max(1, round(min_separation_s * fs_hz))
     peaks, props = signal.find_peaks(env, height=snr * floor, distance=dist)
     if peaks.size == 0:
-        return np.zeros(0)
+        return np.zeros(0), np.zeros(0)
     h = props["peak_heights"]
     ref = float(np.percentile(h, 90))
     # Prominence relative to the neighbourhood rejects secondary ringing peaks of one impact.
     prom = signal.peak_prominences(env, peaks, wlen=4 * dist)[0]
     keep = (h >= rel_height * ref) & (prom >= 0.5 * (h - floor))
-    return peaks[keep] / fs_hz
+    return peaks[keep] / fs_hz, h[keep]
 
 
 def burst_band_strengths(
@@ -193,12 +196,15 @@ class Bursts:
     void_times_s : ndarray
         Bursts with their energy below the split (a voided sleeper closing or opening its gap),
         s, increasing.
+    wheel_strength_g : ndarray
+        Impact envelope (:func:`impact_envelope`) at each wheel impact, g.
     high_g, low_g : ndarray
         :func:`burst_band_strengths` of every candidate burst (wheel and void, in time order).
     """
 
     wheel_times_s: np.ndarray
     void_times_s: np.ndarray
+    wheel_strength_g: np.ndarray
     high_g: np.ndarray
     low_g: np.ndarray
 
@@ -236,7 +242,7 @@ def find_bursts(
     -------
     Bursts
     """
-    t = _candidate_bursts(
+    t, strength = _candidate_bursts(
         acc_g,
         fs_hz,
         min_separation_s=min_separation_s,
@@ -252,7 +258,13 @@ def find_bursts(
         # No classification without a high band to look at (low sample rate), or when nothing
         # looks like a wheel (e.g. a sensor low-passed below the split): every burst a wheel.
         wheel = np.ones(t.size, dtype=bool)
-    return Bursts(wheel_times_s=t[wheel], void_times_s=t[~wheel], high_g=high, low_g=low)
+    return Bursts(
+        wheel_times_s=t[wheel],
+        void_times_s=t[~wheel],
+        wheel_strength_g=strength[wheel],
+        high_g=high,
+        low_g=low,
+    )
 
 
 def find_wheel_impacts(

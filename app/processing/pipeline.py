@@ -229,9 +229,7 @@ def analyse_passage(
     # of a voided sleeper closing its gap are set apart (their energy is below 300 Hz).
     bursts = impacts.find_bursts(a, fs)
     impact_times = np.asarray(bursts.wheel_times_s, dtype=float)
-    envelope = impacts.impact_envelope(a, fs)
-    idx = np.clip(np.round(impact_times * fs).astype(int), 0, a.size - 1)
-    impact_strength = envelope[idx]
+    impact_strength = bursts.wheel_strength_g
 
     # Speed: given > identified > estimated. A given speed that is no speed is ignored.
     if speed_mps is not None and not (np.isfinite(speed_mps) and speed_mps > 0):

@@ -66,3 +66,14 @@ def test_slow_freight_over_voided_sleepers_gets_a_plausible_speed() -> None:
     # the 150-170 m/s that the void's double bursts give, which shrank 3.4 mm to 0.35 mm.
     assert 20.0 <= r.speed_mps <= 40.0
     assert "speed_implausible" not in r.flags
+
+
+def test_bursts_carry_the_impact_envelope_at_each_wheel() -> None:
+    from app.processing.impacts import find_bursts, impact_envelope
+
+    p = syn.simulate_passage("X2", 40.0, noise=syn.paper_noise(), seed=3)
+    b = find_bursts(p.acc_g, p.fs_hz)
+    env = impact_envelope(p.acc_g, p.fs_hz)
+    idx = np.round(b.wheel_times_s * p.fs_hz).astype(int)
+    assert b.wheel_times_s.size > 0
+    np.testing.assert_array_equal(b.wheel_strength_g, env[idx])
