@@ -41,10 +41,7 @@ from sqlalchemy import (
 from sqlalchemy.orm import Mapped, Session, mapped_column
 
 from app.db.models import Base, Crossing, Passage, utcnow
-
-# The paper's grouping (app.processing.identification.DEFAULT_CLASSES, repeated here so the
-# data layer does not import scipy to answer an API request; a test keeps the two equal).
-DEFAULT_CLASSES: dict[str, str] = {"X2": "X2/X31", "X31": "X2/X31"}
+from app.processing.train_classes import DEFAULT_CLASSES
 
 
 class ReferencePassage(Base):

@@ -55,9 +55,7 @@ from scipy import fft as sp_fft
 from scipy import signal
 from scipy.ndimage import uniform_filter1d
 
-# X2 and X31 have similar axle layouts once the first and last bogie are dropped, so the
-# paper identifies them together (section 5). Types not listed form a class of their own.
-DEFAULT_CLASSES: dict[str, str] = {"X2": "X2/X31", "X31": "X2/X31"}
+from app.processing.train_classes import DEFAULT_CLASSES
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,6 @@ import pytest
 from sqlalchemy import select
 
 import app.config
-from app.db import references as refs_repo
 from app.db import users as users_repo
 from app.db.auth_models import AuditEvent
 from app.db.results import current_result
@@ -101,12 +100,6 @@ def _problem(r, status: int, code: str) -> None:
     assert r.status_code == status, r.text
     assert r.headers["content-type"].startswith(PROBLEM)
     assert r.json()["code"] == code and r.json()["status"] == status
-
-
-def test_default_classes_match_identification() -> None:
-    from app.processing.identification import DEFAULT_CLASSES
-
-    assert refs_repo.DEFAULT_CLASSES == DEFAULT_CLASSES
 
 
 def test_label_list_deactivate_and_audit(api: Api, tok, files) -> None:
