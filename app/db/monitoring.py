@@ -210,6 +210,21 @@ def signature_rows(
     of them, and 12 500 blobs per request were the band endpoint's main cost.
     The frame's ``attrs["matched"]`` holds the number of matching passages.
     """
+    conds = [
+        Passage.crossing_id == crossing_id,
+        Passage.recorded_at >= start,
+        Passage.recorded_at < end,
+        PassageResult.status == "ok",
+        PassageResult.last_bogie_signature.is_not(None),
+    ]
+    if train_types:
+        conds.append(PassageResult.train_type.in_(list(train_types)))
+    if speed_range_mps is not None:
+        lo, hi = speed_range_mps
+        if lo is not None:
+            conds.append(PassageResult.speed_mps >= lo)
+        if hi is not None:
+            conds.append(PassageResult.speed_mps <= hi)
     stmt = (
         select(
             Passage.id,
@@ -219,37 +234,14 @@ def signature_rows(
             PassageResult.last_bogie_signature,
         )
         .join(PassageResult, _current_join())
-        .where(
-            Passage.crossing_id == crossing_id,
-            Passage.recorded_at >= start,
-            Passage.recorded_at < end,
-            PassageResult.status == "ok",
-            PassageResult.last_bogie_signature.is_not(None),
-        )
+        .where(*conds)
         .order_by(Passage.recorded_at.desc())
     )
-    conds = []
-    if train_types:
-        conds.append(PassageResult.train_type.in_(list(train_types)))
-    if speed_range_mps is not None:
-        lo, hi = speed_range_mps
-        if lo is not None:
-            conds.append(PassageResult.speed_mps >= lo)
-        if hi is not None:
-            conds.append(PassageResult.speed_mps <= hi)
-    stmt = stmt.where(*conds)
     count_stmt = (
         select(func.count())
         .select_from(Passage)
         .join(PassageResult, _current_join())
-        .where(
-            Passage.crossing_id == crossing_id,
-            Passage.recorded_at >= start,
-            Passage.recorded_at < end,
-            PassageResult.status == "ok",
-            PassageResult.last_bogie_signature.is_not(None),
-            *conds,
-        )
+        .where(*conds)
     )
     matched = int(session.scalar(count_stmt) or 0)
     if matched > max_rows:
