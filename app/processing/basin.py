@@ -74,6 +74,16 @@ def _phasors(om0: float, dom: float, n_bins: int, t: np.ndarray) -> np.ndarray:
     exp(-i dom b t) (exact), so only (B + 2) exps per axle are evaluated; the phase error grows
     by ~1e-16 per product step, the same order as the rounding of the exp argument itself.
     """
+    u, vb = _phasor_blocks(om0, dom, n_bins, t)
+    z = (u[:, None, :] * vb[None, :, :]).reshape(-1, u.shape[1])
+    return z[:n_bins]
+
+
+def _phasor_blocks(
+    om0: float, dom: float, n_bins: int, t: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Block factors of :func:`_phasors`: rows exp(-i (om0 + dom B a) t), shape (blocks, n),
+    and exp(-i dom b t) for b < B, shape (B, n)."""
     t = np.asarray(t, dtype=np.float64)
     blk = _PHASOR_BLOCK
     n_a = -(-n_bins // blk)
@@ -82,9 +92,8 @@ def _phasors(om0: float, dom: float, n_bins: int, t: np.ndarray) -> np.ndarray:
     if n_a > 1:
         u[1:] = np.exp(-1j * (dom * blk) * t)
         np.cumprod(u, axis=0, out=u)
-    vb = np.exp(-1j * np.outer(dom * np.arange(blk), t))  # (blk, n)
-    z = (u[:, None, :] * vb[None, :, :]).reshape(n_a * blk, t.size)
-    return z[:n_bins]
+    vb = np.exp(-1j * np.outer(dom * np.arange(blk), t))
+    return u, vb
 
 
 def _phasor_sum(om0: float, dom: float, n_bins: int, t: np.ndarray, amp: np.ndarray) -> np.ndarray:
@@ -92,16 +101,8 @@ def _phasor_sum(om0: float, dom: float, n_bins: int, t: np.ndarray, amp: np.ndar
 
     The (blocks x axles) @ (axles x B) product never forms the (bins x axles) matrix.
     """
-    t = np.asarray(t, dtype=np.float64)
-    blk = _PHASOR_BLOCK
-    n_a = -(-n_bins // blk)
-    u = np.empty((n_a, t.size), dtype=complex)
-    u[0] = np.exp(-1j * om0 * t)
-    if n_a > 1:
-        u[1:] = np.exp(-1j * (dom * blk) * t)
-        np.cumprod(u, axis=0, out=u)
+    u, vb = _phasor_blocks(om0, dom, n_bins, t)
     u *= np.asarray(amp, dtype=np.float64)
-    vb = np.exp(-1j * np.outer(dom * np.arange(blk), t))  # (blk, n)
     return (u @ vb.T).reshape(-1)[:n_bins]
 
 
