@@ -43,10 +43,15 @@ def serve(
     workers: int = 0,
     api_workers: int = 1,
     env: dict[str, str] | None = None,
+    unset_env: tuple[str, ...] = (),
     timeout: float = 60,
 ) -> Iterator[tuple[str, subprocess.Popen]]:
-    """``crossmon serve`` on a free port; yields (base URL, process); stops it afterwards."""
+    """``crossmon serve`` on a free port; yields (base URL, process); stops it afterwards.
+
+    ``env`` is added to this process's environment, ``unset_env`` names are removed from it.
+    """
     port = free_port()
+    proc_env = {k: v for k, v in {**os.environ, **(env or {})}.items() if k not in unset_env}
     log = open(data_dir.parent / f"serve-{port}.log", "wb")  # noqa: SIM115 - closed below
     proc = subprocess.Popen(
         [
@@ -64,7 +69,7 @@ def serve(
             str(api_workers),
             "--no-access-log",
         ],
-        env={**os.environ, **(env or {})},
+        env=proc_env,
         stdout=log,
         stderr=subprocess.STDOUT,
         start_new_session=True,  # its own process group: the workers die with it

@@ -11,14 +11,12 @@ from __future__ import annotations
 
 import datetime as dt
 import os
-import socket
-import subprocess
-import sys
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+
+from tests.api.server import serve
 
 CHROMIUM = "/usr/bin/chromium"
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"]
@@ -36,12 +34,6 @@ if not Path(CHROMIUM).exists():
 playwright_api = pytest.importorskip("playwright.sync_api", reason="playwright not installed")
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture(scope="module")
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict]:
     import httpx
@@ -53,41 +45,10 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict]:
     url = f"sqlite:///{data / 'crossmon.db'}"
     upgrade_to_head(url)
     populate(url)
-    port = _free_port()
-    env = {**os.environ, "CROSSMON_DATA_DIR": str(data), "CROSSMON_ADMIN_TOKEN": ADMIN_TOKEN,
-           "CROSSMON_COOKIE_SECURE": "false"}  # plain http on 127.0.0.1
-    env.pop("CROSSMON_DATABASE_URL", None)
-    env.pop("CROSSMON_STORE_DIR", None)
-    log = open(data / "server.log", "wb")  # noqa: SIM115
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "app.cli",
-            "serve",
-            "--port",
-            str(port),
-            "--workers",
-            "1",
-            "--log-level",
-            "warning",
-            "--no-access-log",
-        ],
-        env=env,
-        stdout=log,
-        stderr=subprocess.STDOUT,
-    )
-    base = f"http://127.0.0.1:{port}"
-    try:
-        for _ in range(240):
-            try:
-                if httpx.get(base + "/healthz", timeout=1).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            time.sleep(0.25)
-        else:
-            raise RuntimeError((data / "server.log").read_text()[-2000:])
+    env = {"CROSSMON_ADMIN_TOKEN": ADMIN_TOKEN, "CROSSMON_COOKIE_SECURE": "false"}  # plain http
+    with serve(
+        data, workers=1, env=env, unset_env=("CROSSMON_DATABASE_URL", "CROSSMON_STORE_DIR")
+    ) as (base, _proc):
         admin = {"Authorization": f"Bearer {ADMIN_TOKEN}"}
         r = httpx.post(
             base + "/api/v1/keys", json={"name": "e2e", "crossings": ["HOR-22A"]}, headers=admin
@@ -100,13 +61,6 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict]:
         )
         r.raise_for_status()
         yield {"base": base, "key": key, "data": data}
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-        log.close()
 
 
 @pytest.fixture(scope="module")
