@@ -11,7 +11,8 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 
 import httpx
-from sqlalchemy import select
+from sqlalchemy import Engine, select
+from sqlalchemy.orm import Session, sessionmaker
 
 from app.db import crossings as crossings_repo
 from app.db import gateway_keys as keys_repo
@@ -22,14 +23,20 @@ from tests.api.helpers import CODE, passage_csv
 from tests.api.server import serve
 
 
-def test_acknowledged_upload_survives_kill_9(database_url, tmp_path):
-    data_dir = tmp_path / "data"
+def _crossing_with_key(database_url: str) -> tuple[Engine, sessionmaker[Session], str]:
+    """Engine, session factory and a gateway key for a new crossing ``CODE``."""
     engine = make_engine(database_url)
     factory = make_session_factory(engine)
     with factory() as s:
         crossing = crossings_repo.create_crossing(s, CODE)
         _row, key = keys_repo.create_key(s, "gw", [crossing])
         s.commit()
+    return engine, factory, key
+
+
+def test_acknowledged_upload_survives_kill_9(database_url, tmp_path):
+    data_dir = tmp_path / "data"
+    engine, factory, key = _crossing_with_key(database_url)
     files = [passage_csv(seed=100 + i) for i in range(3)]
     acked = []
     env = {"CROSSMON_DATABASE_URL": database_url}
@@ -66,12 +73,7 @@ def test_two_api_processes_one_database_and_no_orphans(database_url, tmp_path):
     processes end as one passage and one job each, durable; and ``kill -9`` of serve alone
     (not its process group) stops the API processes too: the port stops answering."""
     data_dir = tmp_path / "data"
-    engine = make_engine(database_url)
-    factory = make_session_factory(engine)
-    with factory() as s:
-        crossing = crossings_repo.create_crossing(s, CODE)
-        _row, key = keys_repo.create_key(s, "gw", [crossing])
-        s.commit()
+    engine, factory, key = _crossing_with_key(database_url)
     files = [passage_csv(seed=200 + i) for i in range(8)]
     sent = files + [files[0]] * 8
     env = {"CROSSMON_DATABASE_URL": database_url, "CROSSMON_UPLOAD_RATE_PER_MINUTE": "0"}
