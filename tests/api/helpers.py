@@ -30,17 +30,38 @@ def reads_as_admin(client: TestClient) -> TestClient:
     return client
 
 
-def passage_csv(seconds: float = 1.5, fs_hz: float = 2000.0, seed: int = 0, **meta: str) -> bytes:
-    """A small valid passage: noise plus a few impact-like bursts, with ``# fs_hz``."""
+def passage_csv(
+    seconds: float = 1.5,
+    fs_hz: float = 2000.0,
+    seed: int = 0,
+    impacts_s: tuple[float, ...] = (0.3, 0.5, 0.9, 1.1),
+    **meta: str,
+) -> bytes:
+    """A small valid passage: noise plus impact-like bursts at ``impacts_s``, with ``# fs_hz``."""
     rng = np.random.default_rng(seed)
     n = int(seconds * fs_hz)
     t = np.arange(n) / fs_hz
     acc = 0.05 * rng.standard_normal(n)
-    for t_imp in (0.3, 0.5, 0.9, 1.1):
+    for t_imp in impacts_s:
         acc += 8.0 * np.exp(-(((t - t_imp) / 0.002) ** 2)) * np.sin(2 * np.pi * 300 * (t - t_imp))
     lines = [f"# fs_hz: {fs_hz:g}"] + [f"# {k}: {v}" for k, v in meta.items()] + ["acc_g"]
     lines += [f"{v:.6f}" for v in acc]
     return ("\n".join(lines) + "\n").encode()
+
+
+def one_bogie_csv() -> bytes:
+    """A valid file with the two impacts of one bogie: no reference (that needs 3 bogies)."""
+    return passage_csv(seed=3, impacts_s=(0.70, 0.76))
+
+
+def synthetic_npz(
+    train: str, speed_mps: float, seed: int, meta: dict[str, str] | None = None
+) -> bytes:
+    """A simulated passage of ``train`` at ``speed_mps`` as ``.npz`` (no noise)."""
+    from app.processing.synthetic import TRAINS, passage_file_bytes, simulate_passage
+
+    passage = simulate_passage(TRAINS[train], speed_mps, seed=seed)
+    return passage_file_bytes(passage, fmt="npz", metadata=meta)
 
 
 @dataclass

@@ -10,7 +10,6 @@ import datetime as dt
 import logging
 from types import SimpleNamespace
 
-import numpy as np
 import pytest
 from sqlalchemy import select
 
@@ -18,7 +17,7 @@ import app.config
 from app.db import users as users_repo
 from app.db.auth_models import AuditEvent
 from app.db.results import current_result
-from tests.api.helpers import ADMIN, CODE, Api
+from tests.api.helpers import ADMIN, CODE, Api, one_bogie_csv, synthetic_npz
 from worker import jobs
 from worker.loop import Worker, WorkerConfig
 
@@ -28,32 +27,15 @@ PROBLEM = "application/problem+json"
 X2_SPEED, FREIGHT_SPEED, UNKNOWN_SPEED = 42.0, 30.0, 35.0
 
 
-def _synthetic(train: str, speed: float, seed: int, meta: dict[str, str] | None = None) -> bytes:
-    from app.processing.synthetic import TRAINS, passage_file_bytes, simulate_passage
-
-    passage = simulate_passage(TRAINS[train], speed, seed=seed)
-    return passage_file_bytes(passage, fmt="npz", metadata=meta)
-
-
-def _one_bogie_csv(fs_hz: float = 2000.0) -> bytes:
-    """Noise and the two impacts of a single bogie: a valid file, no reference (needs 3)."""
-    rng = np.random.default_rng(3)
-    t = np.arange(int(1.5 * fs_hz)) / fs_hz
-    acc = 0.05 * rng.standard_normal(t.size)
-    for t_imp in (0.70, 0.76):
-        acc += 8.0 * np.exp(-(((t - t_imp) / 0.002) ** 2)) * np.sin(2 * np.pi * 300 * (t - t_imp))
-    return ("\n".join([f"# fs_hz: {fs_hz:g}", "acc_g", *(f"{v:.6f}" for v in acc)]) + "\n").encode()
-
-
 @pytest.fixture(scope="module")
 def files() -> dict[str, bytes]:
     return {
-        "x2": _synthetic("X2", X2_SPEED, 1),
-        "x2_b": _synthetic("X2", 47.0, 4),
-        "x2_meta": _synthetic("X2", 38.0, 5, {"train_type": "X2", "speed_mps": "38.0"}),
-        "freight": _synthetic("freight", FREIGHT_SPEED, 2),
-        "unknown": _synthetic("X2", UNKNOWN_SPEED, 7),
-        "unknown_2": _synthetic("X2", 51.0, 8),
+        "x2": synthetic_npz("X2", X2_SPEED, 1),
+        "x2_b": synthetic_npz("X2", 47.0, 4),
+        "x2_meta": synthetic_npz("X2", 38.0, 5, {"train_type": "X2", "speed_mps": "38.0"}),
+        "freight": synthetic_npz("freight", FREIGHT_SPEED, 2),
+        "unknown": synthetic_npz("X2", UNKNOWN_SPEED, 7),
+        "unknown_2": synthetic_npz("X2", 51.0, 8),
     }
 
 
@@ -197,7 +179,7 @@ def test_label_refusals(api: Api, tok, files) -> None:
     # No known speed: neither in the request nor in the file.
     _problem(_label(api, eng, passage_id=pid, train_type="X2"), 422, "speed_required")
     # A passage without the bogies a reference needs.
-    weak = _upload(api, _one_bogie_csv(), minute=5)
+    weak = _upload(api, one_bogie_csv(), minute=5)
     _problem(_label(api, eng, passage_id=weak, **ok), 422, "unusable_reference")
     assert _refs(api, include_inactive="true") == []
 
@@ -294,7 +276,7 @@ def test_worker_reference_cache_follows_the_labels(api: Api, tok, files, worker_
     assert jobs._references(ctx, CODE) is None  # no labels, no directory
     ref_dir = api.settings.data_dir / "references" / CODE
     ref_dir.mkdir(parents=True)
-    labelled_file = _synthetic("X2", 44.0, 9, {"train_type": "X2", "speed_mps": "44"})
+    labelled_file = synthetic_npz("X2", 44.0, 9, {"train_type": "X2", "speed_mps": "44"})
     (ref_dir / "x2.npz").write_bytes(labelled_file)
     ctx.resources.clear()
     from_dir = jobs._references(ctx, CODE)

@@ -14,7 +14,6 @@ import re
 from collections.abc import Iterator
 from dataclasses import dataclass
 
-import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import func, select
@@ -25,28 +24,11 @@ from app.db.auth_models import AuditEvent
 from app.db.models import Job, Passage, PassageResult
 from app.db.session import upgrade_to_head
 from app.main import create_app
-from tests.api.helpers import ADMIN, ADMIN_TOKEN
+from tests.api.helpers import ADMIN, ADMIN_TOKEN, one_bogie_csv, synthetic_npz
 
 CODE = "HOR-22A"
 PASSWORD = "a-long-password-1"
 X2_SPEED = 42.0
-
-
-def _synthetic(train: str, speed: float, seed: int, meta: dict[str, str] | None = None) -> bytes:
-    from app.processing.synthetic import TRAINS, passage_file_bytes, simulate_passage
-
-    return passage_file_bytes(simulate_passage(TRAINS[train], speed, seed=seed), fmt="npz",
-                              metadata=meta)
-
-
-def _one_bogie_csv(fs_hz: float = 2000.0) -> bytes:
-    """A valid file with the two impacts of one bogie: no reference (that needs 3 bogies)."""
-    rng = np.random.default_rng(3)
-    t = np.arange(int(1.5 * fs_hz)) / fs_hz
-    acc = 0.05 * rng.standard_normal(t.size)
-    for t_imp in (0.70, 0.76):
-        acc += 8.0 * np.exp(-(((t - t_imp) / 0.002) ** 2)) * np.sin(2 * np.pi * 300 * (t - t_imp))
-    return ("\n".join([f"# fs_hz: {fs_hz:g}", "acc_g", *(f"{v:.6f}" for v in acc)]) + "\n").encode()
 
 
 @dataclass
@@ -101,9 +83,9 @@ def _store_result(client: TestClient, pid: int, speed: float, source: str) -> No
 
 @pytest.fixture(scope="module")
 def files() -> dict[str, bytes]:
-    return {"x2": _synthetic("X2", X2_SPEED, 1), "x2_b": _synthetic("X2", 47.0, 4),
-            "one_bogie": _one_bogie_csv(),
-            "x31_meta": _synthetic("X31", 38.0, 5, {"speed_mps": "38.0"})}
+    return {"x2": synthetic_npz("X2", X2_SPEED, 1), "x2_b": synthetic_npz("X2", 47.0, 4),
+            "one_bogie": one_bogie_csv(),
+            "x31_meta": synthetic_npz("X31", 38.0, 5, {"speed_mps": "38.0"})}
 
 
 @pytest.fixture
