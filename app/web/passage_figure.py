@@ -8,6 +8,7 @@ while a 120 s / 20 kHz passage still renders quickly.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import plotly.graph_objects as go
@@ -231,16 +232,24 @@ def _band_title(result: PassageResult) -> str:
 def _default_title(result: PassageResult) -> str:
     if result.status != "ok":
         return f"Rejected: {result.reject_reason}"
-    parts = []
-    if result.speed_mps is not None:
-        parts.append(f"{result.speed_mps:.1f} m/s ({result.speed_source})")
-    if result.train_type:
-        parts.append(result.train_type)
-    parts.append(f"{len(result.axles)} axles, {len(result.bogies)} bogies")
-    if result.max_disp_mm is not None:
-        parts.append(f"max {result.max_disp_mm:.2f} mm")
-    if result.cutoff_hz is not None:
-        parts.append(f"cut-off {result.cutoff_hz:.2f} Hz")
+    return passage_title(result, len(result.axles), len(result.bogies))
+
+
+def passage_title(
+    indicators: Any, n_axles: int, n_bogies: int, lead: str | None = None
+) -> str:
+    """One-line figure title from anything with ``speed_mps``, ``speed_source``,
+    ``train_type``, ``max_disp_mm`` and ``cutoff_hz`` (a fresh or a stored result)."""
+    parts = [lead] if lead else []
+    if indicators.speed_mps is not None:
+        parts.append(f"{indicators.speed_mps:.1f} m/s ({indicators.speed_source})")
+    if indicators.train_type:
+        parts.append(indicators.train_type)
+    parts.append(f"{n_axles} axles, {n_bogies} bogies")
+    if indicators.max_disp_mm is not None:
+        parts.append(f"max {indicators.max_disp_mm:.2f} mm")
+    if indicators.cutoff_hz is not None:
+        parts.append(f"cut-off {indicators.cutoff_hz:.2f} Hz")
     return " · ".join(parts)
 
 

@@ -350,7 +350,7 @@ def summary_data(code: str, session: ReadSession) -> dict[str, Any]:
 @data_router.get("/passages/{passage_id}/figure")
 def passage_figure_data(request: Request, passage_id: int, session: ReadSession) -> Response:
     """The passage figure (recomputed from the raw file, stored speed reused)."""
-    from app.web.passage_figure import build_passage_figure
+    from app.web.passage_figure import build_passage_figure, passage_title
     from app.web.passage_view import passage_analysis
 
     p = session.get(Passage, passage_id)
@@ -364,17 +364,9 @@ def passage_figure_data(request: Request, passage_id: int, session: ReadSession)
     if stored is not None and stored.status == "ok":
         # The recomputation reuses the stored speed ("given" to the pipeline): say where the
         # speed really came from, as stored.
-        parts = [f"Passage {passage_id}"]
-        if stored.speed_mps is not None:
-            parts.append(f"{stored.speed_mps:.1f} m/s ({stored.speed_source})")
-        if stored.train_type:
-            parts.append(stored.train_type)
-        parts.append(f"{len(result.axles)} axles, {len(result.bogies)} bogies")
-        if stored.max_disp_mm is not None:
-            parts.append(f"max {stored.max_disp_mm:.2f} mm")
-        if stored.cutoff_hz is not None:
-            parts.append(f"cut-off {stored.cutoff_hz:.2f} Hz")
-        title = " · ".join(parts)
+        title = passage_title(
+            stored, len(result.axles), len(result.bogies), lead=f"Passage {passage_id}"
+        )
     return _json(build_passage_figure(result, acc_g, title=title))
 
 
