@@ -47,14 +47,47 @@ def impact_envelope(
         Envelope, g.
     """
     a = np.asarray(acc_g, dtype=np.float64)
+    return _envelope(a - np.mean(a), fs_hz, highpass_hz, window_s)
+
+
+def _envelope(a: np.ndarray, fs_hz: float, highpass_hz: float, window_s: float) -> np.ndarray:
+    """:func:`impact_envelope` of the mean-free acceleration ``a``."""
     wn = min(highpass_hz / (fs_hz / 2.0), 0.9)
     # 2nd order, run forwards and backwards: 4th-order magnitude, zero phase, half the cost.
-    hp = signal.sosfiltfilt(_highpass_sos(float(wn)), a - np.mean(a))
+    hp = _sosfiltfilt(_highpass_sos(float(wn)), a)
     m = max(1, round(window_s * fs_hz))
     np.multiply(hp, hp, out=hp)
     env = uniform_filter1d(hp, size=m, mode="nearest")
     np.maximum(env, 0.0, out=env)
     return np.sqrt(env, out=env)
+
+
+def _sosfiltfilt(sos: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``scipy.signal.sosfiltfilt(sos, x)`` of a 1-D ``x`` (odd padding, default length).
+
+    The same two ``sosfilt`` passes, so bitwise the same result, without the generic axis
+    handling and validation (~20 % of the call on a 5 s record).
+    """
+    n_sec = sos.shape[0]
+    ntaps = 2 * n_sec + 1 - min(int((sos[:, 2] == 0).sum()), int((sos[:, 5] == 0).sum()))
+    edge = 3 * ntaps
+    if x.ndim != 1 or x.size <= edge:
+        return signal.sosfiltfilt(sos, x)
+    ext = np.concatenate((2 * x[0] - x[edge:0:-1], x, 2 * x[-1] - x[-2 : -edge - 2 : -1]))
+    zi = _sosfilt_zi(sos)
+    y, _ = signal.sosfilt(sos, ext, zi=zi * ext[0])
+    y, _ = signal.sosfilt(sos, y[::-1], zi=zi * y[-1])
+    return y[-edge - 1 : edge - 1 : -1]
+
+
+def _sosfilt_zi(sos: np.ndarray) -> np.ndarray:
+    """``scipy.signal.sosfilt_zi``, cached per section array (the ones of this module are)."""
+    return _sosfilt_zi_cached(sos.tobytes(), sos.shape[0])
+
+
+@lru_cache(maxsize=8)
+def _sosfilt_zi_cached(key: bytes, n_sec: int) -> np.ndarray:
+    return signal.sosfilt_zi(np.frombuffer(key).reshape(n_sec, 6))
 
 
 @lru_cache(maxsize=8)
@@ -64,8 +97,76 @@ def _highpass_sos(wn: float) -> np.ndarray:
     return signal.butter(2, wn, btype="highpass", output="sos")
 
 
+def _median(x: np.ndarray) -> float:
+    """``np.median(x)`` of a 1-D array, exactly, by selecting within a bracket.
+
+    The bracket comes from every 16th sample; counting the samples below it and partitioning
+    only those inside costs a third of ``np.median``'s full partition on a 5 s record. Falls
+    back to ``np.median`` if the bracket misses the middle ranks (or with NaN).
+    """
+    n = x.size
+    if n < 4096:
+        return float(np.median(x))
+    sub = x[::16]
+    k = sub.size
+    ranks = (k // 2 - k // 16, k // 2 + k // 16)
+    sub = np.partition(sub, ranks)
+    lo_v, hi_v = sub[ranks[0]], sub[ranks[1]]
+    below = x < lo_v
+    inside = x[(x <= hi_v) & ~below]
+    n_lo = int(np.count_nonzero(below))
+    r1, r2 = (n - 1) // 2 - n_lo, n // 2 - n_lo
+    if r1 < 0 or r2 >= inside.size or n_lo + inside.size + int(np.count_nonzero(x > hi_v)) != n:
+        return float(np.median(x))
+    part = np.partition(inside, (r1, r2))
+    return float((part[r1] + part[r2]) / 2.0) if r1 != r2 else float(part[r1])
+
+
+def _find_peaks(env: np.ndarray, height: float, distance: int) -> np.ndarray:
+    """``scipy.signal.find_peaks(env, height=height, distance=distance)[0]``, same peaks.
+
+    Only samples at or above ``height`` can be peaks, so the local-maximum test runs on those
+    alone (scipy's scans the whole record). Equal neighbours among them (a plateau, whose peak
+    scipy puts at its middle; e.g. a zero-padded record with a zero floor) go to scipy's scan.
+    """
+    n = env.size
+    idx = np.flatnonzero(env >= height)
+    idx = idx[(idx > 0) & (idx < n - 1)]
+    if idx.size == 0:
+        return idx
+    h, left, right = env[idx], env[idx - 1], env[idx + 1]
+    if np.any(h == left) or np.any(h == right):
+        peaks = signal.find_peaks(env, height=height)[0]
+    else:
+        peaks = idx[(left < h) & (right < h)]
+    if peaks.size < 2 or distance <= 1:
+        return peaks
+    if peaks.size > 64:
+        # Many peaks (a floor near zero): scipy's compiled selection, on the peaks alone (-inf
+        # elsewhere, so the same local maxima with the same heights, in the same order).
+        sparse = np.full(n, -np.inf)
+        sparse[peaks] = env[peaks]
+        return signal.find_peaks(sparse, distance=distance)[0]
+    # scipy's _select_by_peak_distance: from the highest peak (np.argsort order) down, drop the
+    # peaks closer than `distance` to a kept one.
+    pk = peaks.tolist()
+    keep = [True] * len(pk)
+    for j in np.argsort(env[peaks])[::-1].tolist():
+        if not keep[j]:
+            continue
+        k = j - 1
+        while k >= 0 and pk[j] - pk[k] < distance:
+            keep[k] = False
+            k -= 1
+        k = j + 1
+        while k < len(pk) and pk[k] - pk[j] < distance:
+            keep[k] = False
+            k += 1
+    return peaks[np.array(keep)]
+
+
 def _candidate_bursts(
-    acc_g: np.ndarray,
+    a: np.ndarray,
     fs_hz: float,
     *,
     min_separation_s: float,
@@ -75,18 +176,17 @@ def _candidate_bursts(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Peaks of the impact envelope that stand out of the noise (wheels and void bursts).
 
-    Returns their times, s, and the envelope at each, g.
+    ``a`` is the mean-free acceleration. Returns their times, s, and the envelope at each, g.
     """
-    a = np.asarray(acc_g, dtype=np.float64)
     if a.size < 16:
         return np.zeros(0), np.zeros(0)
-    env = impact_envelope(a, fs_hz, highpass_hz=highpass_hz)
-    floor = float(np.median(env))
+    env = _envelope(a, fs_hz, highpass_hz, 0.004)
+    floor = _median(env)
     dist = max(1, round(min_separation_s * fs_hz))
-    peaks, props = signal.find_peaks(env, height=snr * floor, distance=dist)
+    peaks = _find_peaks(env, snr * floor, dist)
     if peaks.size == 0:
         return np.zeros(0), np.zeros(0)
-    h = props["peak_heights"]
+    h = env[peaks]
     ref = float(np.percentile(h, 90))
     # Prominence relative to the neighbourhood rejects secondary ringing peaks of one impact.
     prom = signal.peak_prominences(env, peaks, wlen=4 * dist)[0]
@@ -129,54 +229,169 @@ def burst_band_strengths(
     -------
     high_g, low_g : ndarray, shape (n,)
         RMS envelope maximum of each burst in the high and in the low band, g.
+
+    Notes
+    -----
+    The zero-phase filters are those of the whole record (``sosfiltfilt``), evaluated only
+    where the envelopes are needed: around each burst, from the exact filter states there
+    (:func:`_zero_phase_rows`). Bursts too close to either end of the record for that are
+    filtered on an excerpt padded by 10 periods of the lowest band edge, as before.
     """
     a = np.asarray(acc_g, dtype=np.float64)
-    t = np.asarray(times_s, dtype=np.float64)
+    return _band_strengths(
+        a - np.mean(a),
+        fs_hz,
+        np.asarray(times_s, dtype=np.float64),
+        highpass_hz=highpass_hz,
+        low_band_top_hz=low_band_top_hz,
+        split_hz=split_hz,
+        window_s=window_s,
+        search_s=search_s,
+    )
+
+
+def _band_strengths(
+    a: np.ndarray,
+    fs_hz: float,
+    t: np.ndarray,
+    *,
+    highpass_hz: float = 100.0,
+    low_band_top_hz: float = 250.0,
+    split_hz: float = 300.0,
+    window_s: float = 0.004,
+    search_s: float = 0.005,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`burst_band_strengths` of the mean-free acceleration ``a``."""
     high, low = np.zeros(t.size), np.zeros(t.size)
     if t.size == 0 or a.size < 16:
         return high, low
-    a = a - np.mean(a)
     nyq = fs_hz / 2.0
     m = max(1, round(window_s * fs_hz))
-    # Only the neighbourhoods of the bursts are needed: filter short excerpts, not the record
-    # (the padding, ~10 periods of the lowest band edge, covers the filters' transients).
-    pad = max(round(10.0 / highpass_hz * fs_hz), 4 * m)
     half = max(1, round(search_s * fs_hz))
     sos_lo = _band_sos(highpass_hz / nyq, min(low_band_top_hz / nyq, 0.9))
     sos_hi = _highpass_sos(min(split_hz / nyq, 0.9))
-    centres = [round(ti * fs_hz) for ti in t]
-    # Bursts whose excerpt lies inside the record all have the same excerpt length and search
-    # window: filter them as the rows of one array (row by row the same arithmetic as one call
-    # per excerpt, without ~30 small filter calls per passage). Edge bursts go one by one.
-    inner = [
-        i for i, c in enumerate(centres) if c - half - pad >= 0 and c + half + pad + 1 <= a.size
-    ]
-    if len(inner) > 1:
-        seg_len = 2 * (half + pad) + 1
-        rows = np.stack(
-            [a[centres[i] - half - pad : centres[i] - half - pad + seg_len] for i in inner]
-        )
-        w = slice(pad, pad + 2 * half + 1)
-        for sos, out in ((sos_lo, low), (sos_hi, high)):
-            f = signal.sosfiltfilt(sos, rows, axis=-1)
+    centres = np.array([round(ti * fs_hz) for ti in t], dtype=np.int64)
+    # The envelope maximum within +-half of a burst needs the filtered signal on this region:
+    start = centres - half - m // 2
+    length = 2 * half + m
+    k_lo, k_hi = _state_length(sos_lo), _state_length(sos_hi)
+    k = max(k_lo, k_hi)
+    inner = (start - k >= 0) & (start + length + k <= a.size)
+    if np.any(inner):
+        cols = slice(m // 2, m // 2 + 2 * half + 1)
+        for sos, kk, out in ((sos_lo, k_lo, low), (sos_hi, k_hi, high)):
+            f = _zero_phase_rows(sos, kk, a, start[inner], length)
             np.multiply(f, f, out=f)
-            e = uniform_filter1d(f, size=m, axis=-1, mode="nearest")[:, w]
+            e = uniform_filter1d(f, size=m, axis=-1, mode="nearest")[:, cols]
             out[inner] = np.sqrt(e.max(axis=1))
-        done = set(inner)
-    else:
-        done = set()
-    for i, c in enumerate(centres):
-        if i in done:
+    # Near either end of the record: one excerpt from that end to ~10 periods of the lowest
+    # band edge beyond its last burst there, filtered as a whole (sosfiltfilt's end padding).
+    pad = max(round(10.0 / highpass_hz * fs_hz), 4 * m)
+    head = ~inner & (start - k < 0)
+    for group in (head, ~inner & ~head):
+        if not np.any(group):
             continue
-        lo_i, hi_i = max(0, c - half - pad), min(a.size, c + half + pad + 1)
+        c = centres[group]
+        lo_i = 0 if group is head else max(0, int(c.min()) - half - pad)
+        hi_i = min(a.size, int(c.max()) + half + pad + 1) if group is head else a.size
         seg = a[lo_i:hi_i]
-        if seg.size < 16:
+        w_lo = np.maximum(0, c - half - lo_i)
+        w_hi = np.minimum(seg.size, c + half + 1 - lo_i)
+        ok = w_lo < w_hi  # times given outside the record keep zero strengths
+        if seg.size < 16 or not np.any(ok):
             continue
-        w = slice(max(0, c - half - lo_i), min(seg.size, c + half + 1 - lo_i))
-        e_lo = uniform_filter1d(signal.sosfiltfilt(sos_lo, seg) ** 2, size=m, mode="nearest")[w]
-        e_hi = uniform_filter1d(signal.sosfiltfilt(sos_hi, seg) ** 2, size=m, mode="nearest")[w]
-        low[i], high[i] = float(np.sqrt(e_lo.max())), float(np.sqrt(e_hi.max()))
+        rows = np.flatnonzero(group)[ok]
+        for sos, out in ((sos_lo, low), (sos_hi, high)):
+            e = uniform_filter1d(signal.sosfiltfilt(sos, seg) ** 2, size=m, mode="nearest")
+            out[rows] = [np.sqrt(e[i:j].max()) for i, j in zip(w_lo[ok], w_hi[ok], strict=True)]
     return high, low
+
+
+def _state_length(sos: np.ndarray) -> int:
+    """Samples after which the slowest pole of ``sos`` has decayed below 1e-13 (cached)."""
+    return _state_length_cached(sos.tobytes(), sos.shape[0])
+
+
+@lru_cache(maxsize=8)
+def _state_length_cached(key: bytes, n_sec: int) -> int:
+    sos = np.frombuffer(key).reshape(n_sec, 6)
+    r = float(np.max(np.abs(signal.sos2zpk(sos)[1])))
+    return int(np.ceil(np.log(1e-13) / np.log(r))) if 0.0 < r < 1.0 else 1
+
+
+def _zero_phase_rows(
+    sos: np.ndarray, k: int, a: np.ndarray, start: np.ndarray, length: int
+) -> np.ndarray:
+    """``sosfiltfilt(sos, a)`` of a long record on the rows ``a[s:s + length]`` for s in ``start``.
+
+    The forward filter's state at the start of a row is a weighted sum of the ``k`` samples
+    before it (the filter has forgotten anything older to < 1e-13), and the backward filter's
+    state at the end of a row a weighted sum of the forward state there and of the ``k``
+    samples after it. With those states two short passes per row give the filtered record on
+    the row, as if the whole record had been filtered (which is what a long padded excerpt
+    approximates too). The rows need ``k`` samples of record on either side.
+    """
+    q, p_mat, g = _state_kernels(sos.tobytes(), sos.shape[0], k)
+    n_sec = sos.shape[0]
+    win = np.lib.stride_tricks.sliding_window_view(a, k)
+    s_f = win[start - k] @ q  # state before the first sample of each row
+    rows = np.lib.stride_tricks.sliding_window_view(a, length)[start]
+    y, z_f = signal.sosfilt(sos, rows, axis=-1, zi=_zi_rows(s_f, n_sec))
+    # backward state before the last sample of a row (processed in reverse)
+    s_b = _flat_rows(z_f) @ p_mat + win[start + length] @ g
+    yr, _ = signal.sosfilt(sos, y[:, ::-1], axis=-1, zi=_zi_rows(s_b, n_sec))
+    return yr[:, ::-1]
+
+
+def _zi_rows(s: np.ndarray, n_sec: int) -> np.ndarray:
+    """States (rows, 2 n_sec) as sosfilt's ``zi`` (n_sec, rows, 2)."""
+    return np.ascontiguousarray(s.reshape(s.shape[0], n_sec, 2).transpose(1, 0, 2))
+
+
+def _flat_rows(zi: np.ndarray) -> np.ndarray:
+    """sosfilt's ``zf`` (n_sec, rows, 2) as states (rows, 2 n_sec)."""
+    return zi.transpose(1, 0, 2).reshape(zi.shape[1], -1)
+
+
+@lru_cache(maxsize=8)
+def _state_kernels(key: bytes, n_sec: int, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Weights of the forward and backward filter states of :func:`_zero_phase_rows`.
+
+    The state-space form of sosfilt's cascade (its ``zi`` flattened, n = 2 n_sec states) is
+    read off sosfilt itself: s' = A s + b x, y = c s + d x. Returns ``q`` (k, n), with the
+    state before sample t = x[t-k:t] @ q; ``p_mat`` (n, n) and ``g`` (k, n), with the backward
+    state before sample t (run in reverse) = s_f(t+1) @ p_mat + x[t+1:t+k+1] @ g, where s_f(t+1)
+    is the forward state after sample t.
+    """
+    sos = np.frombuffer(key).reshape(n_sec, 6).copy()
+    n = 2 * n_sec
+
+    def step(x0: float, s: np.ndarray) -> tuple[float, np.ndarray]:
+        y, zf = signal.sosfilt(sos, np.array([x0]), zi=s.reshape(n_sec, 2))
+        return float(y[0]), zf.ravel()
+
+    d, b = step(1.0, np.zeros(n))
+    a_mat, c = np.empty((n, n)), np.empty(n)
+    for i in range(n):
+        c[i], a_mat[:, i] = step(0.0, np.eye(n)[i])
+    # q_j = A^(j-1) b and r_j = (A^T)^(j-1) c, j = 1..k
+    q_fw, r_fw = np.empty((k, n)), np.empty((k, n))
+    v, w = b, c
+    for j in range(k):
+        q_fw[j], r_fw[j] = v, w
+        v, w = a_mat @ v, a_mat.T @ w
+    h = np.concatenate(([d], q_fw[: k - 1] @ c))  # impulse response h_0 = d, h_j = c A^(j-1) b
+    # backward state = sum_j q_j y[t+j]; y[t+j] = r_j . s_f(t+1) + sum_i h_i x[t+j-i]
+    p_mat = r_fw.T @ q_fw  # (n, n): s_f @ p_mat = sum_j q_j (r_j . s_f)
+    # g[i-1] = sum_{j>=i} q_j h_(j-i): weight of x[t+i]
+    g = np.stack(
+        [
+            signal.correlate(q_fw[:, col], h, mode="full", method="fft")[k - 1 : 2 * k - 1]
+            for col in range(n)
+        ],
+        axis=1,
+    )
+    return np.ascontiguousarray(q_fw[::-1]), p_mat, g
 
 
 @lru_cache(maxsize=8)
@@ -242,15 +457,17 @@ def find_bursts(
     -------
     Bursts
     """
+    a = np.asarray(acc_g, dtype=np.float64)
+    a = a - np.mean(a)
     t, strength = _candidate_bursts(
-        acc_g,
+        a,
         fs_hz,
         min_separation_s=min_separation_s,
         snr=snr,
         rel_height=rel_height,
         highpass_hz=highpass_hz,
     )
-    high, low = burst_band_strengths(acc_g, fs_hz, t, highpass_hz=highpass_hz, split_hz=split_hz)
+    high, low = _band_strengths(a, fs_hz, t, highpass_hz=highpass_hz, split_hz=split_hz)
     wheel = high >= min_band_ratio * low
     if np.any(wheel):
         wheel |= high >= wheel_high_fraction * float(np.median(high[wheel]))
