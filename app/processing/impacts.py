@@ -66,7 +66,10 @@ def _sosfiltfilt(sos: np.ndarray, x: np.ndarray) -> np.ndarray:
     """``scipy.signal.sosfiltfilt(sos, x)`` of a 1-D ``x`` (odd padding, default length).
 
     The same two ``sosfilt`` passes, so bitwise the same result, without the generic axis
-    handling and validation (~20 % of the call on a 5 s record).
+    handling and validation (~15 % of the call on a 5 s record). Not ``lfilter``, which is
+    ~20 % faster but adds the terms in another order: ~1e-14 relative, except where a
+    zero-padded record decays towards zero, whose envelope (and so the median noise floor of a
+    record more than half zeros) it takes to exactly zero where sosfilt leaves ~1e-7 g.
     """
     n_sec = sos.shape[0]
     ntaps = 2 * n_sec + 1 - min(int((sos[:, 2] == 0).sum()), int((sos[:, 5] == 0).sum()))
@@ -270,7 +273,7 @@ def _band_strengths(
     half = max(1, round(search_s * fs_hz))
     sos_lo = _band_sos(highpass_hz / nyq, min(low_band_top_hz / nyq, 0.9))
     sos_hi = _highpass_sos(min(split_hz / nyq, 0.9))
-    centres = np.array([round(ti * fs_hz) for ti in t], dtype=np.int64)
+    centres = np.rint(t * fs_hz).astype(np.int64)  # round(), half to even, as before
     # The envelope maximum within +-half of a burst needs the filtered signal on this region:
     start = centres - half - m // 2
     length = 2 * half + m
@@ -279,8 +282,9 @@ def _band_strengths(
     inner = (start - k >= 0) & (start + length + k <= a.size)
     if np.any(inner):
         cols = slice(m // 2, m // 2 + 2 * half + 1)
+        spans = np.lib.stride_tricks.sliding_window_view(a, 2 * k + length)[start[inner] - k]
         for sos, kk, out in ((sos_lo, k_lo, low), (sos_hi, k_hi, high)):
-            f = _zero_phase_rows(sos, kk, a, start[inner], length)
+            f = _zero_phase_rows(sos, kk, spans, length)
             np.multiply(f, f, out=f)
             e = uniform_filter1d(f, size=m, axis=-1, mode="nearest")[:, cols]
             out[inner] = np.sqrt(e.max(axis=1))
@@ -319,26 +323,27 @@ def _state_length_cached(key: bytes, n_sec: int) -> int:
     return int(np.ceil(np.log(1e-13) / np.log(r))) if 0.0 < r < 1.0 else 1
 
 
-def _zero_phase_rows(
-    sos: np.ndarray, k: int, a: np.ndarray, start: np.ndarray, length: int
-) -> np.ndarray:
-    """``sosfiltfilt(sos, a)`` of a long record on the rows ``a[s:s + length]`` for s in ``start``.
+def _zero_phase_rows(sos: np.ndarray, k: int, spans: np.ndarray, length: int) -> np.ndarray:
+    """``sosfiltfilt(sos, a)`` of a long record ``a`` on short rows of it, from exact states.
 
-    The forward filter's state at the start of a row is a weighted sum of the ``k`` samples
-    before it (the filter has forgotten anything older to < 1e-13), and the backward filter's
-    state at the end of a row a weighted sum of the forward state there and of the ``k``
-    samples after it. With those states two short passes per row give the filtered record on
-    the row, as if the whole record had been filtered (which is what a long padded excerpt
-    approximates too). The rows need ``k`` samples of record on either side.
+    ``spans`` (rows, margin + length + margin) are excerpts of the record, each a row of
+    ``length`` samples with ``margin >= k`` samples of record on either side. The forward
+    filter's state at the start of a row is a weighted sum of the ``k`` samples before it (the
+    filter has forgotten anything older to < 1e-13), and the backward filter's state at the
+    end of a row a weighted sum of the forward state there and of the ``k`` samples after it.
+    With those states two short passes per row give the filtered record on the row, as if the
+    whole record had been filtered (which a long padded excerpt only approximates). Returns
+    (rows, length).
     """
     q, p_mat, g = _state_kernels(sos.tobytes(), sos.shape[0], k)
     n_sec = sos.shape[0]
-    win = np.lib.stride_tricks.sliding_window_view(a, k)
-    s_f = win[start - k] @ q  # state before the first sample of each row
-    rows = np.lib.stride_tricks.sliding_window_view(a, length)[start]
+    margin = (spans.shape[1] - length) // 2
+    s_f = spans[:, margin - k : margin] @ q  # state before the first sample of each row
+    rows = spans[:, margin : margin + length]
     y, z_f = signal.sosfilt(sos, rows, axis=-1, zi=_zi_rows(s_f, n_sec))
     # backward state before the last sample of a row (processed in reverse)
-    s_b = _flat_rows(z_f) @ p_mat + win[start + length] @ g
+    after = spans[:, margin + length : margin + length + k]
+    s_b = _flat_rows(z_f) @ p_mat + after @ g
     yr, _ = signal.sosfilt(sos, y[:, ::-1], axis=-1, zi=_zi_rows(s_b, n_sec))
     return yr[:, ::-1]
 

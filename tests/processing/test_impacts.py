@@ -156,7 +156,8 @@ def test_zero_phase_rows_are_the_whole_record_filter() -> None:
     k = impacts._state_length(sos)
     full = signal.sosfiltfilt(sos, x)
     start = np.array([k, 9_000, 20_000, x.size - k - 300])
-    rows = impacts._zero_phase_rows(sos, k, x, start, 300)
+    spans = np.lib.stride_tricks.sliding_window_view(x, 2 * k + 300)[start - k]
+    rows = impacts._zero_phase_rows(sos, k, spans, 300)
     for r, s in zip(rows, start, strict=True):
         np.testing.assert_allclose(r, full[s : s + 300], rtol=0, atol=1e-10 * np.abs(full).max())
 
