@@ -24,7 +24,7 @@ from app.processing.passage_file import Recording
 from app.processing.result import Axle, Bogie, PassageResult, SpeedSource
 
 # Bump the suffix on ANY change that alters results (stored results are keyed by it).
-ALGORITHM_VERSION = "crossmon-0.1.0+robust-8"
+ALGORITHM_VERSION = "crossmon-0.1.0+robust-9"
 
 
 @dataclass(frozen=True)
@@ -73,6 +73,12 @@ class ProcessingParams:
         hanging sleeper) when at least ``void_min_bursts`` low-frequency bursts that are not
         wheel impacts (:func:`app.processing.impacts.find_bursts`) lie within
         ``void_burst_reach_m`` of a wheel impact.
+    max_disp_rel_uncertainty : float
+        Flag ``"displacement_uncertain"`` when the reconstruction's estimated relative
+        uncertainty of the restored basins (``params["disp_rel_uncertainty"]``: the noise
+        propagated through the basin fit combined with the model misfit; robust method only)
+        exceeds this. A noise-level indicator, not a trust score (docs/reconstruction.md);
+        the passage and its indicators are kept.
     """
 
     sensor_range_g: float = 50.0
@@ -96,6 +102,7 @@ class ProcessingParams:
     identified_speed_rel_uncertainty: float = 0.005
     void_burst_reach_m: float = 4.0
     void_min_bursts: int = 2
+    max_disp_rel_uncertainty: float = 0.10
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready dict (tuples as lists)."""
@@ -293,7 +300,12 @@ def analyse_passage(
         flags.append("void_contact_bursts")
     try:
         rec = reconstruction.reconstruct_displacement(
-            a, fs, v, method=p.method, axle_times_s=impact_times
+            a,
+            fs,
+            v,
+            method=p.method,
+            axle_times_s=impact_times,
+            uncertain_above=p.max_disp_rel_uncertainty,
         )
     except (ValueError, FloatingPointError, np.linalg.LinAlgError) as err:
         return _rejected(
@@ -305,6 +317,12 @@ def analyse_passage(
             transient_end_s=scr.transient_end_s,
         )
     disp = np.asarray(rec.disp_mm, dtype=float)
+    if rec.params.get("uncertain"):
+        flags.append("displacement_uncertain")
+    if rec.params.get("lead_in_zeroed_s", 0.0) > 0.0:
+        # Wake-up remains the screening left before the first axle, zeroed by the
+        # reconstruction (its at-rest lead-in was many times louder than the noise floor).
+        flags.append("lead_in_zeroed")
     det = find_axles_and_bogies(
         disp,
         fs,

@@ -603,11 +603,121 @@ def heldout_mask(rest: np.ndarray, fs_hz: float, gap_s: float, pin_s: float) -> 
     return held
 
 
-def _rest_noise_psd(acc_g: np.ndarray, fs_hz: float, rest: np.ndarray) -> float:
-    """One-sided PSD of the acceleration noise at 20-200 Hz on the at-rest samples, (mm/s^2)^2/Hz.
+_PSD_BLOCK_S = 0.1  # at-rest block length for the noise floor, s (~19 bins in 20-200 Hz)
+_PSD_TRIM = 3.0  # blocks above this multiple of the median level are not noise floor
+_LEAD_IN_LOUD = 4.0  # a lead-in block this many times the floor is wake-up remains ...
+_LEAD_IN_SHARE = 0.01  # ... if its mean square is also at least this share of the record's
 
-    At rest the sleeper carries no load, so what the sensor sees there is the noise floor.
+
+def _rest_block_levels(
+    acc_g: np.ndarray, fs_hz: float, rest: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """Mean one-sided PSD at 20-200 Hz of whole blocks of the at-rest segments.
+
+    Returns the block starts (samples), their levels ((mm/s^2)^2/Hz) and the block length.
+    Every segment is cut into whole blocks of ~0.1 s (a power of two, centred in the segment;
+    shorter blocks, down to ~25 ms, when fewer than 8 fit), each block's mean removed: one
+    periodogram per block (rectangular window: white noise bins stay independent).
     """
+    segs = segments(rest)
+    lengths = segs[:, 1] - segs[:, 0] if segs.size else np.zeros(0, dtype=int)
+    blk = 1 << max(6, round(float(np.log2(_PSD_BLOCK_S * fs_hz))))
+    while blk > max(64, _PSD_BLOCK_S * fs_hz / 4.0) and int(np.sum(lengths // blk)) < 8:
+        blk //= 2
+    starts = []
+    for a, n_seg in zip(segs[:, 0], lengths, strict=True):
+        nb = int(n_seg // blk)
+        if nb:
+            off = a + (int(n_seg) - nb * blk) // 2
+            starts.append(off + blk * np.arange(nb))
+    if not starts:
+        return np.zeros(0, dtype=int), np.zeros(0), blk
+    st = np.concatenate(starts)
+    f = sfft.rfftfreq(blk, 1.0 / fs_hz)
+    band = (f >= 20.0) & (f <= 200.0)
+    if not band.any():
+        return st, np.zeros(st.size), blk
+    lev = np.empty(st.size)
+    ar = np.arange(blk)
+    step = max(1, (1 << 18) // blk)  # <= 2^18 samples at a time: bounded memory on long records
+    for i in range(0, st.size, step):
+        x = acc_g[st[i : i + step, None] + ar] * (G0_MPS2 * 1000.0)
+        x -= x.mean(axis=1, keepdims=True)
+        pxx = np.abs(sfft.rfft(x, axis=1, workers=1)[:, band]) ** 2
+        lev[i : i + step] = 2.0 * pxx.mean(axis=1) / (fs_hz * blk)
+    return st, lev, blk
+
+
+def _floor_level(levels: np.ndarray, reference: np.ndarray) -> float:
+    """Noise floor: mean of the block levels up to 3x the median level of ``reference``.
+
+    The median makes it robust (a wake-up burst, a passing train on the next track, knocks);
+    the trimmed mean keeps the efficiency of one long periodogram for stationary noise
+    (a block's level has ~36 degrees of freedom: 3x the median is > 8 standard deviations).
+    """
+    med = float(np.median(reference))
+    return float(np.mean(levels[levels <= _PSD_TRIM * med]))
+
+
+def _rest_noise_floor(acc_g: np.ndarray, fs_hz: float, rest: np.ndarray) -> tuple[float, int]:
+    """At-rest noise floor and the end of a loud lead-in (wake-up remains), samples.
+
+    The floor is :func:`_floor_level` of all at-rest blocks, trimmed relative to the median
+    of the blocks after the lead-in segment (the at-rest samples before the first axle) when
+    they are >= 4, else of all of them (a wake-up can fill most of a short record's rest);
+    without the lead-in's blocks when it is loud (the burst's tail is in them).
+    If the record starts at rest and a block of that lead-in is louder than 4x the floor
+    (non-stationary junk the screening left: a wake-up transient) with a mean square of at
+    least 1 % of the record's, the second value is the end of the last block above 4x the
+    floor plus two blocks (at most the end of the lead-in), else 0.
+    """
+    st, lev, blk = _rest_block_levels(acc_g, fs_hz, rest)
+    if st.size == 0:
+        return _rest_noise_psd_periodogram(acc_g, fs_hz, rest), 0
+    lead_end = 0
+    if rest[0]:
+        off = np.flatnonzero(~rest)
+        lead_end = int(off[0]) if off.size else rest.size
+    in_lead = st + blk <= lead_end
+    later = lev[~in_lead]
+    floor = _floor_level(lev, later if later.size >= 4 else lev)
+    loud = np.flatnonzero(in_lead & (lev > _LEAD_IN_LOUD * floor))
+    if lead_end >= rest.size or loud.size == 0:
+        return floor, 0
+    # ... and large enough to matter: without sensor noise (a clean simulation) the floor is
+    # ~0 and any deterministic lead-in content is "many times the floor"; wake-up remains
+    # have a mean square of several times the record's, clean lead-ins < 1e-3 of it.
+    ms = [float(np.mean(acc_g[i : i + blk] ** 2)) for i in st[loud]]
+    if max(ms) < _LEAD_IN_SHARE * float(np.dot(acc_g, acc_g)) / acc_g.size:
+        return floor, 0
+    if later.size >= 4:
+        floor = _floor_level(later, later)
+    # Zeroed up to two blocks past the last loud one (the decaying offset outlasts the
+    # ringing a little), never into the first axle's basin.
+    return floor, min(lead_end, int(st[loud[-1]]) + 2 * blk)
+
+
+def _zero_lead_in(acc_g: np.ndarray, fs_hz: float, n_zero: int) -> np.ndarray:
+    """A copy of ``acc_g`` with the first ``n_zero`` samples zeroed (raised-cosine ramp of 20 ms
+    at their end, inside them)."""
+    out = acc_g.copy()
+    r = min(n_zero, max(1, round(0.02 * fs_hz)))
+    out[: n_zero - r] = 0.0
+    out[n_zero - r : n_zero] *= 0.5 - 0.5 * np.cos(np.pi * (np.arange(r) + 0.5) / r)
+    return out
+
+
+def _rest_noise_psd(acc_g: np.ndarray, fs_hz: float, rest: np.ndarray) -> float:
+    """One-sided PSD of the acceleration noise floor at 20-200 Hz at rest, (mm/s^2)^2/Hz.
+
+    At rest the sleeper carries no load, so what the sensor sees there is the noise floor;
+    see :func:`_rest_noise_floor` for why it is a robust level of short blocks.
+    """
+    return _rest_noise_floor(acc_g, fs_hz, rest)[0]
+
+
+def _rest_noise_psd_periodogram(acc_g: np.ndarray, fs_hz: float, rest: np.ndarray) -> float:
+    """One periodogram of the first <= 2^15 at-rest samples (pieces too short for blocks)."""
     segs = segments(rest)
     pieces, total = [], 0
     for a, b in segs:
@@ -994,6 +1104,7 @@ def reconstruct_displacement(
     basin_gls: bool = True,
     shrink_fmax_hz: float = 80.0,
     uncertain_above: float = 0.10,
+    zero_loud_lead_in: bool = True,
 ) -> Reconstruction:
     """Reconstruct sleeper displacement from sleeper acceleration.
 
@@ -1050,6 +1161,12 @@ def reconstruct_displacement(
     uncertain_above : float
         Robust: ``params["uncertain"]`` is set when ``params["disp_rel_uncertainty"]`` (the
         estimated relative standard error of the restored basins) exceeds this.
+    zero_loud_lead_in : bool
+        Robust, with axles: if the at-rest samples before the first axle hold a block louder
+        than 4x the at-rest noise floor (wake-up remains the screening left), they are set
+        to zero (a 20 ms raised-cosine ramp at their end) before any transform, and left out
+        of the held-out criterion. The sleeper is at rest there, so the true acceleration is
+        ~0; ``params["lead_in_zeroed_s"]`` says how much was zeroed.
 
     Returns
     -------
@@ -1086,6 +1203,26 @@ def reconstruct_displacement(
             raise ValueError("convolution path needs 2T - 1 <= N")
     else:
         raise ValueError(f"unknown fft_path {fft_path!r}")
+    # Robust: the axle mask and the at-rest noise floor first, so that a loud at-rest lead-in
+    # (wake-up remains: ringing, hiss and a decaying offset that the double integration turns
+    # into metres) is zeroed before the spectrum is taken.
+    rest_axles: np.ndarray | None = None
+    floor_psd, n_zeroed = 0.0, 0
+    if method == "robust":
+        if axle_times_s is None:
+            from app.processing.impacts import find_wheel_impacts
+
+            axle_times_s = find_wheel_impacts(acc_g, fs_hz)
+        axle_times_s = np.asarray(axle_times_s, dtype=np.float64)
+        if axle_times_s.size:
+            rest_axles = axle_at_rest_mask(
+                n, fs_hz, speed_mps, axle_times_s, basin_half_length_m=basin_half_length_m
+            )
+            floor_psd, n_zeroed = _rest_noise_floor(acc_g, fs_hz, rest_axles)
+            if n_zeroed and zero_loud_lead_in:
+                acc_g = _zero_lead_in(acc_g, fs_hz, n_zeroed)
+            else:
+                n_zeroed = 0
     if use_conv:
         a_det = quadratic_detrend(acc_g)
         spec = low_bins(a_det, n_fft, n_bins)
@@ -1111,16 +1248,11 @@ def reconstruct_displacement(
         score = lambda d, ps: eq11_objective(d, q)  # noqa: E731
         params.update(mask="envelope_2m_2pct", baseline="pli_lowpass", criterion="eq11")
     elif method == "robust":
-        if axle_times_s is None:
-            from app.processing.impacts import find_wheel_impacts
-
-            axle_times_s = find_wheel_impacts(acc_g, fs_hz)
-        axle_times_s = np.asarray(axle_times_s, dtype=np.float64)
-        if axle_times_s.size:
-            rest = axle_at_rest_mask(
-                n, fs_hz, speed_mps, axle_times_s, basin_half_length_m=basin_half_length_m
-            )
+        assert axle_times_s is not None  # set above
+        if rest_axles is not None:
+            rest = rest_axles
             params["mask"] = "axles"
+            params["lead_in_zeroed_s"] = n_zeroed / fs_hz
         else:
             rest = paper_at_rest_mask(acc_g, fs_hz, speed_mps)
             params["mask"] = "envelope_2m_2pct (no impacts found)"
@@ -1129,7 +1261,7 @@ def reconstruct_displacement(
             if basin_band_hz is None:
                 scale = max(1.0, speed_mps / 40.0)
                 basin_band_hz = (3.0 * scale, 15.0 * scale)
-            noise_psd = _rest_noise_psd(acc_g, fs_hz, rest)
+            noise_psd = floor_psd
             fit = fit_basins(
                 spec,
                 n_fft,
@@ -1178,6 +1310,7 @@ def reconstruct_displacement(
         gap_s = float(np.median(loaded[:, 1] - loaded[:, 0])) / fs_c if loaded.size else 0.3
         gap_s = float(np.clip(gap_s, 0.05, 1.0))
         held = heldout_mask(rest_c, fs_c, gap_s, pin_s=max(0.05, 0.5 * gap_s))
+        held[: -(-n_zeroed // q)] = False  # zeroed samples tell nothing about the wander
         params.update(
             baseline="smoothing_spline" if pin_baseline else "none",
             n_axles_mask=int(axle_times_s.size),
