@@ -672,6 +672,9 @@ def _rest_noise_floor(acc_g: np.ndarray, fs_hz: float, rest: np.ndarray) -> tupl
     floor plus two blocks (at most the end of the lead-in), else 0.
     """
     st, lev, blk = _rest_block_levels(acc_g, fs_hz, rest)
+    # Blocks without any content (digital zeros: padding, a dropout) are not a noise floor.
+    live = lev > 1e-15 * (float(lev.max()) if lev.size else 0.0)
+    st, lev = st[live], lev[live]
     if st.size == 0:
         return _rest_noise_psd_periodogram(acc_g, fs_hz, rest), 0
     lead_end = 0

@@ -84,6 +84,18 @@ def test_floor_ignores_the_burst_when_the_lead_in_is_most_of_the_rest() -> None:
     assert n_zero > int(0.4 * FS)
 
 
+def test_digital_zeros_at_rest_are_not_the_floor() -> None:
+    # A record padded with zeros (or a dropout): the empty blocks would make the median 0 and
+    # every noisy lead-in block "loud".
+    n = int(20.0 * FS)
+    rest = _rest_mask(n)
+    acc = _white(n, PSD, 6)
+    acc[int(8.0 * FS) :] = 0.0
+    floor, n_zero = rc._rest_noise_floor(acc, FS, rest)
+    assert floor == pytest.approx(PSD, rel=0.15)
+    assert n_zero == 0
+
+
 def test_quiet_deterministic_lead_in_without_noise_is_not_zeroed() -> None:
     # A noise-free simulation has a floor of ~0: lead-in content many times the floor but
     # tiny against the record is not wake-up remains.
