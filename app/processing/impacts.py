@@ -46,41 +46,44 @@ def impact_envelope(
     ndarray, shape (T,)
         Envelope, g.
     """
-    a = np.asarray(acc_g, dtype=np.float64)
-    return _envelope(a - np.mean(a), fs_hz, highpass_hz, window_s)
+    return _envelope(np.asarray(acc_g, dtype=np.float64), fs_hz, highpass_hz, window_s)[0]
 
 
-def _envelope(a: np.ndarray, fs_hz: float, highpass_hz: float, window_s: float) -> np.ndarray:
-    """:func:`impact_envelope` of the mean-free acceleration ``a``."""
-    wn = min(highpass_hz / (fs_hz / 2.0), 0.9)
-    # 2nd order, run forwards and backwards: 4th-order magnitude, zero phase, half the cost.
-    hp = _sosfiltfilt(_highpass_sos(float(wn)), a)
-    m = max(1, round(window_s * fs_hz))
-    np.multiply(hp, hp, out=hp)
-    env = uniform_filter1d(hp, size=m, mode="nearest")
-    np.maximum(env, 0.0, out=env)
-    return np.sqrt(env, out=env)
+def _envelope(
+    acc: np.ndarray, fs_hz: float, highpass_hz: float, window_s: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`impact_envelope` of ``acc`` and the mean-free acceleration (a view).
 
-
-def _sosfiltfilt(sos: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """``scipy.signal.sosfiltfilt(sos, x)`` of a 1-D ``x`` (odd padding, default length).
-
-    The same two ``sosfilt`` passes, so bitwise the same result, without the generic axis
-    handling and validation (~15 % of the call on a 5 s record). Not ``lfilter``, which is
-    ~20 % faster but adds the terms in another order: ~1e-14 relative, except where a
-    zero-padded record decays towards zero, whose envelope (and so the median noise floor of a
-    record more than half zeros) it takes to exactly zero where sosfilt leaves ~1e-7 g.
+    The 2nd-order high-pass runs forwards and backwards (4th-order magnitude, zero phase, half
+    the cost) as ``scipy.signal.sosfiltfilt`` does it (odd padding of the default length, the
+    same two ``sosfilt`` passes, so bitwise its result), on a buffer that holds the padding and
+    the centred record (one pass and one record-sized array fewer than sosfiltfilt's way, which
+    matters when the record is no longer in the cache). Not ``lfilter``: ~20 % faster but it
+    adds the terms in another order, ~1e-14 relative, except where a zero-padded record decays
+    towards zero, which it takes to exactly zero where sosfilt leaves ~1e-7 g: the median noise
+    floor of a record more than half zeros moved.
     """
-    n_sec = sos.shape[0]
-    ntaps = 2 * n_sec + 1 - min(int((sos[:, 2] == 0).sum()), int((sos[:, 5] == 0).sum()))
-    edge = 3 * ntaps
-    if x.ndim != 1 or x.size <= edge:
-        return signal.sosfiltfilt(sos, x)
-    ext = np.concatenate((2 * x[0] - x[edge:0:-1], x, 2 * x[-1] - x[-2 : -edge - 2 : -1]))
+    wn = min(highpass_hz / (fs_hz / 2.0), 0.9)
+    sos = _highpass_sos(float(wn))
+    # sosfiltfilt's default padding: 3 x (2 n_sections + 1 - trailing zero coefficients)
+    ntaps = 3 - min(int(sos[0, 2] == 0), int(sos[0, 5] == 0))
+    n, edge = acc.size, 3 * ntaps
+    ext = np.empty(n + 2 * edge)
+    a = ext[edge : edge + n]
+    np.subtract(acc, np.mean(acc), out=a)
+    if n <= edge:
+        signal.sosfiltfilt(sos, a)  # raises for too short a record, as it always did
+    ext[:edge] = 2 * a[0] - a[edge:0:-1]
+    ext[edge + n :] = 2 * a[-1] - a[-2 : -edge - 2 : -1]
     zi = _sosfilt_zi(sos)
     y, _ = signal.sosfilt(sos, ext, zi=zi * ext[0])
-    y, _ = signal.sosfilt(sos, y[::-1], zi=zi * y[-1])
-    return y[-edge - 1 : edge - 1 : -1]
+    y2, _ = signal.sosfilt(sos, y[::-1], zi=zi * y[-1])
+    hp = y2[-edge - 1 : edge - 1 : -1]
+    m = max(1, round(window_s * fs_hz))
+    np.multiply(hp, hp, out=hp)
+    env = uniform_filter1d(hp, size=m, mode="nearest", output=y[:n])  # y is free again
+    np.maximum(env, 0.0, out=env)
+    return np.sqrt(env, out=env), a
 
 
 def _sosfilt_zi(sos: np.ndarray) -> np.ndarray:
@@ -104,8 +107,9 @@ def _median(x: np.ndarray) -> float:
     """``np.median(x)`` of a 1-D array, exactly, by selecting within a bracket.
 
     The bracket comes from every 16th sample; counting the samples below it and partitioning
-    only those inside costs a third of ``np.median``'s full partition on a 5 s record. Falls
-    back to ``np.median`` if the bracket misses the middle ranks (or with NaN).
+    only those inside (~1/8 of them) costs about half of ``np.median``'s full partition on a
+    5 s record. Falls back to ``np.median`` if the bracket misses the middle ranks (or with
+    NaN).
     """
     n = x.size
     if n < 4096:
@@ -121,6 +125,8 @@ def _median(x: np.ndarray) -> float:
     r1, r2 = (n - 1) // 2 - n_lo, n // 2 - n_lo
     if r1 < 0 or r2 >= inside.size or n_lo + inside.size + int(np.count_nonzero(x > hi_v)) != n:
         return float(np.median(x))
+    if lo_v == hi_v:  # all inside are equal (a floor of zeros)
+        return float(lo_v)
     part = np.partition(inside, (r1, r2))
     return float((part[r1] + part[r2]) / 2.0) if r1 != r2 else float(part[r1])
 
@@ -129,27 +135,24 @@ def _find_peaks(env: np.ndarray, height: float, distance: int) -> np.ndarray:
     """``scipy.signal.find_peaks(env, height=height, distance=distance)[0]``, same peaks.
 
     Only samples at or above ``height`` can be peaks, so the local-maximum test runs on those
-    alone (scipy's scans the whole record). Equal neighbours among them (a plateau, whose peak
-    scipy puts at its middle; e.g. a zero-padded record with a zero floor) go to scipy's scan.
+    alone (scipy's scans the whole record), and the few peaks of a record with a noise floor go
+    through scipy's distance selection in Python.
     """
     n = env.size
     idx = np.flatnonzero(env >= height)
+    if idx.size > n // 4:  # (2-13 % on the validation sets) a floor near zero: no gain here
+        return signal.find_peaks(env, height=height, distance=distance)[0]
     idx = idx[(idx > 0) & (idx < n - 1)]
     if idx.size == 0:
         return idx
     h, left, right = env[idx], env[idx - 1], env[idx + 1]
-    if np.any(h == left) or np.any(h == right):
-        peaks = signal.find_peaks(env, height=height)[0]
-    else:
-        peaks = idx[(left < h) & (right < h)]
+    peaks = idx[(left < h) & (right < h)]
+    if peaks.size > 64 or np.any(h == left) or np.any(h == right):
+        # A plateau (whose peak scipy puts at its middle) or many peaks: scipy's own compiled
+        # scan and selection.
+        return signal.find_peaks(env, height=height, distance=distance)[0]
     if peaks.size < 2 or distance <= 1:
         return peaks
-    if peaks.size > 64:
-        # Many peaks (a floor near zero): scipy's compiled selection, on the peaks alone (-inf
-        # elsewhere, so the same local maxima with the same heights, in the same order).
-        sparse = np.full(n, -np.inf)
-        sparse[peaks] = env[peaks]
-        return signal.find_peaks(sparse, distance=distance)[0]
     # scipy's _select_by_peak_distance: from the highest peak (np.argsort order) down, drop the
     # peaks closer than `distance` to a kept one.
     pk = peaks.tolist()
@@ -169,21 +172,17 @@ def _find_peaks(env: np.ndarray, height: float, distance: int) -> np.ndarray:
 
 
 def _candidate_bursts(
-    a: np.ndarray,
+    env: np.ndarray,
     fs_hz: float,
     *,
     min_separation_s: float,
     snr: float,
     rel_height: float,
-    highpass_hz: float,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Peaks of the impact envelope that stand out of the noise (wheels and void bursts).
+    """Peaks of the impact envelope ``env`` that stand out of the noise (wheels and void bursts).
 
-    ``a`` is the mean-free acceleration. Returns their times, s, and the envelope at each, g.
+    Returns their times, s, and the envelope at each, g.
     """
-    if a.size < 16:
-        return np.zeros(0), np.zeros(0)
-    env = _envelope(a, fs_hz, highpass_hz, 0.004)
     floor = _median(env)
     dist = max(1, round(min_separation_s * fs_hz))
     peaks = _find_peaks(env, snr * floor, dist)
@@ -237,8 +236,10 @@ def burst_band_strengths(
     -----
     The zero-phase filters are those of the whole record (``sosfiltfilt``), evaluated only
     where the envelopes are needed: around each burst, from the exact filter states there
-    (:func:`_zero_phase_rows`). Bursts too close to either end of the record for that are
-    filtered on an excerpt padded by 10 periods of the lowest band edge, as before.
+    (:func:`_zero_phase_rows`). Bursts too close to either end of the record for that share one
+    excerpt per end, from the end to 10 periods of the lowest band edge beyond the last of
+    them. Both agree with filtering every burst on its own excerpt padded by those 10 periods
+    (the former way) to ~1e-9 relative, the padding's own transient.
     """
     a = np.asarray(acc_g, dtype=np.float64)
     return _band_strengths(
@@ -462,16 +463,14 @@ def find_bursts(
     -------
     Bursts
     """
-    a = np.asarray(acc_g, dtype=np.float64)
-    a = a - np.mean(a)
-    t, strength = _candidate_bursts(
-        a,
-        fs_hz,
-        min_separation_s=min_separation_s,
-        snr=snr,
-        rel_height=rel_height,
-        highpass_hz=highpass_hz,
-    )
+    acc = np.asarray(acc_g, dtype=np.float64)
+    if acc.size < 16:
+        t, strength, a = np.zeros(0), np.zeros(0), acc
+    else:
+        env, a = _envelope(acc, fs_hz, highpass_hz, 0.004)
+        t, strength = _candidate_bursts(
+            env, fs_hz, min_separation_s=min_separation_s, snr=snr, rel_height=rel_height
+        )
     high, low = _band_strengths(a, fs_hz, t, highpass_hz=highpass_hz, split_hz=split_hz)
     wheel = high >= min_band_ratio * low
     if np.any(wheel):
