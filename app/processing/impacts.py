@@ -381,11 +381,7 @@ def _state_kernels(key: bytes, n_sec: int, k: int) -> tuple[np.ndarray, np.ndarr
     for i in range(n):
         c[i], a_mat[:, i] = step(0.0, np.eye(n)[i])
     # q_j = A^(j-1) b and r_j = (A^T)^(j-1) c, j = 1..k
-    q_fw, r_fw = np.empty((k, n)), np.empty((k, n))
-    v, w = b, c
-    for j in range(k):
-        q_fw[j], r_fw[j] = v, w
-        v, w = a_mat @ v, a_mat.T @ w
+    q_fw, r_fw = _powers(a_mat, b, k), _powers(a_mat.T, c, k)
     h = np.concatenate(([d], q_fw[: k - 1] @ c))  # impulse response h_0 = d, h_j = c A^(j-1) b
     # backward state = sum_j q_j y[t+j]; y[t+j] = r_j . s_f(t+1) + sum_i h_i x[t+j-i]
     p_mat = r_fw.T @ q_fw  # (n, n): s_f @ p_mat = sum_j q_j (r_j . s_f)
@@ -398,6 +394,18 @@ def _state_kernels(key: bytes, n_sec: int, k: int) -> tuple[np.ndarray, np.ndarr
         axis=1,
     )
     return np.ascontiguousarray(q_fw[::-1]), p_mat, g
+
+
+def _powers(a_mat: np.ndarray, v: np.ndarray, k: int) -> np.ndarray:
+    """Rows v, A v, A^2 v, ..., A^(k-1) v, by doubling (log2 k matrix products, not k)."""
+    out = np.empty((k, v.size))
+    out[0] = v
+    m, p = 1, a_mat
+    while m < k:
+        c = min(m, k - m)
+        out[m : m + c] = out[:c] @ p.T  # A^m A^i v
+        m, p = 2 * m, p @ p
+    return out
 
 
 @lru_cache(maxsize=8)
