@@ -86,6 +86,21 @@ def _envelope(
     return np.sqrt(env, out=env), a
 
 
+def _sosfiltfilt(sos: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``scipy.signal.sosfiltfilt(sos, x)`` of a 1-D ``x`` (odd padding of the default length):
+    the same two ``sosfilt`` passes, so bitwise its result, with the initial states cached
+    (sosfiltfilt solves for them at every call, ~0.1 ms)."""
+    n_sec = sos.shape[0]
+    edge = 3 * (2 * n_sec + 1 - min(int((sos[:, 2] == 0).sum()), int((sos[:, 5] == 0).sum())))
+    if x.size <= edge:
+        return signal.sosfiltfilt(sos, x)
+    ext = np.concatenate((2 * x[0] - x[edge:0:-1], x, 2 * x[-1] - x[-2 : -edge - 2 : -1]))
+    zi = _sosfilt_zi(sos)
+    y, _ = signal.sosfilt(sos, ext, zi=zi * ext[0])
+    y, _ = signal.sosfilt(sos, y[::-1], zi=zi * y[-1])
+    return y[-edge - 1 : edge - 1 : -1]
+
+
 def _sosfilt_zi(sos: np.ndarray) -> np.ndarray:
     """``scipy.signal.sosfilt_zi``, cached per section array (the ones of this module are)."""
     return _sosfilt_zi_cached(sos.tobytes(), sos.shape[0])
@@ -135,8 +150,8 @@ def _find_peaks(env: np.ndarray, height: float, distance: int) -> np.ndarray:
     """``scipy.signal.find_peaks(env, height=height, distance=distance)[0]``, same peaks.
 
     Only samples at or above ``height`` can be peaks, so the local-maximum test runs on those
-    alone (scipy's scans the whole record), and the few peaks of a record with a noise floor go
-    through scipy's distance selection in Python.
+    alone (scipy's scans the whole record), and those peaks go through scipy's distance
+    selection in Python.
     """
     n = env.size
     idx = np.flatnonzero(env >= height)
@@ -147,9 +162,10 @@ def _find_peaks(env: np.ndarray, height: float, distance: int) -> np.ndarray:
         return idx
     h, left, right = env[idx], env[idx - 1], env[idx + 1]
     peaks = idx[(left < h) & (right < h)]
-    if peaks.size > 64 or np.any(h == left) or np.any(h == right):
-        # A plateau (whose peak scipy puts at its middle) or many peaks: scipy's own compiled
-        # scan and selection.
+    if peaks.size > 2000 or np.any(h == left) or np.any(h == right):
+        # A plateau (whose peak scipy puts at its middle) or very many peaks: scipy's own
+        # compiled scan and selection (the loop below takes ~0.25 us a peak, scipy's 0.5 ms;
+        # the validation sets have 24-880 peaks above the threshold, median 130).
         return signal.find_peaks(env, height=height, distance=distance)[0]
     if peaks.size < 2 or distance <= 1:
         return peaks
@@ -307,7 +323,7 @@ def _band_strengths(
             continue
         rows = np.flatnonzero(group)[ok]
         for sos, out in ((sos_lo, low), (sos_hi, high)):
-            e = uniform_filter1d(signal.sosfiltfilt(sos, seg) ** 2, size=m, mode="nearest")
+            e = uniform_filter1d(_sosfiltfilt(sos, seg) ** 2, size=m, mode="nearest")
             out[rows] = [np.sqrt(e[i:j].max()) for i, j in zip(w_lo[ok], w_hi[ok], strict=True)]
     return high, low
 

@@ -192,3 +192,14 @@ def test_median_equals_numpy() -> None:
     x = rng.random(10_000)
     x[123] = np.nan
     assert np.isnan(impacts._median(x))
+
+
+def test_sosfiltfilt_is_scipys_bitwise() -> None:
+    rng = np.random.default_rng(2)
+    for sos in (
+        signal.butter(2, [0.01, 0.025], btype="bandpass", output="sos"),
+        signal.butter(2, 0.03, btype="highpass", output="sos"),
+    ):
+        for n in (16, 700, 9_000):
+            x = np.cumsum(rng.standard_normal(n))
+            np.testing.assert_array_equal(impacts._sosfiltfilt(sos, x), signal.sosfiltfilt(sos, x))
