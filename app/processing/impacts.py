@@ -121,28 +121,32 @@ def _highpass_sos(wn: float) -> np.ndarray:
 def _median(x: np.ndarray) -> float:
     """``np.median(x)`` of a 1-D array, exactly, by selecting within a bracket.
 
-    The bracket comes from every 16th sample; counting the samples below it and partitioning
-    only those inside (~1/8 of them) costs about half of ``np.median``'s full partition on a
-    5 s record. Falls back to ``np.median`` if the bracket misses the middle ranks (or with
-    NaN).
+    The bracket is the middle 1/16 of the ranks of every 16th sample (on the validation sets'
+    480 envelopes it always held the middle ranks with 1/64); counting the samples below and
+    above it and partitioning only those inside (~6 %) costs about half of ``np.median``'s
+    partition of the whole record. Falls back to ``np.median`` if the bracket misses the
+    middle ranks; NaN gives NaN, as with ``np.median``.
     """
     n = x.size
     if n < 4096:
         return float(np.median(x))
     sub = x[::16]
     k = sub.size
-    ranks = (k // 2 - k // 16, k // 2 + k // 16)
+    ranks = (k // 2 - k // 32, k // 2 + k // 32)
     sub = np.partition(sub, ranks)
     lo_v, hi_v = sub[ranks[0]], sub[ranks[1]]
-    below = x < lo_v
-    inside = x[(x <= hi_v) & ~below]
+    below, above = x < lo_v, x > hi_v
     n_lo = int(np.count_nonzero(below))
+    np.logical_or(below, above, out=below)
+    inside = x[~below]
     r1, r2 = (n - 1) // 2 - n_lo, n // 2 - n_lo
-    if r1 < 0 or r2 >= inside.size or n_lo + inside.size + int(np.count_nonzero(x > hi_v)) != n:
+    if r1 < 0 or r2 >= inside.size:
         return float(np.median(x))
-    if lo_v == hi_v:  # all inside are equal (a floor of zeros)
-        return float(lo_v)
-    part = np.partition(inside, (r1, r2))
+    if lo_v == hi_v and np.count_nonzero(inside == lo_v) == inside.size:
+        return float(lo_v)  # all inside are equal (a floor of zeros)
+    part = np.partition(inside, (r1, r2, -1))
+    if np.isnan(part[-1]):  # a NaN is never below nor above: it is inside, sorted last
+        return float("nan")
     return float((part[r1] + part[r2]) / 2.0) if r1 != r2 else float(part[r1])
 
 
