@@ -357,26 +357,26 @@ def _zero_phase_rows(sos: np.ndarray, k: int, spans: np.ndarray, length: int) ->
     (rows, length).
     """
     q, p_mat, g = _state_kernels(sos.tobytes(), sos.shape[0], k)
-    n_sec = sos.shape[0]
     margin = (spans.shape[1] - length) // 2
     s_f = spans[:, margin - k : margin] @ q  # state before the first sample of each row
-    rows = spans[:, margin : margin + length]
-    y, z_f = signal.sosfilt(sos, rows, axis=-1, zi=_zi_rows(s_f, n_sec))
+    y, s_e = _filter_rows(sos, spans[:, margin : margin + length], s_f)
     # backward state before the last sample of a row (processed in reverse)
-    after = spans[:, margin + length : margin + length + k]
-    s_b = _flat_rows(z_f) @ p_mat + after @ g
-    yr, _ = signal.sosfilt(sos, y[:, ::-1], axis=-1, zi=_zi_rows(s_b, n_sec))
-    return yr[:, ::-1]
+    s_b = s_e @ p_mat + spans[:, margin + length : margin + length + k] @ g
+    return _filter_rows(sos, y[:, ::-1], s_b)[0][:, ::-1]
 
 
-def _zi_rows(s: np.ndarray, n_sec: int) -> np.ndarray:
-    """States (rows, 2 n_sec) as sosfilt's ``zi`` (n_sec, rows, 2)."""
-    return np.ascontiguousarray(s.reshape(s.shape[0], n_sec, 2).transpose(1, 0, 2))
+def _filter_rows(sos: np.ndarray, rows: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``sosfilt`` along the rows from the states ``s`` (rows, 2 n_sec); also the final states.
 
-
-def _flat_rows(zi: np.ndarray) -> np.ndarray:
-    """sosfilt's ``zf`` (n_sec, rows, 2) as states (rows, 2 n_sec)."""
-    return zi.transpose(1, 0, 2).reshape(zi.shape[1], -1)
+    One section goes through ``lfilter`` (the same recursion and state layout, ~1e-16 apart),
+    whose call costs ~25 us less on a few short rows.
+    """
+    n_sec = sos.shape[0]
+    if n_sec == 1:
+        return signal.lfilter(sos[0, :3], sos[0, 3:], rows, axis=-1, zi=s)
+    zi = np.ascontiguousarray(s.reshape(s.shape[0], n_sec, 2).transpose(1, 0, 2))
+    y, zf = signal.sosfilt(sos, rows, axis=-1, zi=zi)
+    return y, zf.transpose(1, 0, 2).reshape(zf.shape[1], -1)
 
 
 @lru_cache(maxsize=8)
