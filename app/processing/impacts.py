@@ -309,25 +309,25 @@ def _band_strengths(
             np.multiply(f, f, out=f)
             e = uniform_filter1d(f, size=m, axis=-1, mode="nearest")[:, cols]
             out[inner] = np.sqrt(e.max(axis=1))
-    # Near either end of the record: one excerpt from that end to ~10 periods of the lowest
-    # band edge beyond its last burst there, filtered as a whole (sosfiltfilt's end padding).
-    pad = max(round(10.0 / highpass_hz * fs_hz), 4 * m)
+    # Near either end of the record: the bursts there share one stretch from that end to the
+    # last (first) of their windows, filtered with sosfiltfilt's end padding at the end and
+    # from the exact state at the other side.
     head = ~inner & (start - k < 0)
     for group in (head, ~inner & ~head):
         if not np.any(group):
             continue
         c = centres[group]
-        lo_i = 0 if group is head else max(0, int(c.min()) - half - pad)
-        hi_i = min(a.size, int(c.max()) + half + pad + 1) if group is head else a.size
-        seg = a[lo_i:hi_i]
+        lo_i = 0 if group is head else max(0, int(c.min()) - half - m // 2)
+        hi_i = min(a.size, int(c.max()) + half + m) if group is head else a.size
         w_lo = np.maximum(0, c - half - lo_i)
-        w_hi = np.minimum(seg.size, c + half + 1 - lo_i)
+        w_hi = np.minimum(hi_i - lo_i, c + half + 1 - lo_i)
         ok = w_lo < w_hi  # times given outside the record keep zero strengths
-        if seg.size < 16 or not np.any(ok):
+        if hi_i - lo_i < 1 or not np.any(ok):
             continue
         rows = np.flatnonzero(group)[ok]
-        for sos, out in ((sos_lo, low), (sos_hi, high)):
-            e = uniform_filter1d(_sosfiltfilt(sos, seg) ** 2, size=m, mode="nearest")
+        for sos, kk, out in ((sos_lo, k_lo, low), (sos_hi, k_hi, high)):
+            f = _zero_phase_span(sos, kk, a, lo_i, hi_i)
+            e = uniform_filter1d(f * f, size=m, mode="nearest")
             out[rows] = [np.sqrt(e[i:j].max()) for i, j in zip(w_lo[ok], w_hi[ok], strict=True)]
     return high, low
 
@@ -363,6 +363,36 @@ def _zero_phase_rows(sos: np.ndarray, k: int, spans: np.ndarray, length: int) ->
     # backward state before the last sample of a row (processed in reverse)
     s_b = s_e @ p_mat + spans[:, margin + length : margin + length + k] @ g
     return _filter_rows(sos, y[:, ::-1], s_b)[0][:, ::-1]
+
+
+def _zero_phase_span(sos: np.ndarray, k: int, a: np.ndarray, lo: int, hi: int) -> np.ndarray:
+    """``sosfiltfilt(sos, a)[lo:hi]`` (whole record ``a``), filtering about ``a[lo:hi]`` only.
+
+    A side that is the end of the record (or within ``k`` samples of it, then extended to it)
+    gets sosfiltfilt's odd padding and initial state; a side inside the record the exact state
+    from the ``k`` samples beyond it (:func:`_zero_phase_rows`).
+    """
+    n = a.size
+    lo_f, hi_f = (0 if lo < k else lo), (n if hi + k > n else hi)
+    if lo_f == 0 and hi_f == n:
+        return _sosfiltfilt(sos, a)[lo:hi]
+    q, p_mat, g = _state_kernels(sos.tobytes(), sos.shape[0], k)
+    n_sec = sos.shape[0]
+    edge = 3 * (2 * n_sec + 1 - min(int((sos[:, 2] == 0).sum()), int((sos[:, 5] == 0).sum())))
+    zi = _sosfilt_zi(sos)
+    pre = 2 * a[0] - a[edge:0:-1] if lo_f == 0 else a[:0]
+    post = 2 * a[-1] - a[-2 : -edge - 2 : -1] if hi_f == n else a[:0]
+    x = np.concatenate((pre, a[lo_f:hi_f], post))
+    s0 = zi * x[0] if lo_f == 0 else (a[lo_f - k : lo_f] @ q).reshape(n_sec, 2)
+    y, zf = signal.sosfilt(sos, x, zi=s0)
+    # backward state: sosfiltfilt's at the record's end, else from the forward state at the
+    # end of the stretch and the k samples after it
+    s_b = (
+        zi * y[-1] if hi_f == n else (zf.ravel() @ p_mat + a[hi_f : hi_f + k] @ g).reshape(n_sec, 2)
+    )
+    y, _ = signal.sosfilt(sos, y[::-1], zi=s_b)
+    off = pre.size + lo - lo_f
+    return y[::-1][off : off + hi - lo]
 
 
 def _filter_rows(sos: np.ndarray, rows: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -203,3 +203,21 @@ def test_sosfiltfilt_is_scipys_bitwise() -> None:
         for n in (16, 700, 9_000):
             x = np.cumsum(rng.standard_normal(n))
             np.testing.assert_array_equal(impacts._sosfiltfilt(sos, x), signal.sosfiltfilt(sos, x))
+
+
+def test_zero_phase_span_is_the_whole_record_filter() -> None:
+    rng = np.random.default_rng(6)
+    x = np.cumsum(rng.standard_normal(30_000)) * 0.01 + rng.standard_normal(30_000)
+    for sos in (
+        signal.butter(2, [0.01, 0.025], btype="bandpass", output="sos"),
+        signal.butter(2, 0.03, btype="highpass", output="sos"),
+    ):
+        k = impacts._state_length(sos)
+        full = signal.sosfiltfilt(sos, x)
+        for lo, hi in ((0, 500), (10, 400), (20_000, 30_000), (28_000, 29_990), (5_000, 9_000)):
+            np.testing.assert_allclose(
+                impacts._zero_phase_span(sos, k, x, lo, hi),
+                full[lo:hi],
+                rtol=0,
+                atol=1e-10 * np.abs(full).max(),
+            )
