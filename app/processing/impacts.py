@@ -256,10 +256,10 @@ def burst_band_strengths(
     -----
     The zero-phase filters are those of the whole record (``sosfiltfilt``), evaluated only
     where the envelopes are needed: around each burst, from the exact filter states there
-    (:func:`_zero_phase_rows`). Bursts too close to either end of the record for that share one
-    excerpt per end, from the end to 10 periods of the lowest band edge beyond the last of
-    them. Both agree with filtering every burst on its own excerpt padded by those 10 periods
-    (the former way) to ~1e-9 relative, the padding's own transient.
+    (:func:`_zero_phase_rows`); the bursts near either end of the record share one stretch from
+    that end (:func:`_zero_phase_span`). This agrees with filtering every burst on its own
+    excerpt padded by 10 periods of the lowest band edge (the former way) to ~1e-9 relative,
+    that padding's own transient (up to 4e-8 on clean records, whose low band is tiny).
     """
     a = np.asarray(acc_g, dtype=np.float64)
     return _band_strengths(
