@@ -8,28 +8,31 @@ discarded there; here they are rejected *with a reason* (never silently dropped)
 Wake-up transient (what the detector assumes)
 ---------------------------------------------
 A burst of energy (ringing, hiss and/or a decaying offset) that starts at the very first sample
-and dies away over roughly 0.05-1 s. A real passage never looks like that at its start: a
-recording that starts at rest starts at the noise floor, and one that starts with a train
-already on the sensor starts inside an axle/bogie pattern, which is spiky (impacts a few ms
-long every few tens of ms) and does not die away smoothly. The detector therefore works on a
-5 ms RMS envelope and asks, at the onset:
+and dies away over roughly 0.05-1 s. It is energy that does not come from a wheel: the detector
+works on a 5 ms RMS envelope with the blocks around every wheel impact and void-contact burst
+(``impacts.find_bursts``; from 10 ms before to 30 ms after each) masked out, so what is left is
+the energy *between* impacts, and asks:
 
-1. Is the onset well above the at-rest noise floor (the 10th percentile of the envelope)?
-2. Is its energy sustained (median over the first 20 ms, so a single impact does not count)?
-3. Does its running minimum (the envelope with every later impact ignored) decay smoothly
-   and slowly, more slowly than any comparable event later in the recording?
-4. Is it non-physical? Integrated once, it must swing the sleeper velocity by more than a
-   sleeper can move (0.25 m/s; mm-scale displacements give ~0.1-0.2 m/s) and by twice as
-   much as any later stretch of the same length. This is what rules out a recording that
-   starts with a bogie already on the sensor, and it is exactly the part of a transient that
-   corrupts a double integration. A burst with little low-frequency content (high-frequency
-   ringing without offset) is therefore left in place: it barely affects the displacement.
+1. Does the recording start at rest? Until ~0.05 s before the first wheel impact (one as strong
+   as this train's wheels; an impact at the very first samples counts too) the sleeper is at
+   rest, so the envelope there should sit at the noise floor (10th percentile of the envelope;
+   a noise-only lead-in reads <= 1.4x the floor on the synthetic sets).
+2. At rest: an onset (median over the first 20 ms) above 2x the floor and not negligible
+   against the train (clean lead-ins are < 1 % of the train's between-impact level) is a
+   wake-up. It ends after the last block of the lead-in whose 25 ms RMS is above 2x the floor,
+   before the quietest point of the lead-in (the approach of the first wheel lifts the envelope
+   again); if it is still loud there it runs into the train and ends where its decaying trend
+   (running minimum of the 50 ms RMS) reaches the train's between-impact level.
+3. Train already on the sensor: the onset must stand 3x above the floor and 2x above the train's
+   own between-impact level (95th percentile of the masked envelope after 1 s), die away within
+   1 s, and swing the integrated velocity beyond what a sleeper can move (0.25 m/s, and twice
+   any later window): a loud stretch of the train itself passes none of these.
 
-The transient ends where that running minimum reaches the floor band (3x floor). If, before
-that, the envelope rises again well above the decaying trend, or a sample spikes far above
-the trend like a wheel impact, the transient overlaps axles: it is still cut (paper 2.1: "the
-corrupted part of the signal was discarded") and the passage is flagged
-``transient_overlaps_axles``.
+The cut is stretched by up to 1.5x for the residual tail, never into the approach of the next
+wheel. If a wheel impact lies inside the cut, or (train on the sensor) the envelope rises well
+above the decaying trend or a sample spikes far above it like an impact, the transient overlaps
+axles: it is still cut (paper 2.1: "the corrupted part of the signal was discarded") and the
+passage is flagged ``transient_overlaps_axles``. Figures: bench/screening_wakeup.py.
 
 Clipping and the weak-signal test are judged on the part that is kept (after the cut), so a
 burst that saturated the sensor during wake-up does not reject an otherwise good passage.
@@ -41,7 +44,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.ndimage import maximum_filter1d, minimum_filter1d, uniform_filter1d
-from scipy.signal import find_peaks
+
+from app.processing.impacts import find_bursts, impact_envelope
 
 G_MPS2 = 9.80665
 
@@ -51,18 +55,34 @@ _ONSET_S = 0.020  # onset window: sustained energy, a single impact (1-2 blocks)
 _SMOOTH_S = 0.025  # sliding RMS of the envelope: smooths the phase of a ring ...
 _TREND_S = 0.050  # ... and over a whole period of a 20 Hz ring for the decay trend
 _FLOOR_PERCENTILE = 10.0  # at-rest floor: every passage has rest before/after or between bogies
-_ONSET_OVER_FLOOR = 5.0  # onset must be this far above the floor
-_END_OVER_FLOOR = 3.0  # transient ends where its decaying trend enters this band
-_MIN_SUSTAIN_S = 0.025  # trend must stay above half the onset level at least this long ...
-_MIN_DURATION_S = 0.050  # ... and above the end band at least this long
-_MAX_TRANSIENT_S = 1.0  # search horizon; the body (for references) starts after it
+_REST_ONSET_OVER_FLOOR = 2.0  # at rest: onset this far above the floor (noise: <= 1.4) ...
+_MIN_ONSET_OF_BODY = 0.2  # ... and not negligible against the train (clean lead-ins: < 0.01)
+_REST_END_OVER_FLOOR = 2.0  # at rest the transient lasts while its 25 ms RMS is above this
+_REST_MARGIN_BLOCKS = 2  # ... plus this many blocks
+_ONSET_OVER_FLOOR = 3.0  # train on the sensor: onset must be this far above the floor ...
+_ONSET_OVER_BODY = 2.0  # ... and above the train's own level between its impacts
+_BODY_PERCENTILE = 95.0  # that level: a high percentile of the masked envelope after the horizon
+_MIN_BODY_BLOCKS = 20  # (0.1 s of blocks at least, else no train level is used)
+_END_OVER_FLOOR = 3.0  # transient ends where its decaying trend enters this band ...
+_END_OVER_BODY = 1.0  # ... or, once the train is there, the train's between-impact level
+_MIN_SUSTAIN_S = 0.010  # trend must stay above half the onset level at least this long ...
+_MIN_DURATION_S = 0.020  # ... and above the end band at least this long
+_MAX_TRANSIENT_S = 1.0  # search horizon; the train level is taken after it
+_EXCERPT_S = 10.0  # impacts are looked for in this first part of the recording
+_MASK_BEFORE_S = 0.010  # blocks from this long before a wheel impact or void burst ...
+_MASK_AFTER_S = 0.030  # ... to this long after it are masked (its ringing dies away after it)
+_WHEEL_STRENGTH_FRACTION = 0.3  # a wheel is at least this x the median wheel strength
+_EDGE_LATE_S = (0.025, 0.045)  # an impact at the first samples has died away by then ...
+_EDGE_DECAY = 0.3  # ... to below this fraction of its peak
+_EDGE_STRENGTH_FRACTION = 0.15  # (a wheel at the edge is weakened by the filter's start-up)
+_MIN_REST_S = 0.1  # a lead-in at rest at least this long (before the approach) to judge it
+# Train on the sensor at the start: the between-impact level after the horizon may be rest (a
+# short train), so there the onset must also be non-physical for a sleeper (velocity swing).
+_VELOCITY_FACTOR = 2.0
+_PHYS_SWING_MPS = 0.25  # onset velocity swing beyond what mm-scale sleeper motion gives, m/s
+_APPROACH_S = 0.05  # the sleeper is at rest until this long before the first wheel impact
 _RISE_FACTOR = 2.0  # a new event: envelope this far above the running minimum of the trend
 _SPIKE_FACTOR = 4.0  # an impact inside the transient: sample peak / local trend RMS
-_BODY_DECAY_FACTOR = 1.0  # onset must decay more slowly than this x any later event
-_VELOCITY_FACTOR = 2.0
-# Physical bound on the sleeper velocity swing: a few mm of displacement within a few tens of
-# ms is ~0.1-0.2 m/s (bench: every later window of every synthetic passage stays below 0.18).
-_PHYS_SWING_MPS = 0.25  # onset velocity swing / largest swing of any later window
 _EXTEND_FACTOR = 1.5  # the residual tail: cut 1.5x as long, but never into the next event
 _NEXT_EVENT_OVER_FLOOR = 5.0  # where the next event (an axle) starts
 _MIN_KEPT_S = 1.0  # as read_passage's minimum duration
@@ -271,53 +291,120 @@ def detect_wakeup_transient(acc_g: np.ndarray, fs_hz: float) -> WakeupTransient 
     blocks = x.reshape(nb, block)
     env = np.sqrt(np.einsum("ij,ij->i", blocks, blocks) / block)  # 5 ms RMS envelope, g
     floor = max(float(np.percentile(env, _FLOOR_PERCENTILE)), 1e-12)
-
-    # 1. sustained onset well above the at-rest floor
-    onset = float(np.median(env[:n_onset]))
-    if onset < _ONSET_OVER_FLOOR * floor:
+    # cheap exit: nothing at the onset stands out of the at-rest floor
+    if float(np.median(env[:n_onset])) < _ONSET_OVER_FLOOR * floor:
         return None
 
-    # 2. slow, smooth decay. The trend is the running minimum of the smoothed envelope: later
-    # impacts only add energy, so they do not lift it.
-    smooth = _sliding_rms(env[: horizon + width], width)[:horizon]
+    # Wheel impacts and void-contact bursts (impacts.find_bursts) in an excerpt long enough for
+    # the horizon and a stretch of the train after it; their blocks are masked out, so what is
+    # left is the energy *between* the impacts: at rest the noise floor, during the train the
+    # sleeper's low-frequency response and the noise. A wake-up burst lifts exactly that.
+    n_ex = min(nb, int(_EXCERPT_S / _BLOCK_S))
+    bursts = find_bursts(acc_g[: n_ex * block], fs_hz)
+    events = np.sort(np.concatenate([bursts.wheel_times_s, bursts.void_times_s]))
+    # Inside a loud burst its hiss can pass for an impact: a wheel counts (for where the train
+    # begins and for the overlap flag) only if it is about as strong as this train's wheels.
+    strength = bursts.wheel_strength_g
+    wheels = bursts.wheel_times_s
+    if wheels.size:
+        wheels = wheels[strength >= _WHEEL_STRENGTH_FRACTION * float(np.median(strength))]
+    t_block = (np.arange(n_ex) + 0.5) * _BLOCK_S
+    near = _near_events(t_block, events, _MASK_BEFORE_S, _MASK_AFTER_S)
+    # An impact in the first few ms (the recording starts at a wheel) may have no rising edge
+    # for find_bursts to see, and the abrupt start of a burst may pass for one: it is an impact
+    # if its high-passed envelope is as strong as this train's wheels and dies away within
+    # ~25 ms (P1 ringing lasts a few ms; a burst's hiss is sustained).
+    edge_impact = False
+    if strength.size:
+        n_edge = max(1, round(_MASK_BEFORE_S * fs_hz))
+        n_late = round(_EDGE_LATE_S[1] * fs_hz)
+        hp_env = impact_envelope(acc_g[: 4 * n_late], fs_hz)
+        edge_peak = float(np.max(hp_env[:n_edge]))
+        late_peak = float(np.max(hp_env[round(_EDGE_LATE_S[0] * fs_hz) : n_late]))
+        edge_impact = (
+            edge_peak >= _EDGE_STRENGTH_FRACTION * float(np.median(strength))
+            and late_peak < _EDGE_DECAY * edge_peak
+        )
+    wheels = wheels[wheels >= _MASK_BEFORE_S]
+    if edge_impact:
+        near |= t_block < _MASK_AFTER_S
+        wheels = np.concatenate([[0.0], wheels])
+    envm = env[:n_ex].copy()
+    free = np.flatnonzero(~near)
+    envm[near] = np.interp(np.flatnonzero(near), free, envm[free])
+
+    # 1. sustained onset well above the floor. Before the approach of the first wheel the
+    # sleeper is at rest, so there the floor is the reference; a recording that starts with the
+    # train on the sensor must also stand out of the train's own level between its impacts.
+    onset = float(np.median(envm[:n_onset]))
+    body_level = _between_impact_level(envm, near, t_block, wheels, horizon)
+    h = min(horizon, n_ex)
+    first_wheel_s = float(wheels[0]) if wheels.size else np.inf
+    rest_blocks = int(min(h, max(0.0, (first_wheel_s - _APPROACH_S) / _BLOCK_S)))
+    starts_at_rest = rest_blocks * _BLOCK_S >= _MIN_REST_S
+    if starts_at_rest:
+        if onset < _REST_ONSET_OVER_FLOOR * floor or onset < _MIN_ONSET_OF_BODY * body_level:
+            return None
+    elif onset < _ONSET_OVER_FLOOR * floor or onset < _ONSET_OVER_BODY * body_level:
+        return None
+
+    # 2. it must die away. At rest it ends after the last block of the lead-in that is still
+    # above the floor band; a burst still loud when the train arrives, or one that starts with
+    # the train there, ends where its trend (the running minimum of the smoothed masked
+    # envelope) reaches the train's between-impact level.
+    smooth = _sliding_rms(envm[: h + width], width)[:h]
     trend_width = max(1, round(_TREND_S / _BLOCK_S))
-    slow = _sliding_rms(env[: horizon + trend_width], trend_width)[:horizon]
+    slow = _sliding_rms(envm[: h + trend_width], trend_width)[:h]
     trend = np.minimum.accumulate(np.minimum(slow, onset))
-    below = np.flatnonzero(trend <= _END_OVER_FLOOR * floor)
-    end_block = int(below[0]) if below.size else horizon
-    # the sustain test uses the sharper 25 ms trend: a bogie's plateau must not be stretched
+    train_end_level = max(_END_OVER_FLOOR * floor, _END_OVER_BODY * body_level)
+    if starts_at_rest:
+        # The approach of the first wheel lifts the envelope again before its impact (slow
+        # trains on soft ballast: from ~0.1 s before it), so the lead-in ends at its quietest
+        # point; a burst that is still above the floor band there reaches the train.
+        quiet = n_onset + int(np.argmin(slow[n_onset:rest_blocks]))
+        loud = np.flatnonzero(smooth[: quiet + 1] > _REST_END_OVER_FLOOR * floor)
+        end_block = min(quiet, int(loud[-1]) + 1 + _REST_MARGIN_BLOCKS) if loud.size else 0
+        if slow[quiet] > _REST_END_OVER_FLOOR * floor:
+            below = np.flatnonzero(trend[quiet:] <= train_end_level)
+            end_block = quiet + int(below[0]) if below.size else h
+    else:
+        below = np.flatnonzero(trend <= train_end_level)
+        if below.size == 0:
+            return None  # does not die away: a train already on the sensor, not a wake-up
+        end_block = int(below[0])
     half = np.flatnonzero(np.minimum.accumulate(smooth) < 0.5 * onset)
-    sustain_blocks = int(half[0]) if half.size else horizon
+    sustain_blocks = int(half[0]) if half.size else h
     if sustain_blocks * _BLOCK_S < _MIN_SUSTAIN_S or end_block * _BLOCK_S < _MIN_DURATION_S:
-        return None  # decays like a single axle event, not like a wake-up transient
-    # ... and slower than any comparable event of this train later on
-    body_decay = _longest_body_decay(env[horizon:], width, 0.5 * onset, horizon)
-    if _BODY_DECAY_FACTOR * body_decay >= sustain_blocks:
-        return None  # the train's own events decay as slowly: a train already on the sensor
-
-    # 3. overlap with axles: inside the transient the 25 ms envelope rises well above the
-    # decaying trend (a new event, sustained over two blocks, not hiss), or a sample spikes far
-    # above the local trend RMS (a wheel impact).
-    seg = slice(n_onset, end_block)
-    peaks = np.max(np.abs(blocks[:end_block]), axis=1)
-    rises = smooth[seg] > _RISE_FACTOR * trend[seg] + floor
-    spikes = peaks[seg] > _SPIKE_FACTOR * (trend[seg] + floor)
-    sustained_rise = bool(np.any(rises[1:] & rises[:-1])) if rises.size > 1 else False
-    overlaps = sustained_rise or bool(np.any(spikes))
-    # 4. non-physical: the onset swings the integrated velocity beyond what a sleeper can do
-    # (mm-scale displacement) and far more than any stretch of the same length later on. A
-    # decaying offset or slow ring does; a bogie passage at the start of a recording that began
-    # with the train already on the sensor does not, however loud and long it is.
-    if not _velocity_swing_unique(acc_g, fs_hz, block, end_block, horizon):
+        return None  # too short to be a wake-up (and too short to matter)
+    if not starts_at_rest and not _velocity_swing_unique(acc_g, fs_hz, block, end_block, h):
         return None
 
-    # The trend reaches the floor band before the burst has quite died away: cut a little
-    # longer, but stop before the next event (the first axle) if it comes sooner.
+    # The trend reaches the end band before the burst has quite died away: cut a little
+    # longer, but stop before the next wheel (its approach) or any louder event.
+    unmasked = _sliding_rms(env[: h + width], width)[:h]
     extended = round(_EXTEND_FACTOR * end_block)
-    louder = np.flatnonzero(smooth[end_block:] > _NEXT_EVENT_OVER_FLOOR * floor)
+    louder = np.flatnonzero(unmasked[end_block:] > _NEXT_EVENT_OVER_FLOOR * floor)
     if louder.size:
         extended = min(extended, end_block + int(louder[0]) - width)
-    end_block = max(end_block, min(extended, horizon))
+    later = wheels[wheels >= end_block * _BLOCK_S]
+    if later.size:
+        extended = min(extended, int((later[0] - _APPROACH_S) / _BLOCK_S))
+    end_block = max(end_block, min(extended, h))
+
+    # 3. overlap with axles: a wheel impact inside the cut, or inside the transient the 25 ms
+    # envelope rises well above the decaying trend (a new event, sustained over two blocks, not
+    # hiss), or a sample spikes far above the local trend RMS (an impact the burst hid).
+    e = min(end_block, trend.size)
+    seg = slice(n_onset, e)
+    peaks = np.max(np.abs(blocks[:e]), axis=1)
+    rises = unmasked[seg] > _RISE_FACTOR * trend[seg] + floor
+    spikes = peaks[seg] > _SPIKE_FACTOR * (trend[seg] + floor)
+    sustained_rise = bool(np.any(rises[1:] & rises[:-1])) if rises.size > 1 else False
+    # (a wheel in the first few ms may be the abrupt start of a burst: not counted here)
+    overlaps = bool(np.any((wheels >= _MASK_BEFORE_S) & (wheels < end_block * _BLOCK_S)))
+    if not (starts_at_rest and end_block <= rest_blocks):
+        # (at rest, before the first wheel's approach, a rise or a peak is that approach)
+        overlaps = overlaps or sustained_rise or bool(np.any(spikes))
     return WakeupTransient(end_index=min(acc_g.size, end_block * block), overlaps_axles=overlaps)
 
 
@@ -331,18 +418,33 @@ def _sliding_rms(env: np.ndarray, width: int) -> np.ndarray:
     return np.sqrt(uniform_filter1d(env * env, width, mode="nearest"))
 
 
-def _longest_body_decay(body_env: np.ndarray, width: int, level: float, cap: int) -> int:
-    """Longest time (blocks, at most ``cap``) any event at least ``level`` high takes to fall
-    to half its peak."""
-    if body_env.size < 2 * width:
-        return 0
-    smooth = _sliding_rms(body_env, width)
-    peak_idx, _ = find_peaks(smooth, height=level, distance=width)
-    longest = 0
-    for p in peak_idx:
-        below = np.flatnonzero(smooth[p : p + cap] < 0.5 * smooth[p])
-        longest = max(longest, int(below[0]) if below.size else min(cap, body_env.size - p))
-    return longest
+def _near_events(
+    t_s: np.ndarray, events_s: np.ndarray, before_s: float, after_s: float
+) -> np.ndarray:
+    """True where ``t_s`` lies from ``before_s`` before to ``after_s`` after any of the sorted
+    ``events_s``."""
+    if events_s.size == 0:
+        return np.zeros(t_s.size, dtype=bool)
+    j = np.searchsorted(events_s, t_s)  # events_s[j - 1] <= t_s < events_s[j]
+    since = t_s - events_s[np.clip(j - 1, 0, events_s.size - 1)]
+    until = events_s[np.clip(j, 0, events_s.size - 1)] - t_s
+    return ((since >= 0) & (since < after_s)) | ((until >= 0) & (until < before_s))
+
+
+def _between_impact_level(
+    envm: np.ndarray, near: np.ndarray, t_s: np.ndarray, wheels_s: np.ndarray, start: int
+) -> float:
+    """High percentile of the masked envelope after ``start`` (the train's own level between
+    its impacts; the span of the wheels when it holds enough blocks, else everything), g."""
+    free = ~near
+    free[:start] = False
+    if wheels_s.size >= 2:
+        inside = free & (t_s > wheels_s[0]) & (t_s < wheels_s[-1])
+        if np.count_nonzero(inside) >= _MIN_BODY_BLOCKS:
+            free = inside
+    if np.count_nonzero(free) < _MIN_BODY_BLOCKS:
+        return 0.0
+    return float(np.percentile(envm[free], _BODY_PERCENTILE))
 
 
 def _velocity_swing_unique(
