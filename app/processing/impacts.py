@@ -17,6 +17,7 @@ energy above the split, a void-contact burst most of it below (:func:`find_burst
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -76,14 +77,57 @@ def _envelope(
     ext[:edge] = 2 * a[0] - a[edge:0:-1]
     ext[edge + n :] = 2 * a[-1] - a[-2 : -edge - 2 : -1]
     zi = _sosfilt_zi(sos)
-    y, _ = signal.sosfilt(sos, ext, zi=zi * ext[0])
-    y2, _ = signal.sosfilt(sos, y[::-1], zi=zi * y[-1])
+    y = ext.copy()  # (a is needed again for the band strengths)
+    _sosfilt_inplace(sos, y, zi * y[0])
+    y2 = y[::-1].copy()
+    _sosfilt_inplace(sos, y2, zi * y2[0])
     hp = y2[-edge - 1 : edge - 1 : -1]
     m = max(1, round(window_s * fs_hz))
     np.multiply(hp, hp, out=hp)
     env = uniform_filter1d(hp, size=m, mode="nearest", output=y[:n])  # y is free again
     np.maximum(env, 0.0, out=env)
     return np.sqrt(env, out=env), a
+
+
+def _sosfilt_inplace(sos: np.ndarray, x: np.ndarray, zi: np.ndarray) -> np.ndarray:
+    """``scipy.signal.sosfilt`` along the last axis of ``x`` (1-D or 2-D, C-contiguous float64),
+    in place, from the states ``zi`` ((n_sec, 2), or (rows, 2 n_sec) for rows); returns the
+    final states in the same layout.
+
+    Calls scipy's compiled kernel directly when it is there and gives sosfilt's result
+    bitwise (checked once): the public wrapper copies, validates and moves axes, ~0.2 ms a
+    call on a 5 s record that is no longer in the cache. Otherwise the public sosfilt.
+    """
+    n_sec = sos.shape[0]
+    rows = x.reshape(-1, x.shape[-1])
+    z = np.array(zi, dtype=np.float64).reshape(rows.shape[0], n_sec, 2)
+    if _kernel() is not None:
+        _kernel()(sos, rows, z)
+    else:
+        y, zf = signal.sosfilt(sos, rows, axis=-1, zi=z.transpose(1, 0, 2))
+        rows[...] = y
+        z = zf.transpose(1, 0, 2)
+    return z.reshape(np.shape(zi))
+
+
+@lru_cache(maxsize=1)
+def _kernel() -> Callable[..., None] | None:
+    """scipy's in-place sosfilt kernel (private: ``scipy.signal._sosfilt._sosfilt``), or None if
+    it is missing or does not reproduce the public sosfilt bitwise on a test signal."""
+    try:
+        from scipy.signal._sosfilt import _sosfilt as kernel
+
+        rng = np.random.default_rng(0)
+        sos = signal.butter(4, [0.05, 0.3], btype="bandpass", output="sos")
+        x, zi = rng.standard_normal((3, 64)), rng.standard_normal((3, sos.shape[0], 2))
+        y, zf = x.copy(), zi.copy()
+        kernel(sos, y, zf)
+        y_ref, zf_ref = signal.sosfilt(sos, x, axis=-1, zi=zi.transpose(1, 0, 2))
+        if np.array_equal(y, y_ref) and np.array_equal(zf, zf_ref.transpose(1, 0, 2)):
+            return kernel
+    except Exception:  # any incompatibility: the public function
+        pass
+    return None
 
 
 def _sosfiltfilt(sos: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -94,10 +138,11 @@ def _sosfiltfilt(sos: np.ndarray, x: np.ndarray) -> np.ndarray:
     edge = 3 * (2 * n_sec + 1 - min(int((sos[:, 2] == 0).sum()), int((sos[:, 5] == 0).sum())))
     if x.size <= edge:
         return signal.sosfiltfilt(sos, x)
-    ext = np.concatenate((2 * x[0] - x[edge:0:-1], x, 2 * x[-1] - x[-2 : -edge - 2 : -1]))
+    y = np.concatenate((2 * x[0] - x[edge:0:-1], x, 2 * x[-1] - x[-2 : -edge - 2 : -1]))
     zi = _sosfilt_zi(sos)
-    y, _ = signal.sosfilt(sos, ext, zi=zi * ext[0])
-    y, _ = signal.sosfilt(sos, y[::-1], zi=zi * y[-1])
+    _sosfilt_inplace(sos, y, zi * y[0])
+    y = y[::-1].copy()
+    _sosfilt_inplace(sos, y, zi * y[0])
     return y[-edge - 1 : edge - 1 : -1]
 
 
@@ -382,31 +427,24 @@ def _zero_phase_span(sos: np.ndarray, k: int, a: np.ndarray, lo: int, hi: int) -
     zi = _sosfilt_zi(sos)
     pre = 2 * a[0] - a[edge:0:-1] if lo_f == 0 else a[:0]
     post = 2 * a[-1] - a[-2 : -edge - 2 : -1] if hi_f == n else a[:0]
-    x = np.concatenate((pre, a[lo_f:hi_f], post))
-    s0 = zi * x[0] if lo_f == 0 else (a[lo_f - k : lo_f] @ q).reshape(n_sec, 2)
-    y, zf = signal.sosfilt(sos, x, zi=s0)
+    y = np.concatenate((pre, a[lo_f:hi_f], post))
+    s0 = zi * y[0] if lo_f == 0 else (a[lo_f - k : lo_f] @ q).reshape(n_sec, 2)
+    zf = _sosfilt_inplace(sos, y, s0)
     # backward state: sosfiltfilt's at the record's end, else from the forward state at the
     # end of the stretch and the k samples after it
     s_b = (
         zi * y[-1] if hi_f == n else (zf.ravel() @ p_mat + a[hi_f : hi_f + k] @ g).reshape(n_sec, 2)
     )
-    y, _ = signal.sosfilt(sos, y[::-1], zi=s_b)
+    y = y[::-1].copy()
+    _sosfilt_inplace(sos, y, s_b)
     off = pre.size + lo - lo_f
     return y[::-1][off : off + hi - lo]
 
 
 def _filter_rows(sos: np.ndarray, rows: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``sosfilt`` along the rows from the states ``s`` (rows, 2 n_sec); also the final states.
-
-    One section goes through ``lfilter`` (the same recursion and state layout, ~1e-16 apart),
-    whose call costs ~25 us less on a few short rows.
-    """
-    n_sec = sos.shape[0]
-    if n_sec == 1:
-        return signal.lfilter(sos[0, :3], sos[0, 3:], rows, axis=-1, zi=s)
-    zi = np.ascontiguousarray(s.reshape(s.shape[0], n_sec, 2).transpose(1, 0, 2))
-    y, zf = signal.sosfilt(sos, rows, axis=-1, zi=zi)
-    return y, zf.transpose(1, 0, 2).reshape(zf.shape[1], -1)
+    """``sosfilt`` along the rows from the states ``s`` (rows, 2 n_sec); also the final states."""
+    y = np.array(rows, dtype=np.float64, order="C")  # a copy: rows are views of the record
+    return y, _sosfilt_inplace(sos, y, s)
 
 
 @lru_cache(maxsize=8)

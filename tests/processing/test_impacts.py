@@ -221,3 +221,16 @@ def test_zero_phase_span_is_the_whole_record_filter() -> None:
                 rtol=0,
                 atol=1e-10 * np.abs(full).max(),
             )
+
+
+def test_without_scipys_compiled_kernel(monkeypatch: pytest.MonkeyPatch) -> None:
+    # the private in-place sosfilt kernel may be missing in another scipy: the public sosfilt
+    # then gives the same results
+    nz = syn.paper_noise()
+    p = syn.simulate_passage("freight", 22.6, track=VOIDED, noise=nz, seed=106, cars=2)
+    fast = impacts.find_bursts(p.acc_g, p.fs_hz)
+    monkeypatch.setattr(impacts, "_kernel", lambda: None)
+    b = _assert_same(p.acc_g, p.fs_hz)
+    np.testing.assert_array_equal(b.high_g, fast.high_g)
+    np.testing.assert_array_equal(b.low_g, fast.low_g)
+    assert impacts._kernel() is None
