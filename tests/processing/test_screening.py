@@ -198,3 +198,14 @@ def test_too_short_after_cut_is_rejected() -> None:
     i0 = int(t_axle[0] * FS)
     res = screen(acc[i0 : i0 + int(0.5 * FS)], FS)
     assert not res.accepted and res.reason.startswith("too short:")
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_wakeup_without_offset_before_the_first_wheel_is_cut(seed: int) -> None:
+    # Ringing and hiss only (little velocity swing): still energy before the first wheel impact
+    # that no wheel made, so it is cut, and no axle with it.
+    acc, t_axle = passage(seed)
+    res = screen(acc + wakeup(acc.size, seed, dur_s=0.3, amp_g=4.0, ring_hz=150.0, offset=0.0),
+                 FS)
+    assert res.flags == ["wakeup_transient"]
+    assert 0.1 <= res.transient_end_s < t_axle[0] - 0.02
