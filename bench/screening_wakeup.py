@@ -12,6 +12,11 @@ C. starts with the train on the sensor (random start inside the train, and 4 ms 
    axle), no burst: false detections and real axles cut;
 D. C plus a burst (a late wake-up): detection rate; the overlap flag against the truth "an axle
    lies inside the cut".
+
+Figures (seed 11, n 40; before = the velocity-gated detector, after = masked between-impact
+energy, commit eded3cb): A detected 30/40 -> 39/40 (cut/burst end median 0.71 -> 0.82, axles cut
+0 -> 0), B 0/40 -> 0/40, C 1/200 -> 1/200 (axles cut 2 -> 1), D 52/80 -> 61/80 (overlap flag
+31 right / 0 false / 6 missed -> 35 / 1 / 3); 120 s: 65 -> 25 ms (varies with machine load).
 """
 
 from __future__ import annotations
