@@ -13,6 +13,13 @@ landing on the ballast spreads the contact over about a millisecond, so their en
 burst is therefore classified by the ratio of its envelope above ``split_hz`` to its envelope in
 ``highpass_hz``-``low_band_top_hz`` (:func:`burst_band_strengths`): a wheel impact has most of its
 energy above the split, a void-contact burst most of it below (:func:`find_bursts`).
+
+Cost (a 5 s / 20 kHz record: ~2.5 ms, from ~7 ms): the envelope is the whole-record zero-phase
+high-pass, bitwise as before, since its median is the noise floor. Everything else is evaluated
+only where it is needed, with the same results: peaks among the samples above the threshold,
+the median by selection within a bracket, and the band strengths from the exact filter states
+at each burst instead of filtering long padded excerpts (:func:`_zero_phase_rows`). The tests
+(tests/processing/test_impacts.py) compare with a plain reference implementation.
 """
 
 from __future__ import annotations
