@@ -1,6 +1,7 @@
 """How well screen() finds and cuts wake-up transients, on app.processing.synthetic passages.
 
     python bench/screening_wakeup.py [--n 40] [--seed 11]
+    python bench/screening_wakeup.py --sets V,M,D [--seeds 11,5,77]   (the larger check, ~4 min)
 
 Four situations per simulated passage (validation_specs: all trains, 20-60 m/s, all pads):
 
@@ -17,11 +18,28 @@ Figures (seed 11, n 40; before = the velocity-gated detector, after = masked bet
 energy, commit eded3cb): A detected 30/40 -> 39/40 (cut/burst end median 0.71 -> 0.82, axles cut
 0 -> 0), B 0/40 -> 0/40, C 1/200 -> 1/200 (axles cut 2 -> 1), D 52/80 -> 61/80 (overlap flag
 31 right / 0 false / 6 missed -> 35 / 1 / 3); 120 s: 65 -> 25 ms (varies with machine load).
+
+The larger check (--sets) uses the synthetic model's own sensor noise end to end
+(``sensor_noise()``: paper noise + wake-up burst + 50 g clip + 16 bit) and ``wakeup_end_s`` as
+the truth: V = validation_specs (start at rest), M = mix_specs with missing_share=0.5 (half start
+mid-train, the burst then often overlaps the first axles), D = the demo's "ballast" cases (7
+seeds x days 10/60/100 x 4 speeds). Each passage is simulated a second time without the burst
+(same random draws otherwise), so the burst itself is known: the "effective end" is where its
+5 ms RMS falls below the at-rest floor (the synthetic burst ends smoothly at wakeup_end_s, its
+last ~40 % below the noise), "junk" is burst left after the cut. The no-burst twins (and clean
+V passages) count false cuts. Seeds 11, 5, 77 (before -> after commit eded3cb):
+  V: cut 77/107 -> 105/107 accepted; burst left > 10x floor 27 -> 0; cut - effective end
+     p10/50/90 -0.185/+0.015/+0.070 -> +0.035/+0.070/+0.140 s; axles cut 0 -> 0; false cuts
+     0/107 -> 0/107 (clean 0/120 -> 0/120)
+  M: cut 80/108 -> 95/109; left > 10x floor 26 -> 12; axles cut 53 -> 41 (none after the
+     burst's end), overlap flag right 106/108 -> 109/109; false cuts 0/113 -> 0/113
+  D: cut 75/84 -> 84/84; left > 10x floor 9 -> 0; false cuts 0/84 -> 0/84
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 
 import numpy as np
@@ -40,11 +58,98 @@ def burst(n: int, fs: float, rng: np.random.Generator) -> tuple[np.ndarray, floa
     return noisy[0], float(noisy[1])
 
 
+def _set_specs(kind: str, seed: int) -> list[dict]:
+    if kind == "V":
+        return [dict(s, noise=syn.sensor_noise()) for s in syn.validation_specs(40, seed)]
+    if kind == "M":
+        return syn.mix_specs(40, seed, noise=syn.sensor_noise(), missing_share=0.5)
+    from app.commands import demo  # the demo's "ballast" crossing (bench only)
+
+    c = next(x for x in demo.CROSSINGS if x.get("scenario") == "ballast")
+    return [
+        dict(train="freight", speed_mps=v, track=demo.track_for(c, day, 110),
+             noise=syn.sensor_noise(), seed=k, cars=demo.FREIGHT_WAGONS)
+        for day in (10.0, 60.0, 100.0) for k in range(1, 8) for v in (21.4, 22.6, 23.3, 24.0)
+    ]
+
+
+def _floor(acc: np.ndarray, block: int) -> float:
+    nb = acc.size // block
+    x = acc[: nb * block] - np.median(acc)
+    return float(np.percentile(np.sqrt(np.mean(x.reshape(nb, block) ** 2, axis=1)), 10))
+
+
+def large_check(kind: str, seeds: list[int]) -> None:
+    """Sensor-noise set ``kind`` (V, M or D): detection, cut vs truth, junk, false cuts."""
+    n = acc_n = det = 0
+    early = junk10 = vres05 = axc = late = flag_ok = fp = fp_axles = fp_n = clean_fp = 0
+    d_wake: list[float] = []
+    d_eff: list[float] = []
+    for seed in seeds if kind != "D" else [0]:
+        for spec in _set_specs(kind, seed):
+            p = syn.simulate_passage(**spec)
+            q = syn.simulate_passage(**{**spec, "noise": dataclasses.replace(spec["noise"],
+                                                                             wakeup=False)})
+            fs, acc, ax = p.fs_hz, p.acc_g, p.axle_times_s
+            block = round(0.005 * fs)
+            rq = screen(q.acc_g, fs)  # the no-burst twin: a cut is a false cut
+            fp_n += rq.accepted
+            if rq.accepted and "wakeup_transient" in rq.flags:
+                fp += 1
+                fp_axles += int(np.sum(ax < rq.start_index / fs))
+            if kind == "V":
+                rc = screen(syn.simulate_passage(**{**spec, "noise": None}).acc_g, fs)
+                clean_fp += "wakeup_transient" in rc.flags
+            n += 1
+            r = screen(acc, fs)
+            if not r.accepted:
+                continue
+            acc_n += 1
+            det += "wakeup_transient" in r.flags
+            burst = acc - q.acc_g
+            floor = _floor(q.acc_g, block)
+            nb = burst.size // block
+            be = np.sqrt(np.mean(burst[: nb * block].reshape(nb, block) ** 2, axis=1))
+            loud = np.flatnonzero(be > floor)
+            eff = (loud[-1] + 1) * block / fs if loud.size else 0.0
+            cut = r.start_index / fs
+            d_wake.append(cut - p.wakeup_end_s)
+            d_eff.append(cut - eff)
+            early += cut < eff - 0.005
+            left = burst[r.start_index : int(p.wakeup_end_s * fs)]
+            junk10 += bool(left.size) and float(np.max(np.abs(left))) > 10 * floor
+            vres05 += bool(left.size) and float(np.max(np.abs(np.cumsum(left)))) * syn_g / fs > 0.05
+            cut_axles = int(np.sum(ax < cut))
+            axc += cut_axles
+            late += int(np.sum((ax < cut) & (ax > max(p.wakeup_end_s, eff))))
+            flag_ok += (cut_axles > 0) == ("transient_overlaps_axles" in r.flags)
+    qw = np.percentile(d_wake, [10, 50, 90])
+    qe = np.percentile(d_eff, [10, 50, 90])
+    print(f"[{kind}] {n} passages with a burst, {acc_n} accepted: cut {det}/{acc_n}")
+    print(f"   cut - wakeup_end_s p10/50/90 {qw[0]:+.3f} / {qw[1]:+.3f} / {qw[2]:+.3f} s; cut - "
+          f"effective end {qe[0]:+.3f} / {qe[1]:+.3f} / {qe[2]:+.3f} s")
+    print(f"   too early (cut before the effective end, missed counted): {early}; burst left "
+          f"> 10x floor: {junk10}; left velocity swing > 0.05 m/s: {vres05}")
+    print(f"   too late: axles cut after the burst's end {late} (axles cut {axc}); overlap flag "
+          f"== 'an axle was cut': {flag_ok}/{acc_n}")
+    print(f"   no-burst twins: false cuts {fp}/{fp_n} accepted (axles cut {fp_axles})"
+          + (f"; clean: false cuts {clean_fp}/{n}" if kind == "V" else ""))
+
+
+syn_g = 9.80665
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=40)
     ap.add_argument("--seed", type=int, default=11)
+    ap.add_argument("--sets", default="", help="V,M,D: the larger sensor-noise check instead")
+    ap.add_argument("--seeds", default="11,5,77")
     args = ap.parse_args()
+    if args.sets:
+        for kind in args.sets.split(","):
+            large_check(kind, [int(x) for x in args.seeds.split(",")])
+        return
     a_n = a_det = a_axles_cut = a_flag = 0
     ratios: list[float] = []
     b_n = b_fp = 0
