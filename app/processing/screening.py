@@ -71,7 +71,9 @@ _MAX_TRANSIENT_S = 1.0  # search horizon; the train level is taken after it
 _EXCERPT_S = 10.0  # impacts are looked for in this first part of the recording
 _MASK_BEFORE_S = 0.010  # blocks from this long before a wheel impact or void burst ...
 _MASK_AFTER_S = 0.030  # ... to this long after it are masked (its ringing dies away after it)
-_WHEEL_STRENGTH_FRACTION = 0.3  # a wheel is at least this x the median wheel strength
+_WHEEL_STRENGTH_FRACTION = 0.3  # a wheel is at least this x the median wheel strength ...
+_WHEEL_PROMINENCE = 3.5  # ... and this x the median of its high-passed envelope over +-_LOCAL_S
+_LOCAL_S = 0.05
 _EDGE_LATE_S = (0.025, 0.045)  # an impact at the first samples has died away by then ...
 _EDGE_DECAY = 0.3  # ... to below this fraction of its peak
 _EDGE_STRENGTH_FRACTION = 0.15  # (a wheel at the edge is weakened by the filter's start-up)
@@ -303,11 +305,23 @@ def detect_wakeup_transient(acc_g: np.ndarray, fs_hz: float) -> WakeupTransient 
     bursts = find_bursts(acc_g[: n_ex * block], fs_hz)
     events = np.sort(np.concatenate([bursts.wheel_times_s, bursts.void_times_s]))
     # Inside a loud burst its hiss can pass for an impact: a wheel counts (for where the train
-    # begins and for the overlap flag) only if it is about as strong as this train's wheels.
+    # begins and for the overlap flag) only if it is about as strong as this train's wheels and,
+    # within the horizon, stands out of its own surroundings as an impact does (its high-passed
+    # envelope / the median of that envelope over +-50 ms: wheels 4.6-100, peaks of a burst's
+    # hiss <= 2.6 on the synthetic sets, at 2 and 20 kHz).
     strength = bursts.wheel_strength_g
-    wheels = bursts.wheel_times_s
+    wheels = flag_wheels = bursts.wheel_times_s
+    hp_env = impact_envelope(acc_g[: round((_MAX_TRANSIENT_S + 0.1) * fs_hz)], fs_hz)
     if wheels.size:
-        wheels = wheels[strength >= _WHEEL_STRENGTH_FRACTION * float(np.median(strength))]
+        credible = strength >= _WHEEL_STRENGTH_FRACTION * float(np.median(strength))
+        # (a real wheel inside a loud burst may not stand out: it still flags the overlap)
+        flag_wheels = wheels[credible & (wheels >= _MASK_BEFORE_S)]
+        half = max(1, round(_LOCAL_S * fs_hz))
+        for j in np.flatnonzero(credible & (wheels < _MAX_TRANSIENT_S)):
+            k = min(hp_env.size - 1, round(wheels[j] * fs_hz))
+            local = float(np.median(hp_env[max(0, k - half) : k + half]))
+            credible[j] = hp_env[k] >= _WHEEL_PROMINENCE * local
+        wheels = wheels[credible]
     t_block = (np.arange(n_ex) + 0.5) * _BLOCK_S
     near = _near_events(t_block, events, _MASK_BEFORE_S, _MASK_AFTER_S)
     # An impact in the first few ms (the recording starts at a wheel) may have no rising edge
@@ -318,7 +332,6 @@ def detect_wakeup_transient(acc_g: np.ndarray, fs_hz: float) -> WakeupTransient 
     if strength.size:
         n_edge = max(1, round(_MASK_BEFORE_S * fs_hz))
         n_late = round(_EDGE_LATE_S[1] * fs_hz)
-        hp_env = impact_envelope(acc_g[: 4 * n_late], fs_hz)
         edge_peak = float(np.max(hp_env[:n_edge]))
         late_peak = float(np.max(hp_env[round(_EDGE_LATE_S[0] * fs_hz) : n_late]))
         edge_impact = (
@@ -401,7 +414,7 @@ def detect_wakeup_transient(acc_g: np.ndarray, fs_hz: float) -> WakeupTransient 
     spikes = peaks[seg] > _SPIKE_FACTOR * (trend[seg] + floor)
     sustained_rise = bool(np.any(rises[1:] & rises[:-1])) if rises.size > 1 else False
     # (a wheel in the first few ms may be the abrupt start of a burst: not counted here)
-    overlaps = bool(np.any((wheels >= _MASK_BEFORE_S) & (wheels < end_block * _BLOCK_S)))
+    overlaps = bool(np.any(flag_wheels < end_block * _BLOCK_S))
     if not (starts_at_rest and end_block <= rest_blocks):
         # (at rest, before the first wheel's approach, a rise or a peak is that approach)
         overlaps = overlaps or sustained_rise or bool(np.any(spikes))
