@@ -14,10 +14,11 @@ C. starts with the train on the sensor (random start inside the train, and 4 ms 
 D. C plus a burst (a late wake-up): detection rate; the overlap flag against the truth "an axle
    lies inside the cut".
 
-Figures (seed 11, n 40; before = the velocity-gated detector, after = masked between-impact
-energy, commit eded3cb): A detected 30/40 -> 39/40 (cut/burst end median 0.71 -> 0.82, axles cut
-0 -> 0), B 0/40 -> 0/40, C 1/200 -> 1/200 (axles cut 2 -> 1), D 52/80 -> 61/80 (overlap flag
-31 right / 0 false / 6 missed -> 35 / 1 / 3); 120 s: 65 -> 25 ms (varies with machine load).
+Figures (seed 11, n 40; before = the velocity-gated detector of 94afcb8, after = masked
+between-impact energy, commit after eded3cb): A detected 30/40 -> 39/40 (cut/burst end median
+0.71 -> 0.82, axles cut 0 -> 0), B 0/40 -> 0/40, C 1/200 -> 1/200 (axles cut 2 -> 1), D 52/80 ->
+64/80 (overlap flag 31 right / 0 false / 6 missed -> 38 / 1 / 3); 120 s: 65 -> 25-60 ms (machine
+load).
 
 The larger check (--sets) uses the synthetic model's own sensor noise end to end
 (``sensor_noise()``: paper noise + wake-up burst + 50 g clip + 16 bit) and ``wakeup_end_s`` as
@@ -27,11 +28,11 @@ seeds x days 10/60/100 x 4 speeds). Each passage is simulated a second time with
 (same random draws otherwise), so the burst itself is known: the "effective end" is where its
 5 ms RMS falls below the at-rest floor (the synthetic burst ends smoothly at wakeup_end_s, its
 last ~40 % below the noise), "junk" is burst left after the cut. The no-burst twins (and clean
-V passages) count false cuts. Seeds 11, 5, 77 (before -> after commit eded3cb):
+V passages) count false cuts. Seeds 11, 5, 77 (before -> after):
   V: cut 77/107 -> 105/107 accepted; burst left > 10x floor 27 -> 0; cut - effective end
      p10/50/90 -0.185/+0.015/+0.070 -> +0.035/+0.070/+0.140 s; axles cut 0 -> 0; false cuts
      0/107 -> 0/107 (clean 0/120 -> 0/120)
-  M: cut 80/108 -> 95/109; left > 10x floor 26 -> 12; axles cut 53 -> 41 (none after the
+  M: cut 80/108 -> 96/109; left > 10x floor 26 -> 11; axles cut 53 -> 43 (none after the
      burst's end), overlap flag right 106/108 -> 109/109; false cuts 0/113 -> 0/113
   D: cut 75/84 -> 84/84; left > 10x floor 9 -> 0; false cuts 0/84 -> 0/84
 """
