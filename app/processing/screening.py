@@ -14,7 +14,8 @@ works on a 5 ms RMS envelope with the blocks around every wheel impact and void-
 the energy *between* impacts, and asks:
 
 1. Does the recording start at rest? Until ~0.05 s before the first wheel impact (one as strong
-   as this train's wheels; an impact at the very first samples counts too) the sleeper is at
+   as this train's wheels that stands out of its own surroundings, which a peak of a burst's
+   hiss does not; an impact at the very first samples counts too) the sleeper is at
    rest, so the envelope there should sit at the noise floor (10th percentile of the envelope;
    a noise-only lead-in reads <= 1.4x the floor on the synthetic sets).
 2. At rest: an onset (median over the first 20 ms) above 2x the floor and not negligible
