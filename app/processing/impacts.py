@@ -57,10 +57,21 @@ def impact_envelope(
     return _envelope(np.asarray(acc_g, dtype=np.float64), fs_hz, highpass_hz, window_s)[0]
 
 
+class _Centred:
+    """The mean-free record ``acc - mean``, computed slice by slice where it is read (the same
+    values as the whole array, without a record-sized copy)."""
+
+    def __init__(self, acc: np.ndarray, mean: float) -> None:
+        self.acc, self.mean, self.size = acc, mean, acc.size
+
+    def __getitem__(self, index: int | slice) -> np.ndarray:
+        return self.acc[index] - self.mean
+
+
 def _envelope(
     acc: np.ndarray, fs_hz: float, highpass_hz: float, window_s: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`impact_envelope` of ``acc`` and the mean-free acceleration (a view).
+) -> tuple[np.ndarray, _Centred]:
+    """:func:`impact_envelope` of ``acc``, and the mean-free record.
 
     The 2nd-order high-pass runs forwards and backwards (4th-order magnitude, zero phase, half
     the cost) as ``scipy.signal.sosfiltfilt`` does it (odd padding of the default length, the
@@ -75,16 +86,16 @@ def _envelope(
     sos = _highpass_sos(float(wn))
     # sosfiltfilt's default padding: 3 x (2 n_sections + 1 - trailing zero coefficients)
     ntaps = 3 - min(int(sos[0, 2] == 0), int(sos[0, 5] == 0))
-    n, edge = acc.size, 3 * ntaps
+    n, edge, mean = acc.size, 3 * ntaps, np.mean(acc)
     ext = np.empty(n + 2 * edge)
     a = ext[edge : edge + n]
-    np.subtract(acc, np.mean(acc), out=a)
+    np.subtract(acc, mean, out=a)
     if n <= edge:
         signal.sosfiltfilt(sos, a)  # raises for too short a record, as it always did
     ext[:edge] = 2 * a[0] - a[edge:0:-1]
     ext[edge + n :] = 2 * a[-1] - a[-2 : -edge - 2 : -1]
     zi = _sosfilt_zi(sos)
-    y = ext.copy()  # (a is needed again for the band strengths)
+    y = ext
     _sosfilt_inplace(sos, y, zi * y[0])
     y2 = y[::-1].copy()
     _sosfilt_inplace(sos, y2, zi * y2[0])
@@ -93,7 +104,7 @@ def _envelope(
     np.multiply(hp, hp, out=hp)
     env = uniform_filter1d(hp, size=m, mode="nearest", output=y[:n])  # y is free again
     np.maximum(env, 0.0, out=env)
-    return np.sqrt(env, out=env), a
+    return np.sqrt(env, out=env), _Centred(acc, mean)
 
 
 def _sosfilt_inplace(sos: np.ndarray, x: np.ndarray, zi: np.ndarray) -> np.ndarray:
@@ -315,7 +326,7 @@ def burst_band_strengths(
     """
     a = np.asarray(acc_g, dtype=np.float64)
     return _band_strengths(
-        a - np.mean(a),
+        _Centred(a, np.mean(a)),
         fs_hz,
         np.asarray(times_s, dtype=np.float64),
         highpass_hz=highpass_hz,
@@ -327,7 +338,7 @@ def burst_band_strengths(
 
 
 def _band_strengths(
-    a: np.ndarray,
+    a: _Centred,
     fs_hz: float,
     t: np.ndarray,
     *,
@@ -337,7 +348,7 @@ def _band_strengths(
     window_s: float = 0.004,
     search_s: float = 0.005,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`burst_band_strengths` of the mean-free acceleration ``a``."""
+    """:func:`burst_band_strengths` of the mean-free record ``a``."""
     high, low = np.zeros(t.size), np.zeros(t.size)
     if t.size == 0 or a.size < 16:
         return high, low
@@ -355,7 +366,8 @@ def _band_strengths(
     inner = (start - k >= 0) & (start + length + k <= a.size)
     if np.any(inner):
         cols = slice(m // 2, m // 2 + 2 * half + 1)
-        spans = np.lib.stride_tricks.sliding_window_view(a, 2 * k + length)[start[inner] - k]
+        spans = np.lib.stride_tricks.sliding_window_view(a.acc, 2 * k + length)[start[inner] - k]
+        spans -= a.mean  # (a gathered copy) now of the mean-free record
         for sos, kk, out in ((sos_lo, k_lo, low), (sos_hi, k_hi, high)):
             f = _zero_phase_rows(sos, kk, spans, length)
             np.multiply(f, f, out=f)
@@ -417,7 +429,7 @@ def _zero_phase_rows(sos: np.ndarray, k: int, spans: np.ndarray, length: int) ->
     return _filter_rows(sos, y[:, ::-1], s_b)[0][:, ::-1]
 
 
-def _zero_phase_span(sos: np.ndarray, k: int, a: np.ndarray, lo: int, hi: int) -> np.ndarray:
+def _zero_phase_span(sos: np.ndarray, k: int, a: _Centred, lo: int, hi: int) -> np.ndarray:
     """``sosfiltfilt(sos, a)[lo:hi]`` (whole record ``a``), filtering about ``a[lo:hi]`` only.
 
     A side that is the end of the record (or within ``k`` samples of it, then extended to it)
@@ -427,7 +439,7 @@ def _zero_phase_span(sos: np.ndarray, k: int, a: np.ndarray, lo: int, hi: int) -
     n = a.size
     lo_f, hi_f = (0 if lo < k else lo), (n if hi + k > n else hi)
     if lo_f == 0 and hi_f == n:
-        return _sosfiltfilt(sos, a)[lo:hi]
+        return _sosfiltfilt(sos, a[:])[lo:hi]
     q, p_mat, g = _state_kernels(sos.tobytes(), sos.shape[0], k)
     n_sec = sos.shape[0]
     edge = 3 * (2 * n_sec + 1 - min(int((sos[:, 2] == 0).sum()), int((sos[:, 5] == 0).sum())))
