@@ -58,7 +58,7 @@ _TREND_S = 0.050  # ... and over a whole period of a 20 Hz ring for the decay tr
 _FLOOR_PERCENTILE = 10.0  # at-rest floor: every passage has rest before/after or between bogies
 _REST_ONSET_OVER_FLOOR = 2.0  # at rest: onset this far above the floor (noise: <= 1.4) ...
 _MIN_ONSET_OF_BODY = 0.2  # ... and not negligible against the train (clean lead-ins: < 0.01)
-_REST_END_OVER_FLOOR = 2.0  # at rest the transient lasts while its 25 ms RMS is above this
+_REST_END_OVER_FLOOR = 1.3  # at rest the transient lasts while its 25 ms RMS is above this
 _REST_MARGIN_BLOCKS = 2  # ... plus this many blocks
 _ONSET_OVER_FLOOR = 3.0  # train on the sensor: onset must be this far above the floor ...
 _ONSET_OVER_BODY = 2.0  # ... and above the train's own level between its impacts
@@ -378,10 +378,12 @@ def detect_wakeup_transient(acc_g: np.ndarray, fs_hz: float) -> WakeupTransient 
         quiet = n_onset + int(np.argmin(slow[n_onset:rest_blocks]))
         loud = np.flatnonzero(smooth[: quiet + 1] > _REST_END_OVER_FLOOR * floor)
         end_block = min(quiet, int(loud[-1]) + 1 + _REST_MARGIN_BLOCKS) if loud.size else 0
-        if slow[quiet] > _REST_END_OVER_FLOOR * floor:
+        from_trend = bool(slow[quiet] > _REST_END_OVER_FLOOR * floor)
+        if from_trend:
             below = np.flatnonzero(trend[quiet:] <= train_end_level)
             end_block = quiet + int(below[0]) if below.size else h
     else:
+        from_trend = True
         below = np.flatnonzero(trend <= train_end_level)
         if below.size == 0:
             return None  # does not die away: a train already on the sensor, not a wake-up
@@ -394,9 +396,10 @@ def detect_wakeup_transient(acc_g: np.ndarray, fs_hz: float) -> WakeupTransient 
         return None
 
     # The trend reaches the end band before the burst has quite died away: cut a little
-    # longer, but stop before the next wheel (its approach) or any louder event.
+    # longer, but stop before the next wheel (its approach) or any louder event. (At rest the
+    # end is already the last loud block: the lead-in after it is kept for the reconstruction.)
     unmasked = _sliding_rms(env[: h + width], width)[:h]
-    extended = round(_EXTEND_FACTOR * end_block)
+    extended = round(_EXTEND_FACTOR * end_block) if from_trend else end_block
     louder = np.flatnonzero(unmasked[end_block:] > _NEXT_EVENT_OVER_FLOOR * floor)
     if louder.size:
         extended = min(extended, end_block + int(louder[0]) - width)
