@@ -229,10 +229,10 @@ def _find_peaks(env: np.ndarray, height: float, distance: int) -> np.ndarray:
         return idx
     h, left, right = env[idx], env[idx - 1], env[idx + 1]
     peaks = idx[(left < h) & (right < h)]
-    if peaks.size > 2000 or np.any(h == left) or np.any(h == right):
+    if peaks.size > max(2000, n // 50) or np.any(h == left) or np.any(h == right):
         # A plateau (whose peak scipy puts at its middle) or very many peaks: scipy's own
-        # compiled scan and selection (the loop below takes ~0.25 us a peak, scipy's 0.5 ms;
-        # the validation sets have 24-880 peaks above the threshold, median 130).
+        # compiled scan and selection (~4 ns a sample; the loop below takes ~0.25 us a peak,
+        # and the validation sets' 5 s records have 24-880 peaks above the threshold).
         return signal.find_peaks(env, height=height, distance=distance)[0]
     if peaks.size < 2 or distance <= 1:
         return peaks
@@ -364,15 +364,19 @@ def _band_strengths(
     k_lo, k_hi = _state_length(sos_lo), _state_length(sos_hi)
     k = max(k_lo, k_hi)
     inner = (start - k >= 0) & (start + length + k <= a.size)
-    if np.any(inner):
-        cols = slice(m // 2, m // 2 + 2 * half + 1)
-        spans = np.lib.stride_tricks.sliding_window_view(a.acc, 2 * k + length)[start[inner] - k]
+    cols = slice(m // 2, m // 2 + 2 * half + 1)
+    rows = np.flatnonzero(inner)
+    if rows.size:
+        windows = np.lib.stride_tricks.sliding_window_view(a.acc, 2 * k + length)
+    for chunk in range(0, rows.size, 256):  # ~12 MB of excerpts at a time on long records
+        sel = rows[chunk : chunk + 256]
+        spans = windows[start[sel] - k]
         spans -= a.mean  # (a gathered copy) now of the mean-free record
         for sos, kk, out in ((sos_lo, k_lo, low), (sos_hi, k_hi, high)):
             f = _zero_phase_rows(sos, kk, spans, length)
             np.multiply(f, f, out=f)
             e = uniform_filter1d(f, size=m, axis=-1, mode="nearest")[:, cols]
-            out[inner] = np.sqrt(e.max(axis=1))
+            out[sel] = np.sqrt(e.max(axis=1))
     # Near either end of the record: the bursts there share one stretch from that end to the
     # last (first) of their windows, filtered with sosfiltfilt's end padding at the end and
     # from the exact state at the other side.

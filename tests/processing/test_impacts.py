@@ -234,3 +234,13 @@ def test_without_scipys_compiled_kernel(monkeypatch: pytest.MonkeyPatch) -> None
     np.testing.assert_array_equal(b.high_g, fast.high_g)
     np.testing.assert_array_equal(b.low_g, fast.low_g)
     assert impacts._kernel() is None
+
+
+def test_long_record_equals_the_reference() -> None:
+    # over 256 bursts: the band strengths go through their excerpts in chunks
+    parts = [
+        syn.simulate_passage("freight", 40.0, noise=syn.paper_noise(), seed=s, cars=20).acc_g
+        for s in range(4)
+    ]
+    b = _assert_same(np.concatenate(parts), 20_000.0)
+    assert b.wheel_times_s.size > 256
