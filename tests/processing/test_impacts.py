@@ -238,9 +238,9 @@ def test_without_scipys_compiled_kernel(monkeypatch: pytest.MonkeyPatch) -> None
 
 def test_long_record_equals_the_reference() -> None:
     # over 256 bursts: the band strengths go through their excerpts in chunks
-    parts = [
-        syn.simulate_passage("freight", 40.0, noise=syn.paper_noise(), seed=s, cars=20).acc_g
+    ps = [
+        syn.simulate_passage("freight", 40.0, noise=syn.paper_noise(), seed=s, cars=20)
         for s in range(4)
     ]
-    b = _assert_same(np.concatenate(parts), 20_000.0)
+    b = _assert_same(np.concatenate([p.acc_g for p in ps]), ps[0].fs_hz)
     assert b.wheel_times_s.size > 256
