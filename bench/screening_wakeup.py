@@ -15,10 +15,10 @@ D. C plus a burst (a late wake-up): detection rate; the overlap flag against the
    lies inside the cut".
 
 Figures (seed 11, n 40; before = the velocity-gated detector of 94afcb8, after = masked
-between-impact energy, commit after eded3cb): A detected 30/40 -> 39/40 (cut/burst end median
-0.71 -> 0.82, axles cut 0 -> 0), B 0/40 -> 0/40, C 1/200 -> 1/200 (axles cut 2 -> 1), D 52/80 ->
-64/80 (overlap flag 31 right / 0 false / 6 missed -> 38 / 1 / 3); 120 s: 65 -> 25-60 ms (machine
-load).
+between-impact energy, current main): A detected 30/40 -> 39/40 (cut/burst end median 0.71 ->
+0.68: the synthetic burst's last ~40 % lies below the noise, see --sets), axles cut 0 -> 0, B 0/40
+-> 0/40, C 1/200 -> 1/200 (axles cut 2 -> 1), D 52/80 -> 64/80 (overlap flag 31 right / 0 false /
+6 missed -> 38 / 1 / 3); 120 s: 65 -> 25-65 ms (machine load).
 
 The larger check (--sets) uses the synthetic model's own sensor noise end to end
 (``sensor_noise()``: paper noise + wake-up burst + 50 g clip + 16 bit) and ``wakeup_end_s`` as
@@ -29,12 +29,13 @@ seeds x days 10/60/100 x 4 speeds). Each passage is simulated a second time with
 5 ms RMS falls below the at-rest floor (the synthetic burst ends smoothly at wakeup_end_s, its
 last ~40 % below the noise), "junk" is burst left after the cut. The no-burst twins (and clean
 V passages) count false cuts. Seeds 11, 5, 77 (before -> after):
-  V: cut 77/107 -> 105/107 accepted; burst left > 10x floor 27 -> 0; cut - effective end
-     p10/50/90 -0.185/+0.015/+0.070 -> +0.035/+0.070/+0.140 s; axles cut 0 -> 0; false cuts
-     0/107 -> 0/107 (clean 0/120 -> 0/120)
+  V: cut 77/107 -> 105/107 accepted; burst left > 10x floor 27 -> 0, velocity swing left
+     > 0.05 m/s 33 -> 6; cut - effective end p10/50/90 -0.185/+0.015/+0.070 ->
+     +0.010/+0.025/+0.055 s; axles cut 0 -> 0; false cuts 0/107 -> 0/107 (clean 0/120 -> 0/120)
   M: cut 80/108 -> 96/109; left > 10x floor 26 -> 11; axles cut 53 -> 43 (none after the
      burst's end), overlap flag right 106/108 -> 109/109; false cuts 0/113 -> 0/113
-  D: cut 75/84 -> 84/84; left > 10x floor 9 -> 0; false cuts 0/84 -> 0/84
+  D: cut 75/84 -> 84/84; left > 10x floor 9 -> 0; cut - effective end +0.010/+0.030/+0.049 s;
+     false cuts 0/84 -> 0/84
 """
 
 from __future__ import annotations
