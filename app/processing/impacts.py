@@ -320,9 +320,10 @@ def burst_band_strengths(
     The zero-phase filters are those of the whole record (``sosfiltfilt``), evaluated only
     where the envelopes are needed: around each burst, from the exact filter states there
     (:func:`_zero_phase_rows`); the bursts near either end of the record share one stretch from
-    that end (:func:`_zero_phase_span`). This agrees with filtering every burst on its own
-    excerpt padded by 10 periods of the lowest band edge (the former way) to ~1e-9 relative,
-    that padding's own transient (up to 4e-8 on clean records, whose low band is tiny).
+    that end (:func:`_zero_phase_span`): within ~1e-12 of filtering the whole record. Filtering
+    every burst on its own excerpt padded by 10 periods of the lowest band edge (the former way)
+    is within ~1e-9 of both at the default bands (4e-8 on clean records, whose low band is
+    tiny); a narrower low band rings longer than that padding (150-250 Hz: 3e-5).
     """
     a = np.asarray(acc_g, dtype=np.float64)
     return _band_strengths(
