@@ -53,6 +53,10 @@ class BasinFit:
         Standard deviation of the mean amplitude caused by the measured noise, relative to the
         mean amplitude (linear error propagation through the weighted fit, including the
         uncertainty of beta and delta); NaN without a noise PSD.
+    beta_std_per_m : float
+        Standard deviation of beta caused by the measured noise, 1/m, from this passage's data
+        alone (a ``beta_prior`` is not included, so fits can be pooled without counting a prior
+        twice, see :func:`pool_beta`); NaN without a noise PSD.
     """
 
     beta_per_m: float
@@ -60,6 +64,7 @@ class BasinFit:
     amplitude_mm: np.ndarray
     residual: float
     amplitude_rel_std: float = float("nan")
+    beta_std_per_m: float = float("nan")
 
 
 _PHASOR_BLOCK = 32
@@ -124,6 +129,7 @@ def fit_basins(
     max_bins: int = 800,
     noise_psd: float = 0.0,
     n_samples: int = 0,
+    beta_prior: tuple[float, float] | None = None,
 ) -> BasinFit:
     """Fit per-axle Winkler basins to a displacement spectrum.
 
@@ -151,6 +157,15 @@ def fit_basins(
         generalised-least-squares refit and the uncertainty estimate.
     n_samples : int
         Recording length T, samples (scale of the noise power per bin).
+    beta_prior : (float, float), optional
+        Independent knowledge of beta, (mean, std) in 1/m, e.g. :func:`pool_beta` of earlier
+        passages over the same sleeper (beta is a property of the track, not of the train).
+        Combined with this passage's own estimate by precision weighting (needs ``noise_psd``;
+        ignored without it), then delta and the amplitudes are refitted at the combined beta.
+        Why: under noise, beta is the parameter that carries the basin-fit error (its noise
+        std is ~2 % and the restored amplitude moves ~1.7x as much, in the opposite
+        direction); the 3-15 Hz band cannot identify it better on one passage (see
+        docs/reconstruction.md, "Basin shape under noise").
 
     Notes
     -----
@@ -256,13 +271,21 @@ def fit_basins(
     wt2 = wt / (1.0 + noise / np.maximum(np.abs(m1) ** 2, 1e-300))
     # The reweighting moves the optimum by a few grid steps at most: a fine scan around it.
     res, b, dl, p, yy = fine_scan(b, dl, wt2, half=0.15)
-    rel_std = _amplitude_rel_std(
-        b, dl, p, om, z, fs_hz, v, wt2, noise, n_fft / (n_samples * stride)
-    )
-    return BasinFit(b, dl, p, res / yy, rel_std)
+    oversampling = n_fft / (n_samples * stride)
+    cov = _fit_covariance(b, dl, p, om, z, fs_hz, v, wt2, noise, oversampling)
+    beta_std = float(np.sqrt(max(cov[t.size, t.size], 0.0)))
+    if beta_prior is not None and beta_std > 0:
+        b_post, post_std = _combine_beta(b, beta_std, beta_prior)
+        if b_post != b:
+            # delta and the amplitudes at the combined beta (one beta, the fine delta steps)
+            res, _, dl, p, yy = scan(np.array([b_post]), dl + np.arange(-0.075, 0.0751, 0.025), wt2)
+            b = b_post
+            cov = _fit_covariance(b, dl, p, om, z, fs_hz, v, wt2, noise, oversampling)
+        cov = _condition_on_beta(cov, t.size, post_std)
+    return BasinFit(b, dl, p, res / yy, _mean_rel_std(cov, p), beta_std)
 
 
-def _amplitude_rel_std(
+def _fit_covariance(
     beta: float,
     delta: float,
     amp: np.ndarray,
@@ -273,8 +296,8 @@ def _amplitude_rel_std(
     wt: np.ndarray,
     noise: np.ndarray,
     oversampling: float,
-) -> float:
-    """Relative std of the mean amplitude from the noise, by linear error propagation.
+) -> np.ndarray:
+    """Noise covariance of (P_1..P_n, beta, delta) by linear error propagation.
 
     Jacobian of the model w.r.t. (P_1..P_n, beta, delta) at the optimum; sandwich covariance
     H^-1 (J^H W N W J / 2) H^-1 with H = Re(J^H W J); ``oversampling`` (N / T per used bin)
@@ -291,11 +314,75 @@ def _amplitude_rel_std(
     h = ((jac.conj().T * wt) @ jac).real
     m = ((jac.conj().T * (wt * wt * noise)) @ jac).real / 2.0
     hi = np.linalg.pinv(h)
-    grad = np.zeros(jac.shape[1])
+    return hi @ m @ hi * oversampling
+
+
+def _mean_rel_std(cov: np.ndarray, amp: np.ndarray) -> float:
+    """Std of the mean amplitude relative to it, from the covariance of :func:`_fit_covariance`."""
+    grad = np.zeros(cov.shape[0])
     grad[: amp.size] = 1.0 / amp.size
-    var = float(grad @ hi @ m @ hi @ grad) * oversampling
+    var = float(grad @ cov @ grad)
     mean = float(np.mean(amp))
     return float(np.sqrt(max(var, 0.0)) / mean) if mean > 0 else float("inf")
+
+
+def _combine_beta(beta: float, beta_std: float, prior: tuple[float, float]) -> tuple[float, float]:
+    """Precision-weighted beta from this fit (beta, beta_std) and a prior (mean, std), 1/m;
+    returns (beta, its std). A prior std <= 0 means beta is known."""
+    mu, s = float(prior[0]), float(prior[1])
+    if not (np.isfinite(mu) and mu > 0 and np.isfinite(s)):
+        return beta, beta_std
+    if s <= 0:
+        return mu, 0.0
+    w_fit, w_prior = 1.0 / beta_std**2, 1.0 / s**2
+    post = (w_fit * beta + w_prior * mu) / (w_fit + w_prior)
+    return float(post), float(1.0 / np.sqrt(w_fit + w_prior))
+
+
+def _condition_on_beta(cov: np.ndarray, i_beta: int, beta_std: float) -> np.ndarray:
+    """The covariance of the other parameters when beta has the (smaller) std ``beta_std``.
+
+    Gaussian conditioning: the part of each parameter explained by beta (slope
+    C[:, b] / C[b, b]) keeps the reduced beta variance, the rest is unchanged.
+    """
+    cbb = cov[i_beta, i_beta]
+    if not cbb > 0:
+        return cov
+    slope = cov[:, i_beta] / cbb
+    cond = cov - np.outer(cov[:, i_beta], cov[:, i_beta]) / cbb
+    return cond + np.outer(slope, slope) * beta_std**2
+
+
+def pool_beta(beta_per_m: np.ndarray, beta_std_per_m: np.ndarray) -> tuple[float, float]:
+    """Pool the betas of several passages over the same sleeper into a prior (mean, std), 1/m.
+
+    Inverse-variance weighted mean of the fits' ``beta_per_m`` with their noise
+    ``beta_std_per_m``; its std is the larger of the propagated one and the weighted scatter
+    of the fits around the mean (divided by n - 1): trains of different loads see slightly
+    different effective basins on voided sleepers, which the noise std does not cover.
+    Non-finite or non-positive entries are ignored; returns (nan, nan) if none is left.
+
+    Parameters
+    ----------
+    beta_per_m, beta_std_per_m : ndarray, shape (n,)
+        :attr:`BasinFit.beta_per_m` and :attr:`BasinFit.beta_std_per_m` of earlier passages.
+
+    Returns
+    -------
+    (float, float)
+        Prior for :func:`fit_basins` (``beta_prior``).
+    """
+    b = np.asarray(beta_per_m, dtype=np.float64).ravel()
+    s = np.asarray(beta_std_per_m, dtype=np.float64).ravel()
+    ok = np.isfinite(b) & np.isfinite(s) & (b > 0) & (s > 0)
+    b, s = b[ok], s[ok]
+    if b.size == 0:
+        return float("nan"), float("nan")
+    w = 1.0 / s**2
+    mean = float(np.sum(w * b) / np.sum(w))
+    var_noise = 1.0 / float(np.sum(w))
+    var_scatter = float(np.sum(w * (b - mean) ** 2) / np.sum(w)) / max(1, b.size - 1)
+    return mean, float(np.sqrt(max(var_noise, var_scatter)))
 
 
 def basin_spectrum(

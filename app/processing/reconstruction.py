@@ -994,6 +994,7 @@ def reconstruct_displacement(
     basin_gls: bool = True,
     shrink_fmax_hz: float = 80.0,
     uncertain_above: float = 0.10,
+    basin_beta_prior: tuple[float, float] | None = None,
 ) -> Reconstruction:
     """Reconstruct sleeper displacement from sleeper acceleration.
 
@@ -1050,6 +1051,11 @@ def reconstruct_displacement(
     uncertain_above : float
         Robust: ``params["uncertain"]`` is set when ``params["disp_rel_uncertainty"]`` (the
         estimated relative standard error of the restored basins) exceeds this.
+    basin_beta_prior : (float, float), optional
+        Robust: (mean, std) of the basin stiffness parameter beta, 1/m, known from earlier
+        passages over the same sleeper (:func:`.basin.pool_beta` of their
+        ``params["basin_beta_per_m"]`` and ``params["basin_beta_std_per_m"]``); passed to
+        :func:`.basin.fit_basins`. None (default): this passage alone.
 
     Returns
     -------
@@ -1139,6 +1145,7 @@ def reconstruct_displacement(
                 band_hz=basin_band_hz,
                 noise_psd=noise_psd if basin_gls else 0.0,
                 n_samples=n,
+                beta_prior=basin_beta_prior,
             )
             k15 = max(p_max, int(np.floor(15.0 * n_fft / fs_hz)))
             # One model spectrum for the bias (bins 0..k15) and, after the search, the
@@ -1161,6 +1168,7 @@ def reconstruct_displacement(
                 basin_band_hz=list(basin_band_hz),
                 basin_relative_error=rho,
                 basin_amplitude_rel_std=fit.amplitude_rel_std,
+                basin_beta_std_per_m=fit.beta_std_per_m,
                 noise_psd_mm2_s4_hz=noise_psd,
             )
             # Per-passage relative uncertainty of the restored basins: noise propagated

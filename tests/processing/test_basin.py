@@ -10,6 +10,7 @@ from app.processing.basin import (
     _phasors,
     basin_spectrum,
     fit_basins,
+    pool_beta,
     shrink_residual,
     winkler_spectrum,
 )
@@ -118,3 +119,54 @@ def test_shrink_with_precomputed_model_is_the_same() -> None:
     a = shrink_residual(spec[k], TRUE, k, n_fft, n, FS, V, AXLES, float(psd[0]))
     b = shrink_residual(spec[k], TRUE, k, n_fft, n, FS, V, AXLES, float(psd[0]), model=model)
     assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+
+
+def test_beta_prior_reduces_amplitude_scatter() -> None:
+    # Under noise beta carries most of the amplitude error (a wider basin trades for a lower
+    # peak). A prior from earlier passages over the same sleeper (here: the true beta, 1 %)
+    # must shrink the scatter of the mean amplitude; an uninformative one must change nothing.
+    plain, prior, vague, b_err, b_std = [], [], [], [], []
+    for seed in range(8):
+        spec, psd, n, n_fft = _spectra(1200.0, seed)
+        kw = dict(noise_psd=float(psd[0]), n_samples=n)
+        f0 = fit_basins(spec, n_fft, FS, V, AXLES, **kw)
+        f1 = fit_basins(spec, n_fft, FS, V, AXLES, beta_prior=(TRUE.beta_per_m, 0.01), **kw)
+        f2 = fit_basins(spec, n_fft, FS, V, AXLES, beta_prior=(TRUE.beta_per_m, 10.0), **kw)
+        for fits, f in ((plain, f0), (prior, f1), (vague, f2)):
+            fits.append(np.mean(f.amplitude_mm) / np.mean(TRUE.amplitude_mm) - 1.0)
+        # the reported beta std is this passage's own (data only), with or without a prior
+        assert f1.beta_std_per_m == f0.beta_std_per_m > 0.0
+        assert abs(f2.beta_per_m - f0.beta_per_m) < 1e-4
+        # the prior-informed uncertainty of the mean amplitude is smaller
+        assert f1.amplitude_rel_std < f0.amplitude_rel_std
+        b_err.append(f0.beta_per_m - TRUE.beta_per_m)
+        b_std.append(f0.beta_std_per_m)
+    rms = lambda e: float(np.sqrt(np.mean(np.square(e))))  # noqa: E731
+    assert rms(prior) < 0.75 * rms(plain)  # measured: 6.2 % against 10.4 %
+    np.testing.assert_allclose(vague, plain, atol=2e-3)
+    # the beta std estimate is of the size of the actual scatter of beta
+    assert np.median(b_std) / 3.0 < max(rms(b_err), 1e-3) < 3.0 * np.median(b_std)
+
+
+def test_beta_prior_with_zero_std_fixes_beta() -> None:
+    spec, psd, n, n_fft = _spectra(300.0, seed=2)
+    fit = fit_basins(
+        spec, n_fft, FS, V, AXLES, noise_psd=float(psd[0]), n_samples=n, beta_prior=(0.93, 0.0)
+    )
+    assert fit.beta_per_m == 0.93
+    # without a noise PSD there is no beta std to weigh it against: the prior is ignored
+    fit0 = fit_basins(spec, n_fft, FS, V, AXLES, beta_prior=(0.93, 0.0))
+    assert fit0.beta_per_m != 0.93 and np.isnan(fit0.beta_std_per_m)
+
+
+def test_pool_beta() -> None:
+    # inverse-variance weighted mean; its std is the propagated one when the fits agree...
+    mean, std = pool_beta(np.array([1.0, 1.0, 1.0, 1.0]), np.array([0.02, 0.02, 0.04, np.nan]))
+    assert mean == 1.0
+    np.testing.assert_allclose(std, 1.0 / np.sqrt(2 / 0.02**2 + 1 / 0.04**2))
+    # ...and the scatter between the fits when they do not (e.g. load-dependent voids)
+    b = np.array([0.9, 1.1, 0.9, 1.1])
+    mean, std = pool_beta(b, np.full(4, 0.01))
+    np.testing.assert_allclose(mean, 1.0)
+    np.testing.assert_allclose(std, 0.1 / np.sqrt(3))
+    assert np.isnan(pool_beta(np.array([np.nan]), np.array([0.01]))[0])
