@@ -20,7 +20,10 @@ including the dynamic (impact) response, still comes from the measurement.
 With the measured at-rest noise PSD the fit is redone with noise-aware weights (generalised
 least squares) and reports the noise-induced uncertainty of the mean amplitude; above f_p,
 :func:`shrink_residual` gives the Wiener-type estimate model + W (measured - model) instead of
-the raw bins (docs/reconstruction.md, "Accuracy step").
+the raw bins (docs/reconstruction.md, "Accuracy step"). Under noise beta is what carries the
+fit error; a beta known from earlier passages over the same sleeper (``beta_prior``, pooled by
+:func:`pool_beta`) is combined with the passage's own (docs/reconstruction.md, "Basin shape
+under noise").
 
 Limits: voided sleepers make the basin non-linear in the load and wider than a Winkler line; the
 restored low band is then biased (a few % to ~20 % at 3 fully voided sleepers on stiff fixings).
