@@ -1108,6 +1108,7 @@ def reconstruct_displacement(
     shrink_fmax_hz: float = 80.0,
     uncertain_above: float = 0.10,
     zero_loud_lead_in: bool = True,
+    basin_beta_prior: tuple[float, float] | None = None,
 ) -> Reconstruction:
     """Reconstruct sleeper displacement from sleeper acceleration.
 
@@ -1170,6 +1171,11 @@ def reconstruct_displacement(
         to zero (a 20 ms raised-cosine ramp at their end) before any transform, and left out
         of the held-out criterion. The sleeper is at rest there, so the true acceleration is
         ~0; ``params["lead_in_zeroed_s"]`` says how much was zeroed.
+    basin_beta_prior : (float, float), optional
+        Robust: (mean, std) of the basin stiffness parameter beta, 1/m, known from earlier
+        passages over the same sleeper (:func:`.basin.pool_beta` of their
+        ``params["basin_beta_per_m"]`` and ``params["basin_beta_std_per_m"]``); passed to
+        :func:`.basin.fit_basins`. None (default): this passage alone.
 
     Returns
     -------
@@ -1274,6 +1280,7 @@ def reconstruct_displacement(
                 band_hz=basin_band_hz,
                 noise_psd=noise_psd if basin_gls else 0.0,
                 n_samples=n,
+                beta_prior=basin_beta_prior,
             )
             k15 = max(p_max, int(np.floor(15.0 * n_fft / fs_hz)))
             # One model spectrum for the bias (bins 0..k15) and, after the search, the
@@ -1296,6 +1303,7 @@ def reconstruct_displacement(
                 basin_band_hz=list(basin_band_hz),
                 basin_relative_error=rho,
                 basin_amplitude_rel_std=fit.amplitude_rel_std,
+                basin_beta_std_per_m=fit.beta_std_per_m,
                 noise_psd_mm2_s4_hz=noise_psd,
             )
             # Per-passage relative uncertainty of the restored basins: noise propagated
