@@ -18,6 +18,12 @@ For every passage of ``synthetic.validation_set`` (the noisy recording and its n
 
 Row 2 is an oracle (it needs the truth); it exists only to locate the error, never as a
 method. It replaces ``reconstruction.fit_basins`` for the duration of one call.
+
+With ``--history K`` a fourth row is the deployment case the shape error points to: beta (the
+support stiffness, a property of the track) pooled from K earlier passages of other trains at
+random speeds (20-60 m/s, their own noise) over the SAME track (``basin.pool_beta`` of their
+``params``), given to the passage's fit as a prior (``basin_beta_prior``). Not an oracle: it
+uses only other recordings. K passages per validation passage are simulated, so it is slow.
 """
 
 from __future__ import annotations
@@ -43,6 +49,7 @@ from app.processing import reconstruction as rec  # noqa: E402
 from app.processing import synthetic as syn  # noqa: E402
 from app.processing.at_rest import axle_at_rest_mask  # noqa: E402
 from app.processing.axles import axle_maxima  # noqa: E402
+from app.processing.basin import pool_beta  # noqa: E402
 from app.processing.impacts import find_wheel_impacts  # noqa: E402
 
 NOISES = {
@@ -92,6 +99,27 @@ def scale_bound(p: syn.SyntheticPassage) -> float:
     return float(1.0 / np.sqrt(info))
 
 
+def history_prior(
+    spec: dict, k: int, noise: syn.NoiseParams, key: tuple[int, int]
+) -> tuple[float, float]:
+    """Beta prior pooled from ``k`` other passages over the track of ``spec`` (see docstring)."""
+    rng = np.random.default_rng([*key, 123])
+    betas, stds = [], []
+    for _ in range(k):
+        q = syn.simulate_passage(
+            str(rng.choice(sorted(syn.TRAINS))),
+            float(rng.uniform(20.0, 60.0)),
+            track=spec["track"],
+            noise=noise,
+            seed=int(rng.integers(0, 2**31 - 1)),
+            load_spread=0.03,
+        )
+        r = rec.reconstruct_displacement(q.acc_g, q.fs_hz, q.speed_mps)
+        betas.append(r.params.get("basin_beta_per_m", np.nan))
+        stds.append(r.params.get("basin_beta_std_per_m", np.nan))
+    return pool_beta(np.asarray(betas), np.asarray(stds))
+
+
 def summary(errs: list[float]) -> str:
     a = np.abs(np.asarray(errs)) * 100
     med, p90, mean = np.median(a), np.percentile(a, 90), 100 * np.mean(errs)
@@ -102,19 +130,27 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", default="11,5")
     ap.add_argument("--n", type=int, default=40)
+    ap.add_argument("--history", type=int, default=0, help="K earlier passages (row 4)")
     args = ap.parse_args()
     seeds = [int(s) for s in args.seeds.split(",")]
     print(f"{'set':26s} {'row':34s} {'median%':>7s} {'p90%':>7s} {'mean±%':>8s} {'n':>4s}")
     for noise_name, noise in NOISES.items():
-        default, oracle, bound = [], [], []
+        default, oracle, bound, history = [], [], [], []
         for seed in seeds:
-            for p in syn.iter_validation_set(args.n, seed=seed, noise=noise):
+            specs = syn.validation_specs(args.n, seed)
+            for i, p in enumerate(syn.iter_validation_set(args.n, seed=seed, noise=noise)):
                 r = rec.reconstruct_displacement(p.acc_g, p.fs_hz, p.speed_mps)
                 default.append(rel_error(p, r.disp_mm))
                 with basin_fit_from(p.acc_clean_g):
                     r = rec.reconstruct_displacement(p.acc_g, p.fs_hz, p.speed_mps)
                 oracle.append(rel_error(p, r.disp_mm))
                 bound.append(scale_bound(p))
+                if args.history:
+                    prior = history_prior(specs[i], args.history, noise, (seed, i))
+                    r = rec.reconstruct_displacement(
+                        p.acc_g, p.fs_hz, p.speed_mps, basin_beta_prior=prior
+                    )
+                    history.append(rel_error(p, r.disp_mm))
         label = f"{noise_name}, seeds {args.seeds}"
         print(f"{label:26s} {'1 default':34s} {summary(default)}")
         print(f"{'':26s} {'2 basin fit from the clean twin':34s} {summary(oracle)}")
@@ -124,6 +160,9 @@ def main() -> None:
             f"{np.nanpercentile(b, 90):7.2f}   (efficient estimator: median |error| "
             f"~{0.674 * np.nanmedian(b):.2f} %)"
         )
+        if history:
+            row = f"4 beta pooled from {args.history} passages"
+            print(f"{'':26s} {row:34s} {summary(history)}")
 
 
 if __name__ == "__main__":

@@ -24,7 +24,9 @@ from app.processing.passage_file import Recording
 from app.processing.result import Axle, Bogie, PassageResult, SpeedSource
 
 # Bump the suffix on ANY change that alters results (stored results are keyed by it).
-ALGORITHM_VERSION = "crossmon-0.1.0+robust-9"
+# robust-10: wake-up detector between wheel impacts (screening.py); robust-9: at-rest noise
+# floor, loud lead-in zeroed, displacement_uncertain flag.
+ALGORITHM_VERSION = "crossmon-0.1.0+robust-10"
 
 
 @dataclass(frozen=True)
