@@ -60,6 +60,9 @@ class BasinFit:
         Standard deviation of beta caused by the measured noise, 1/m, from this passage's data
         alone (a ``beta_prior`` is not included, so fits can be pooled without counting a prior
         twice, see :func:`pool_beta`); NaN without a noise PSD.
+    beta_own_per_m : float
+        This passage's own beta, 1/m, before it was combined with a ``beta_prior`` (what
+        :func:`pool_beta` pools); equal to ``beta_per_m`` without a prior (the default).
     """
 
     beta_per_m: float
@@ -68,6 +71,11 @@ class BasinFit:
     residual: float
     amplitude_rel_std: float = float("nan")
     beta_std_per_m: float = float("nan")
+    beta_own_per_m: float = float("nan")
+
+    def __post_init__(self) -> None:
+        if np.isnan(self.beta_own_per_m):  # no prior: the own beta is the fitted one
+            object.__setattr__(self, "beta_own_per_m", self.beta_per_m)
 
 
 _PHASOR_BLOCK = 32
@@ -277,6 +285,7 @@ def fit_basins(
     oversampling = n_fft / (n_samples * stride)
     cov = _fit_covariance(b, dl, p, om, z, fs_hz, v, wt2, noise, oversampling)
     beta_std = float(np.sqrt(max(cov[t.size, t.size], 0.0)))
+    b_own = b
     if beta_prior is not None and beta_std > 0:
         b_post, post_std = _combine_beta(b, beta_std, beta_prior)
         if b_post != b:
@@ -285,7 +294,7 @@ def fit_basins(
             b = b_post
             cov = _fit_covariance(b, dl, p, om, z, fs_hz, v, wt2, noise, oversampling)
         cov = _condition_on_beta(cov, t.size, post_std)
-    return BasinFit(b, dl, p, res / yy, _mean_rel_std(cov, p), beta_std)
+    return BasinFit(b, dl, p, res / yy, _mean_rel_std(cov, p), beta_std, b_own)
 
 
 def _fit_covariance(

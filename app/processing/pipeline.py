@@ -184,6 +184,7 @@ def analyse_passage(
     speed_mps: float | None = None,
     references: Any = None,
     params: ProcessingParams | None = None,
+    beta_prior: tuple[float, float] | None = None,
 ) -> PassageResult:
     """Analyse one passage: screening, speed, displacement, axles, bogies, indicators.
 
@@ -198,6 +199,15 @@ def analyse_passage(
         Reference passages of this crossing for train type and speed (paper section 5).
     params : ProcessingParams or None
         Defaults to ``ProcessingParams()``.
+    beta_prior : (float, float) or None
+        (mean, std) of the basin stiffness parameter beta, 1/m, known from earlier passages
+        over the same crossing (:func:`app.processing.basin.pool_beta` of their own betas),
+        passed to the reconstruction (robust method). None (default): this passage alone,
+        and the result is exactly the one without this argument. With a prior the result
+        depends on it as well as on ``ALGORITHM_VERSION`` and ``params``: it is recorded in
+        the result's ``params["basin_beta_prior"]`` (``[mean, std]``), next to the
+        passage's own ``basin_beta_own_per_m``, its std ``basin_beta_std_per_m`` and the
+        combined ``basin_beta_per_m`` (these basin keys are present whenever the basin fit ran).
 
     Returns
     -------
@@ -308,6 +318,7 @@ def analyse_passage(
             method=p.method,
             axle_times_s=impact_times,
             uncertain_above=p.max_disp_rel_uncertainty,
+            basin_beta_prior=beta_prior,
         )
     except (ValueError, FloatingPointError, np.linalg.LinAlgError) as err:
         return _rejected(
@@ -358,7 +369,7 @@ def analyse_passage(
         duration_s=float(acc.size / fs),
         peak_acc_g=ind.peak_acc_g,
         algorithm_version=ALGORITHM_VERSION,
-        params=p.as_dict(),
+        params={**p.as_dict(), **_basin_params(rec.params)},
         flags=flags,
         speed_mps=v,
         speed_source=source,
@@ -389,6 +400,26 @@ def analyse_passage(
         band_disp_mm=ind.band_disp_mm,
         at_rest=None if rec.at_rest is None else np.asarray(rec.at_rest, dtype=bool),
     )
+
+
+_BASIN_KEYS = (
+    "basin_beta_per_m",
+    "basin_beta_std_per_m",
+    "basin_beta_own_per_m",
+    "basin_beta_prior",
+)
+
+
+def _basin_params(rec_params: dict[str, Any]) -> dict[str, Any]:
+    """The reconstruction's beta bookkeeping, stored with the result (why: the worker pools
+    the own betas of earlier passages of a crossing into the next one's prior, and a result
+    computed with a prior must say which). NaN becomes None (JSON)."""
+    out: dict[str, Any] = {}
+    for key in _BASIN_KEYS:
+        if key in rec_params:
+            val = rec_params[key]
+            out[key] = [float(x) for x in val] if isinstance(val, list) else _opt_float(val)
+    return out
 
 
 def _opt_float(x: Any) -> float | None:

@@ -1174,8 +1174,10 @@ def reconstruct_displacement(
     basin_beta_prior : (float, float), optional
         Robust: (mean, std) of the basin stiffness parameter beta, 1/m, known from earlier
         passages over the same sleeper (:func:`.basin.pool_beta` of their
-        ``params["basin_beta_per_m"]`` and ``params["basin_beta_std_per_m"]``); passed to
-        :func:`.basin.fit_basins`. None (default): this passage alone.
+        ``params["basin_beta_own_per_m"]`` and ``params["basin_beta_std_per_m"]``); passed to
+        :func:`.basin.fit_basins` and recorded as ``params["basin_beta_prior"]``. None
+        (default): this passage alone. ``params["basin_beta_own_per_m"]`` is the passage's
+        own beta before the prior (equal to ``basin_beta_per_m`` without one).
 
     Returns
     -------
@@ -1304,8 +1306,11 @@ def reconstruct_displacement(
                 basin_relative_error=rho,
                 basin_amplitude_rel_std=fit.amplitude_rel_std,
                 basin_beta_std_per_m=fit.beta_std_per_m,
+                basin_beta_own_per_m=fit.beta_own_per_m,
                 noise_psd_mm2_s4_hz=noise_psd,
             )
+            if basin_beta_prior is not None:
+                params["basin_beta_prior"] = [float(x) for x in basin_beta_prior]
             # Per-passage relative uncertainty of the restored basins: noise propagated
             # through the fit, combined with the measured model misfit (both relative to the
             # basin amplitude). A screening aid, see docs/reconstruction.md for how well it
