@@ -32,6 +32,10 @@ class Settings(BaseSettings):
     job_lease_s: float = 60.0
     job_timeout_s: float = 120.0  # a job running longer is killed (counted as an attempt); 0: none
     job_memory_mb: int = 2048  # memory limit (RLIMIT_DATA) of the job process; 0: none
+    # Basin stiffness prior (worker): pool the own beta of the crossing's earlier "ok"
+    # passages recorded within the window when at least this many exist; 0 disables.
+    beta_prior_min_passages: int = 6
+    beta_prior_window_days: float = 14.0
     environment: str = "development"  # "production" disables debug conveniences
     admin_token: str = ""  # Bearer token of the admin endpoints until users/roles exist
     max_batch_bytes: int = 256 * 1024 * 1024  # body of one archive upload

@@ -119,25 +119,63 @@ def after_result(session: Session, passage_id: int, row: ResultRow) -> None:
         log.exception("after-result hook failed for passage %s (result kept)", passage_id)
 
 
+def beta_prior(
+    session: Session, crossing_id: int, recorded_at: Any, settings: Any
+) -> tuple[float, float] | None:
+    """Prior (mean, std) of the basin beta, 1/m, for a passage of ``crossing_id`` recorded at
+    ``recorded_at``: :func:`app.processing.basin.pool_beta` of the own betas of the
+    crossing's earlier "ok" results within ``settings.beta_prior_window_days``
+    (:func:`app.db.track_history.earlier_betas`), or None when fewer than
+    ``settings.beta_prior_min_passages`` exist (0 disables). One small query."""
+    from app.db.track_history import earlier_betas
+    from app.processing.basin import pool_beta
+
+    need = int(settings.beta_prior_min_passages)
+    if need <= 0:
+        return None
+    betas = earlier_betas(
+        session, crossing_id, recorded_at, window_days=settings.beta_prior_window_days
+    )
+    if len(betas) < need:
+        return None
+    mean, std = pool_beta([b for b, _ in betas], [s for _, s in betas])
+    return (mean, std) if mean > 0 and std > 0 else None
+
+
 def analyse(ctx: JobContext) -> StoreFn:
-    """The ``analyse`` job: raw file -> ``read_passage`` -> ``analyse_passage`` -> results."""
+    """The ``analyse`` job: raw file -> ``read_passage`` -> ``analyse_passage`` -> results.
+
+    The basin beta prior from the crossing's earlier passages (:func:`beta_prior`) is read in
+    the same read-only snapshot as the passage, before anything is stored, so a retry just
+    reads again; the prior used is recorded in the result's ``params["basin_beta_prior"]``.
+    """
     from app.processing.passage_file import PassageFileError, read_passage
     from app.processing.pipeline import analyse_passage
 
     job = ctx.job
+    settings = _settings(ctx)
+    prior = None
     with ctx.reading() as session:
         row = session.execute(
-            select(Passage.storage_key, Passage.fs_hz, Passage.file_metadata, Crossing.code)
+            select(
+                Passage.storage_key,
+                Passage.fs_hz,
+                Passage.file_metadata,
+                Passage.crossing_id,
+                Passage.recorded_at,
+                Crossing.code,
+            )
             .join(Crossing, Crossing.id == Passage.crossing_id)
             .where(Passage.id == job.passage_id)
         ).first()
+        if row is not None:
+            prior = beta_prior(session, row.crossing_id, row.recorded_at, settings)
     if row is None:
         raise PermanentJobError(f"passage {job.passage_id} does not exist")
     try:
         data = _store(ctx).get(row.storage_key)
     except KeyError as exc:
         raise PermanentJobError(f"raw file {row.storage_key} missing from the store") from exc
-    settings = _settings(ctx)
     try:
         recording = read_passage(data, fs_hz=row.fs_hz, max_duration_s=settings.max_duration_s)
     except PassageFileError as exc:  # it was accepted at upload: a parser change, not bad luck
@@ -145,7 +183,9 @@ def analyse(ctx: JobContext) -> StoreFn:
     # Like `crossmon analyze FILE`: the same file gives the same result through the service.
     # (A speed in the file's metadata is not taken as "given"; labelled reference files carry
     # their true speed there, which would bypass identification.)
-    result = analyse_passage(recording, references=_references(ctx, row.code))
+    result = analyse_passage(
+        recording, references=_references(ctx, row.code), beta_prior=prior
+    )
 
     def store(session: Session) -> None:
         stored = store_result(session, job.passage_id, result, job_id=job.id)
