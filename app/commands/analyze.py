@@ -55,6 +55,18 @@ def _positive(text: str) -> float:
     return value
 
 
+def _beta_prior(text: str) -> tuple[float, float]:
+    """argparse type: ``MEAN,STD`` of the basin beta, 1/m, both finite and > 0."""
+    parts = text.split(",")
+    if len(parts) != 2:
+        raise argparse.ArgumentTypeError(f"expected MEAN,STD (two numbers), got {text!r}")
+    try:
+        mean, std = (_positive(x.strip()) for x in parts)
+    except argparse.ArgumentTypeError as err:
+        raise argparse.ArgumentTypeError(f"MEAN,STD {text!r}: {err}") from None
+    return mean, std
+
+
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("files", nargs="+", metavar="FILE", help="passage files (any format)")
     parser.add_argument(
@@ -76,6 +88,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
         metavar="DIR",
         default=None,
         help="directory of labelled passage files (train_type, speed_mps) for identification",
+    )
+    parser.add_argument(
+        "--beta-prior",
+        type=_beta_prior,
+        default=None,
+        metavar="MEAN,STD",
+        help="basin stiffness beta known from earlier passages, 1/m (e.g. 0.9,0.05); "
+        "recorded in params.basin_beta_prior",
     )
     parser.add_argument("--json", action="store_true", help="one JSON object per file and line")
     parser.add_argument(
@@ -217,7 +237,11 @@ def run(args: argparse.Namespace) -> int:
             status = 1
             continue
         result = analyse_passage(
-            rec, speed_mps=args.speed_mps, references=references, params=params
+            rec,
+            speed_mps=args.speed_mps,
+            references=references,
+            params=params,
+            beta_prior=args.beta_prior,
         )
         if args.json:
             print(_json_line(file, result), flush=True)
