@@ -161,9 +161,19 @@ def accuracy(
 
 
 def five_second(p: syn.SyntheticPassage) -> np.ndarray:
+    """The first 5 s of the recording; a shorter one goes on recording its own sensor noise.
+
+    (Until 2026-12-12 the rest was digital zeros, which no sensor records: an all-zero tail
+    has no noise floor, so the impact detector met every rounding-level wiggle there as a
+    candidate peak. Figures before and after the change are in docs/reconstruction.md.)
+    """
     n = int(5.0 * p.fs_hz)
     a = p.acc_g[:n]
-    return np.pad(a, (0, n - a.size)) if a.size < n else a
+    if a.size >= n:
+        return a
+    noise_rms = float(np.std(p.acc_g - p.acc_clean_g))
+    tail = np.random.default_rng(p.seed).standard_normal(n - a.size) * noise_rms
+    return np.concatenate([a, tail])
 
 
 def fft_pair_ms(n: int, n_fft: int) -> float:
