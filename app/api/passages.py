@@ -489,14 +489,19 @@ def get_raw(passage_id: PassageId, session: ReadSessionDep, store: StoreDep) -> 
     )
 
 
-def _recompute(passage: Passage, data: bytes, speed_mps: float | None) -> Any:
+def _recompute(passage: Passage, data: bytes, stored: Any) -> Any:
+    """``analyse_passage`` on the raw file with the stored result's speed and beta prior."""
     try:
         from app.processing.passage_file import read_passage
-        from app.processing.pipeline import analyse_passage
+        from app.processing.pipeline import analyse_passage, stored_beta_prior
     except ImportError as exc:  # pragma: no cover - only while the pipeline is being built
         raise ProblemError(503, "pipeline_unavailable", f"processing core missing: {exc}") from None
     recording = read_passage(data, fs_hz=passage.fs_hz)
-    return analyse_passage(recording, speed_mps=speed_mps)
+    if stored is None:
+        return analyse_passage(recording)
+    return analyse_passage(
+        recording, speed_mps=stored.speed_mps, beta_prior=stored_beta_prior(stored.params)
+    )
 
 
 @router.get(
@@ -526,7 +531,7 @@ def get_displacement(
         raise ProblemError(
             404, "raw_file_missing", "the raw file of this passage is not in the store"
         ) from None
-    result = _recompute(passage, data, stored.speed_mps if stored is not None else None)
+    result = _recompute(passage, data, stored)
     if result.status != "ok" or result.displacement_mm is None:
         raise ProblemError(
             409,

@@ -428,3 +428,16 @@ def _opt_float(x: Any) -> float | None:
         return None
     x = float(x)
     return x if np.isfinite(x) else None
+
+
+def stored_beta_prior(params: dict[str, Any] | None) -> tuple[float, float] | None:
+    """The beta prior a stored result was computed with (``params["basin_beta_prior"]``), or
+    None: what a recomputation from the raw file must pass to ``analyse_passage`` to give the
+    same displacement as the stored indicators."""
+    val = (params or {}).get("basin_beta_prior")
+    if not isinstance(val, list | tuple) or len(val) != 2:
+        return None
+    mean, std = (_opt_float(v) for v in val)
+    if mean is None or std is None or mean <= 0 or std <= 0:
+        return None
+    return mean, std

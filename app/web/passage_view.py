@@ -15,10 +15,11 @@ from app.db.models import Passage, PassageResult
 def passage_analysis(request: Request, session: Session, passage_id: int) -> tuple[Any, np.ndarray]:
     """(PassageResult with arrays, full acceleration in g) recomputed from the raw file.
 
-    The stored speed is reused so the recomputed curves match the stored indicators.
+    The stored speed and beta prior are reused so the recomputed curves match the stored
+    indicators.
     """
     from app.processing.passage_file import read_passage
-    from app.processing.pipeline import analyse_passage
+    from app.processing.pipeline import analyse_passage, stored_beta_prior
 
     p = session.get(Passage, passage_id)
     if p is None:
@@ -29,6 +30,7 @@ def passage_analysis(request: Request, session: Session, passage_id: int) -> tup
         )
     )
     speed = stored.speed_mps if stored is not None else None
+    prior = stored_beta_prior(stored.params) if stored is not None else None
     key, fs = p.storage_key, p.fs_hz
     session.rollback()  # the analysis takes a moment: hold no transaction meanwhile
     try:
@@ -36,4 +38,5 @@ def passage_analysis(request: Request, session: Session, passage_id: int) -> tup
     except KeyError:
         raise HTTPException(404, "the raw file of this passage is not in the store") from None
     recording = read_passage(data, fs_hz=fs)
-    return analyse_passage(recording, speed_mps=speed), np.asarray(recording.acc_g, dtype=float)
+    result = analyse_passage(recording, speed_mps=speed, beta_prior=prior)
+    return result, np.asarray(recording.acc_g, dtype=float)

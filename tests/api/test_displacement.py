@@ -66,6 +66,34 @@ def test_displacement_json_and_csv_match_the_pipeline(api, synthetic_file):
 
 
 @pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
+def test_displacement_recomputed_with_the_stored_beta_prior(api, synthetic_file):
+    """A result the worker computed with a beta prior from the crossing's history is shown
+    with that prior: the curve matches the stored indicators, not a prior-free rerun."""
+    analyse_passage = _pipeline_or_skip()
+    from app.db.results import store_result
+    from app.processing.passage_file import read_passage
+
+    r = api.client.post(
+        f"/api/v1/crossings/{CODE}/passages",
+        headers=api.auth,
+        files={"file": ("p.npz", synthetic_file, "application/octet-stream")},
+    )
+    assert r.status_code == 202, r.text
+    recording = read_passage(synthetic_file)
+    free = analyse_passage(recording)
+    prior = (0.8 * free.params["basin_beta_own_per_m"], 1e-4)
+    pinned = analyse_passage(recording, speed_mps=free.speed_mps, beta_prior=prior)
+    assert pinned.params["basin_beta_prior"] == pytest.approx(list(prior))
+    # (noise-free file: the low band is mostly pinned, yet the prior moves it 100x the atol)
+    assert np.max(np.abs(pinned.displacement_mm - free.displacement_mm)) > 1e-3
+    with api.client.app.state.session_factory() as s:
+        store_result(s, r.json()["passage_id"], pinned)
+        s.commit()
+    out = api.client.get(r.json()["status_url"] + "/displacement", params={"step": 10}).json()
+    np.testing.assert_allclose(out["disp_mm"], pinned.displacement_mm[::10], atol=1e-5)
+
+
+@pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
 def test_displacement_of_a_screened_out_passage_is_409(api):
     _pipeline_or_skip()
     # Sensor noise only: a valid file for the parser, rejected by screening (too weak).
