@@ -50,6 +50,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
 
 
+_GRACEFUL_SHUTDOWN_S = 10
+
+
 def _pool_main(config: dict[str, Any], concurrency: int, parent_pid: int) -> None:
     """Child process: the worker pool, stopped when the server process goes away."""
     from worker.loop import WorkerConfig, run_pool
@@ -58,17 +61,26 @@ def _pool_main(config: dict[str, Any], concurrency: int, parent_pid: int) -> Non
     sys.exit(run_pool(WorkerConfig(**config), concurrency))
 
 
-def _exit_with_parent(parent_pid: int, sig: int = signal.SIGTERM) -> None:
-    """Signal this process ``sig`` once ``parent_pid`` is gone (a watcher thread).
+def _exit_with_parent(
+    parent_pid: int, sig: int = signal.SIGTERM, hard_exit_s: float | None = None
+) -> None:
+    """Signal this process ``sig`` once ``parent_pid`` is gone (a watcher thread); with
+    ``hard_exit_s``, end it outright if it is still alive that many seconds later.
 
     ``kill -9`` of ``crossmon serve`` must not leave its children running: the worker pool
     would keep claiming jobs, and API processes would keep answering on the shared socket.
+    An API process's graceful shutdown is bounded by uvicorn's timeout, but nothing bounds a
+    shutdown that hangs (a stuck connection or thread), hence the hard exit: an accepted
+    upload is durable before its response, so ending the process loses nothing.
     """
 
     def watch() -> None:
         while os.getppid() == parent_pid:
             time.sleep(1.0)
         os.kill(os.getpid(), sig)
+        if hard_exit_s is not None:
+            time.sleep(hard_exit_s)
+            os._exit(1)
 
     threading.Thread(target=watch, name="watch-parent", daemon=True).start()
 
@@ -82,7 +94,8 @@ def api_app() -> Any:
     """
     from app.main import create_app
 
-    _exit_with_parent(os.getppid())
+    # uvicorn's graceful shutdown is capped at 10 s (timeout_graceful_shutdown in run()).
+    _exit_with_parent(os.getppid(), hard_exit_s=_GRACEFUL_SHUTDOWN_S + 2.0)
     return create_app()
 
 
@@ -142,7 +155,7 @@ def run(args: argparse.Namespace) -> int:
             port=args.port,
             log_level=args.log_level,
             access_log=args.access_log,
-            timeout_graceful_shutdown=10,
+            timeout_graceful_shutdown=_GRACEFUL_SHUTDOWN_S,
         )
     finally:
         stop_workers(workers)
