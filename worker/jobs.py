@@ -180,7 +180,8 @@ def analyse(ctx: JobContext) -> StoreFn:
         recording = read_passage(data, fs_hz=row.fs_hz, max_duration_s=settings.max_duration_s)
     except PassageFileError as exc:  # it was accepted at upload: a parser change, not bad luck
         raise PermanentJobError(f"{exc.code}: {exc}") from exc
-    # Like `crossmon analyze FILE`: the same file gives the same result through the service.
+    # Like `crossmon analyze FILE` (with `--beta-prior` set to the prior recorded in the
+    # result's params): the same file gives the same result through the service.
     # (A speed in the file's metadata is not taken as "given"; labelled reference files carry
     # their true speed there, which would bypass identification.)
     result = analyse_passage(

@@ -290,7 +290,7 @@ def fit_basins(
         b_post, post_std = _combine_beta(b, beta_std, beta_prior)
         if b_post != b:
             # delta and the amplitudes at the combined beta (one beta, the fine delta steps)
-            res, _, dl, p, yy = scan(np.array([b_post]), dl + np.arange(-0.075, 0.0751, 0.025), wt2)
+            res, _, dl, p, yy = fine_scan(b_post, dl, wt2, half=0.0)
             b = b_post
             cov = _fit_covariance(b, dl, p, om, z, fs_hz, v, wt2, noise, oversampling)
         cov = _condition_on_beta(cov, t.size, post_std)
@@ -368,7 +368,7 @@ def _condition_on_beta(cov: np.ndarray, i_beta: int, beta_std: float) -> np.ndar
 def pool_beta(beta_per_m: np.ndarray, beta_std_per_m: np.ndarray) -> tuple[float, float]:
     """Pool the betas of several passages over the same sleeper into a prior (mean, std), 1/m.
 
-    Inverse-variance weighted mean of the fits' ``beta_per_m`` with their noise
+    Inverse-variance weighted mean of the fits' own betas with their noise
     ``beta_std_per_m``; its std is the larger of the propagated one and the weighted scatter
     of the fits around the mean (divided by n - 1): trains of different loads see slightly
     different effective basins on voided sleepers, which the noise std does not cover.
@@ -377,7 +377,8 @@ def pool_beta(beta_per_m: np.ndarray, beta_std_per_m: np.ndarray) -> tuple[float
     Parameters
     ----------
     beta_per_m, beta_std_per_m : ndarray, shape (n,)
-        :attr:`BasinFit.beta_per_m` and :attr:`BasinFit.beta_std_per_m` of earlier passages.
+        :attr:`BasinFit.beta_own_per_m` (never a combined beta: a prior would count twice) and
+        :attr:`BasinFit.beta_std_per_m` of earlier passages.
 
     Returns
     -------
