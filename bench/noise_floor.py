@@ -48,7 +48,6 @@ from app.processing import basin  # noqa: E402
 from app.processing import reconstruction as rec  # noqa: E402
 from app.processing import synthetic as syn  # noqa: E402
 from app.processing.at_rest import axle_at_rest_mask  # noqa: E402
-from app.processing.axles import axle_maxima  # noqa: E402
 from app.processing.basin import pool_beta  # noqa: E402
 from app.processing.impacts import find_wheel_impacts  # noqa: E402
 
@@ -56,12 +55,6 @@ NOISES = {
     "paper": syn.NoiseParams(),
     "white": syn.NoiseParams(sine_ratio=0.0, pulsation=1.0),
 }
-
-
-def rel_error(p: syn.SyntheticPassage, disp_mm: np.ndarray) -> float:
-    """Relative error of the mean per-axle maximum (windows around the true axle times)."""
-    got = float(np.nanmean(axle_maxima(disp_mm, p.fs_hz, p.speed_mps, p.axle_times_s)[1]))
-    return (got - p.mean_true_axle_max_disp_mm) / p.mean_true_axle_max_disp_mm
 
 
 @contextmanager
@@ -140,17 +133,17 @@ def main() -> None:
             specs = syn.validation_specs(args.n, seed)
             for i, p in enumerate(syn.iter_validation_set(args.n, seed=seed, noise=noise)):
                 r = rec.reconstruct_displacement(p.acc_g, p.fs_hz, p.speed_mps)
-                default.append(rel_error(p, r.disp_mm))
+                default.append(p.mean_axle_max_error(r.disp_mm))
                 with basin_fit_from(p.acc_clean_g):
                     r = rec.reconstruct_displacement(p.acc_g, p.fs_hz, p.speed_mps)
-                oracle.append(rel_error(p, r.disp_mm))
+                oracle.append(p.mean_axle_max_error(r.disp_mm))
                 bound.append(scale_bound(p))
                 if args.history:
                     prior = history_prior(specs[i], args.history, noise, (seed, i))
                     r = rec.reconstruct_displacement(
                         p.acc_g, p.fs_hz, p.speed_mps, basin_beta_prior=prior
                     )
-                    history.append(rel_error(p, r.disp_mm))
+                    history.append(p.mean_axle_max_error(r.disp_mm))
         label = f"{noise_name}, seeds {args.seeds}"
         print(f"{label:26s} {'1 default':34s} {summary(default)}")
         print(f"{'':26s} {'2 basin fit from the clean twin':34s} {summary(oracle)}")

@@ -35,19 +35,11 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from app.processing import synthetic as syn  # noqa: E402
-from app.processing.axles import axle_maxima  # noqa: E402
 from app.processing.peers import PEERS, peer_displacement  # noqa: E402
 from app.processing.reconstruction import reconstruct_displacement  # noqa: E402
 
 TUNE_SEED = 11
 HELDOUT_SEED = 2027
-
-
-def rel_error(p: syn.SyntheticPassage, disp_mm: np.ndarray) -> float:
-    """Relative error of the mean per-axle maximum (reconstruction vs truth)."""
-    rec = float(np.nanmean(axle_maxima(disp_mm, p.fs_hz, p.speed_mps, p.axle_times_s)[1]))
-    tru = p.mean_true_axle_max_disp_mm
-    return (rec - tru) / tru
 
 
 def methods() -> dict[str, object]:
@@ -115,10 +107,10 @@ def accuracy(
                     continue
                 if name.startswith("robust (default"):
                     r = reconstruct_displacement(p.acc_g, p.fs_hz, p.speed_mps)
-                    e = rel_error(p, r.disp_mm)
+                    e = p.mean_axle_max_error(r.disp_mm)
                     flags[set_name].append((e, bool(r.params.get("uncertain", False))))
                 else:
-                    e = rel_error(p, fn(p))  # type: ignore[operator]
+                    e = p.mean_axle_max_error(fn(p))  # type: ignore[operator]
                 errs[name].append(e)
                 if name.startswith("robust (default") and paper_noise:
                     tr = p.track

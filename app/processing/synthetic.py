@@ -611,6 +611,21 @@ class SyntheticPassage:
     def n_axles(self) -> int:
         return int(self.axle_times_s.size)
 
+    def mean_axle_max_error(self, disp_mm: np.ndarray) -> float:
+        """Relative error of a reconstruction's mean per-axle maximum against the truth.
+
+        ``disp_mm`` (mm, the same samples as ``acc_g``) is read in the same windows around the
+        TRUE axle times as :attr:`true_axle_max_disp_mm` (:func:`.axles.axle_maxima`): the
+        validation metric of issue 2 (tests, bench/reconstruction.py, bench/noise_floor.py).
+        """
+        from app.processing.axles import axle_maxima
+
+        got = float(
+            np.nanmean(axle_maxima(disp_mm, self.fs_hz, self.speed_mps, self.axle_times_s)[1])
+        )
+        true = self.mean_true_axle_max_disp_mm
+        return (got - true) / true
+
     @property
     def true_bogie_max_disp_mm(self) -> np.ndarray:
         """Per recorded bogie: the largest ``true_axle_max_disp_mm`` of its axles, mm."""

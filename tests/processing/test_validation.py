@@ -17,7 +17,6 @@ import numpy as np
 import pytest
 
 from app.processing import synthetic as syn
-from app.processing.axles import axle_maxima
 from app.processing.reconstruction import reconstruct_displacement
 
 N_PASSAGES = 40
@@ -31,11 +30,6 @@ CLEAN_MEDIAN = 0.005  # measured 0.26 % (issue target 0.5 %)
 CLEAN_P90 = 0.01  # measured 0.53 %
 
 
-def _rel_error(p: syn.SyntheticPassage, disp_mm: np.ndarray) -> float:
-    rec = np.nanmean(axle_maxima(disp_mm, p.fs_hz, p.speed_mps, p.axle_times_s)[1])
-    return float((rec - p.mean_true_axle_max_disp_mm) / p.mean_true_axle_max_disp_mm)
-
-
 @functools.cache
 def _passages(seed: int) -> tuple[syn.SyntheticPassage, ...]:
     return tuple(syn.iter_validation_set(N_PASSAGES, seed=seed, noise=True))
@@ -45,7 +39,9 @@ def _errors(seed: int, clean: bool = False, **kw: object) -> np.ndarray:
     out = []
     for p in _passages(seed):
         acc = p.acc_clean_g if clean else p.acc_g
-        out.append(_rel_error(p, reconstruct_displacement(acc, p.fs_hz, p.speed_mps, **kw).disp_mm))
+        out.append(
+            p.mean_axle_max_error(reconstruct_displacement(acc, p.fs_hz, p.speed_mps, **kw).disp_mm)
+        )
     return np.abs(np.asarray(out))
 
 
@@ -78,11 +74,12 @@ def test_validation_without_noise() -> None:
 def test_default_beats_literal_paper() -> None:
     ps = _passages(TUNE_SEED)[:12]
     rob = [
-        _rel_error(p, reconstruct_displacement(p.acc_g, p.fs_hz, p.speed_mps).disp_mm) for p in ps
+        p.mean_axle_max_error(reconstruct_displacement(p.acc_g, p.fs_hz, p.speed_mps).disp_mm)
+        for p in ps
     ]
     pap = [
-        _rel_error(
-            p, reconstruct_displacement(p.acc_g, p.fs_hz, p.speed_mps, method="paper").disp_mm
+        p.mean_axle_max_error(
+            reconstruct_displacement(p.acc_g, p.fs_hz, p.speed_mps, method="paper").disp_mm
         )
         for p in ps
     ]
