@@ -148,22 +148,6 @@ def _kernel() -> Callable[..., None] | None:
     return None
 
 
-def _sosfiltfilt(sos: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """``scipy.signal.sosfiltfilt(sos, x)`` of a 1-D ``x`` (odd padding of the default length):
-    the same two ``sosfilt`` passes, so bitwise its result, with the initial states cached
-    (sosfiltfilt solves for them at every call, ~0.1 ms)."""
-    n_sec = sos.shape[0]
-    edge = 3 * (2 * n_sec + 1 - min(int((sos[:, 2] == 0).sum()), int((sos[:, 5] == 0).sum())))
-    if x.size <= edge:
-        return signal.sosfiltfilt(sos, x)
-    y = np.concatenate((2 * x[0] - x[edge:0:-1], x, 2 * x[-1] - x[-2 : -edge - 2 : -1]))
-    zi = _sosfilt_zi(sos)
-    _sosfilt_inplace(sos, y, zi * y[0])
-    y = y[::-1].copy()
-    _sosfilt_inplace(sos, y, zi * y[0])
-    return y[-edge - 1 : edge - 1 : -1]
-
-
 def _sosfilt_zi(sos: np.ndarray) -> np.ndarray:
     """``scipy.signal.sosfilt_zi``, cached per section array (the ones of this module are)."""
     return _sosfilt_zi_cached(sos.tobytes(), sos.shape[0])
@@ -444,7 +428,7 @@ def _zero_phase_span(sos: np.ndarray, k: int, a: _Centred, lo: int, hi: int) -> 
     n = a.size
     lo_f, hi_f = (0 if lo < k else lo), (n if hi + k > n else hi)
     if lo_f == 0 and hi_f == n:
-        return _sosfiltfilt(sos, a[:])[lo:hi]
+        return signal.sosfiltfilt(sos, a[:])[lo:hi]
     q, p_mat, g = _state_kernels(sos.tobytes(), sos.shape[0], k)
     n_sec = sos.shape[0]
     edge = 3 * (2 * n_sec + 1 - min(int((sos[:, 2] == 0).sum()), int((sos[:, 5] == 0).sum())))

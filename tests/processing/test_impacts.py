@@ -162,24 +162,39 @@ def test_zero_phase_rows_are_the_whole_record_filter() -> None:
         np.testing.assert_allclose(r, full[s : s + 300], rtol=0, atol=1e-10 * np.abs(full).max())
 
 
-def test_peak_search_equals_scipy() -> None:
+def test_peak_search_equals_scipy(monkeypatch) -> None:
     rng = np.random.default_rng(0)
+    fallback = []
+    real_find_peaks = signal.find_peaks
+
+    def counted(*args, **kw):  # type: ignore[no-untyped-def]
+        fallback.append(1)
+        return real_find_peaks(*args, **kw)
+
+    fast = 0
     for trial in range(400):
         n = int(rng.integers(3, 3000))
         x = rng.standard_normal(n)
         if trial % 4 == 1:
             x = uniform_filter1d(np.abs(x), int(rng.integers(1, 60)))
         elif trial % 4 == 2:
-            x = np.round(x * 2.0) / 2.0  # plateaus and equal heights
+            x = np.round(x * 2.0) / 2.0  # plateaus and equal heights (scipy's own search)
         elif trial % 4 == 3:
             x = np.where(rng.random(n) < 0.3, 0.0, np.abs(x))
             x[n // 2 :] = 0.0
-        height = float(rng.choice([-1.0, 0.0, np.quantile(x, rng.random())]))
+        if trial % 8 < 4:  # low thresholds: many samples above, mostly the fallback
+            height = float(rng.choice([-1.0, 0.0, np.quantile(x, rng.random())]))
+        else:  # high thresholds, as on impact envelopes: the fast path
+            height = float(np.quantile(x, 0.8 + 0.19 * rng.random()))
         distance = int(rng.integers(1, 400))
-        np.testing.assert_array_equal(
-            impacts._find_peaks(x, height, distance),
-            signal.find_peaks(x, height=height, distance=distance)[0],
-        )
+        expected = real_find_peaks(x, height=height, distance=distance)[0]
+        fallback.clear()
+        with monkeypatch.context() as m:
+            m.setattr(impacts.signal, "find_peaks", counted)
+            got = impacts._find_peaks(x, height, distance)
+        fast += not fallback
+        np.testing.assert_array_equal(got, expected)
+    assert fast >= 100, f"only {fast} of 400 trials took the fast path"
 
 
 def test_median_equals_numpy() -> None:
@@ -194,15 +209,19 @@ def test_median_equals_numpy() -> None:
     assert np.isnan(impacts._median(x))
 
 
-def test_sosfiltfilt_is_scipys_bitwise() -> None:
+def test_zero_phase_span_of_a_short_record_is_scipys_bitwise() -> None:
+    # a record within k samples of both ends: the span is sosfiltfilt of the whole record
     rng = np.random.default_rng(2)
     for sos in (
         signal.butter(2, [0.01, 0.025], btype="bandpass", output="sos"),
         signal.butter(2, 0.03, btype="highpass", output="sos"),
     ):
-        for n in (16, 700, 9_000):
+        k = impacts._state_length(sos)
+        for n in (16, 700, min(9_000, k)):
             x = np.cumsum(rng.standard_normal(n))
-            np.testing.assert_array_equal(impacts._sosfiltfilt(sos, x), signal.sosfiltfilt(sos, x))
+            np.testing.assert_array_equal(
+                impacts._zero_phase_span(sos, k, x, 3, n - 3), signal.sosfiltfilt(sos, x)[3 : n - 3]
+            )
 
 
 def test_zero_phase_span_is_the_whole_record_filter() -> None:
