@@ -18,9 +18,11 @@ the energy *between* impacts, and asks:
    hiss does not; an impact at the very first samples counts too) the sleeper is at
    rest, so the envelope there should sit at the noise floor (10th percentile of the envelope;
    a noise-only lead-in reads <= 1.4x the floor on the synthetic sets).
-2. At rest: an onset (median over the first 20 ms) above 2x the floor and not negligible
-   against the train (clean lead-ins are < 1 % of the train's between-impact level) is a
-   wake-up. It ends after the last block of the lead-in whose 25 ms RMS is above 2x the floor,
+2. At rest: an onset (median over the first 20 ms) above 2x the floor once the impacts are
+   masked (in effect 3x: the cheap exit before the masking already asks 3x of the unmasked
+   onset) and not negligible against the train (clean lead-ins are < 1 % of the train's
+   between-impact level) is a wake-up. It ends after the last block of the lead-in whose
+   25 ms RMS is above 1.3x the floor,
    before the quietest point of the lead-in (the approach of the first wheel lifts the envelope
    again); if it is still loud there it runs into the train and ends where its decaying trend
    (running minimum of the 50 ms RMS) reaches the train's between-impact level.
@@ -56,7 +58,8 @@ _ONSET_S = 0.020  # onset window: sustained energy, a single impact (1-2 blocks)
 _SMOOTH_S = 0.025  # sliding RMS of the envelope: smooths the phase of a ring ...
 _TREND_S = 0.050  # ... and over a whole period of a 20 Hz ring for the decay trend
 _FLOOR_PERCENTILE = 10.0  # at-rest floor: every passage has rest before/after or between bogies
-_REST_ONSET_OVER_FLOOR = 2.0  # at rest: onset this far above the floor (noise: <= 1.4) ...
+_REST_ONSET_OVER_FLOOR = 2.0  # at rest: masked onset this far above the floor (noise: <= 1.4;
+# binding only when an impact is masked at the start, the cheap exit asks 3x unmasked) ...
 _MIN_ONSET_OF_BODY = 0.2  # ... and not negligible against the train (clean lead-ins: < 0.01)
 _REST_END_OVER_FLOOR = 1.3  # at rest the transient lasts while its 25 ms RMS is above this
 _REST_MARGIN_BLOCKS = 2  # ... plus this many blocks
@@ -345,6 +348,8 @@ def detect_wakeup_transient(acc_g: np.ndarray, fs_hz: float) -> WakeupTransient 
         wheels = np.concatenate([[0.0], wheels])
     envm = env[:n_ex].copy()
     free = np.flatnonzero(~near)
+    if free.size == 0:  # impacts everywhere in the excerpt: no lead-in to judge
+        return None
     envm[near] = np.interp(np.flatnonzero(near), free, envm[free])
 
     # 1. sustained onset well above the floor. Before the approach of the first wheel the
