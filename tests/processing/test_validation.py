@@ -24,10 +24,10 @@ TUNE_SEED = 11  # the set the method was developed on
 HELDOUT_SEED = 2027  # never used for tuning
 
 # What the default reaches (measured by bench/reconstruction.py, see docs/reconstruction.md).
-NOISY_MEDIAN = 0.045  # measured 3.36 % (issue target 2 %; 4.78 % before the GLS/Wiener step)
-NOISY_P90 = 0.13  # measured 10.77 % (issue target 5 %; 14.82 % before)
-CLEAN_MEDIAN = 0.005  # measured 0.26 % (issue target 0.5 %)
-CLEAN_P90 = 0.01  # measured 0.53 %
+NOISY_MEDIAN = 0.045  # measured 3.59 % (issue target 2 %; 4.78 % before the GLS/Wiener step)
+NOISY_P90 = 0.13  # measured 10.70 % (issue target 5 %; 14.82 % before)
+CLEAN_MEDIAN = 0.005  # measured 0.20 % (issue target 0.5 %)
+CLEAN_P90 = 0.01  # measured 0.68 %
 
 
 @functools.cache
