@@ -23,10 +23,11 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from app.processing import synthetic as syn  # noqa: E402
-from app.processing.impacts import find_wheel_impacts  # noqa: E402
-from app.processing.reconstruction import reconstruct_displacement  # noqa: E402
-from reconstruction import five_second  # noqa: E402
+from reconstruction import five_second
+
+from app.processing import synthetic as syn
+from app.processing.impacts import find_wheel_impacts
+from app.processing.reconstruction import reconstruct_displacement
 
 
 def cases() -> dict[str, tuple[np.ndarray, float, float, dict]]:

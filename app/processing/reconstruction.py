@@ -832,13 +832,25 @@ def _chunk_phasors(
 
 
 @lru_cache(maxsize=2)
-def _exhaustive_phasors(n_fft: int, q: int, n_coarse: int, p_max: int) -> np.ndarray:
-    """:func:`_chunk_phasors` of bins 1..p_max on the coarse grid, cached (read-only)."""
+def _exhaustive_phasors(
+    n_fft: int, q: int, n_coarse: int, p_max: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Real and imaginary parts of :func:`_chunk_phasors` of bins 1..p_max on the coarse grid,
+    as two contiguous float arrays, cached (read-only)."""
     theta = 2.0 * np.pi / n_fft * np.arange(0, n_coarse * q, q)
     z_b, z_blk = _block_phasors(n_fft, q, n_coarse)
     ph = _chunk_phasors(theta, z_b, z_blk, 0, p_max)
-    ph.flags.writeable = False
-    return ph
+    parts = np.ascontiguousarray(ph.real), np.ascontiguousarray(ph.imag)
+    for arr in parts:
+        arr.flags.writeable = False
+    return parts
+
+
+def _real_product(re: np.ndarray, im: np.ndarray, amp: np.ndarray) -> np.ndarray:
+    """Re(amp[:, None] * (re + i im)) in a new float array (rows scaled by complex amp)."""
+    out = np.multiply(re, amp.real[:, None])
+    out -= np.multiply(im, amp.imag[:, None])
+    return out
 
 
 class CutoffProblem:
@@ -945,18 +957,20 @@ class CutoffProblem:
         best: float | None = None
         for k0 in range(0, self.p_max, chunk):
             m = min(chunk, self.p_max - k0)
+            # Re(amp * phasor) is the bin's sinusoid; only real parts are formed and summed
+            # (the real part of a complex cumulative sum is the sum of the real parts).
             if k0 == 0 and m == self.p_max and m * self.nc.size <= 700_000:
                 # Short records, one chunk: the phasors depend on (N, q, Tc, p_max) only
                 # (<= 11 MB cached, 2.6 MB at 5 s / 20 kHz).
-                ph_all = _exhaustive_phasors(self.n_fft, self.q, self.nc.size, m)
-                ph = np.multiply(ph_all, amp[:, None])
+                ph_re, ph_im = _exhaustive_phasors(self.n_fft, self.q, self.nc.size, m)
+                cand = _real_product(ph_re, ph_im, amp)
             else:
                 ph = _chunk_phasors(theta, z_b, z_blk, k0, m)
-                ph *= amp[k0 : k0 + m, None]  # amp * phasor: Re() is the bin's sinusoid
+                cand = _real_product(ph.real, ph.imag, amp[k0 : k0 + m])
+                del ph
             for i in range(1, m):  # cumulative sum over bins, row by row (2.5x np.cumsum's time)
-                np.add(ph[i - 1], ph[i], out=ph[i])
-            cand = np.subtract(run[None, :], ph.real)
-            del ph
+                np.add(cand[i - 1], cand[i], out=cand[i])
+            np.subtract(run[None, :], cand, out=cand)
             ps = np.arange(k0 + 1, k0 + m + 1)
             d_bd = self.baseline.apply(cand)
             np.subtract(cand, d_bd, out=d_bd)
