@@ -210,7 +210,12 @@ def timing(repeats: int) -> None:
     ]
     # One-time constants of the convolution path (kernel spectrum, chirp-z constants): the
     # first call for a new length ladder step pays them; measure that once, then warm up.
-    for cache in (rec._fdi_kernel, rec._fdi_kernel_spectrum, rec._czt_constants):
+    for cache in (
+        rec._fdi_kernel,
+        rec._fdi_kernel_spectrum,
+        rec._czt_constants,
+        rec._low_bins_kernel,
+    ):
         cache.cache_clear()
     p0 = passages[0]
     t0 = time.thread_time()

@@ -24,13 +24,16 @@ then every bin within 0.2 Hz of the best), one full inverse FFT per visited cand
 exactly the same coarse samples with the same operator, so the two are directly comparable.
 
 The N-point transforms define the result; for short records the exhaustive (or fixed) search
-evaluates it without them (``fft_path``): the low bins from a chirp-z transform and the output
-from a length ~2T convolution with the cached FDI kernel (:func:`full_band_conv`), equal to the
-N-point result to rounding. The two-stage reference always uses the N-point transforms.
+evaluates it without them (``fft_path``): the output from a length ~2T convolution with the
+cached FDI kernel (:func:`full_band_conv`), and the low bins interpolated from that
+convolution's spectrum (:func:`low_bins_from_conv_spectrum`; a chirp-z transform,
+:func:`low_bins`, for the few lengths where that does not apply), equal to the N-point result
+to rounding. The two-stage reference always uses the N-point transforms.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -188,8 +191,9 @@ def displacement_spectrum(acc_g: np.ndarray, fs_hz: float, n_fft: int) -> np.nda
 # kernel h = irfft(-g0/omega^2, N). Its first T output samples only involve the lags |j| < T,
 # so one rfft/irfft pair of length L >= 2T - 1 (about 2T instead of N ~ 5T at 20 kHz and 5 s)
 # gives exactly the same full-band displacement. The cut-off search only needs the lowest
-# N/(2q) bins of the N-point spectrum; they come from a chirp-z transform (Bluestein, exact
-# integer chirp phases, the real record packed into a complex one of half the length). The
+# N/(2q) bins of the N-point spectrum; they are interpolated from the convolution's own
+# length-L spectrum (below), or for a few (L, N) pairs come from a chirp-z transform (Bluestein,
+# exact integer chirp phases, the real record packed into a complex one of half the length). The
 # convolution length L comes from a ladder of fast FFT sizes (8 per octave, <= 9 % above 2T),
 # and both the kernel spectrum (all lags up to L/2) and the chirp-z constants depend on L only,
 # so a worker sees a handful of cached constants whatever its record lengths are.
@@ -260,6 +264,90 @@ def low_bins(a: np.ndarray, n_fft: int, n_bins: int) -> np.ndarray:
     return 0.5 * (zp + zm) - 0.5j * twiddle * (zp - zm)
 
 
+# Low bins from the convolution's own spectrum. The record occupies [0, T) of the L-circle,
+# T <= L/2 + 1, and is zero on the rest, so its spectrum at ANY frequency is a weighted sum of
+# its L-point bins, with the weights of any window that is 1 on the record (the window's
+# transform, shifted). A window that is 1 on [0, L/2 + 1) and falls to 0 across the zero part
+# like an erf (a box convolved with a Gaussian: its transform is known in closed form, a
+# Dirichlet-like sinc times a Gaussian) makes the weights fall below 1e-19 of the central one
+# within 100 bins, while it differs from 1 on the record by < 3e-17. N and L share a period of
+# Q fractional bin offsets (L/N = P/Q in lowest terms), so the weights of all wanted N-point
+# bins are one (P + 2J + 2, Q) table per (L, N) and the bins one small complex product: the
+# chirp-z transform's two FFTs are not needed when the length-L spectrum is at hand anyway.
+_LOW_TAPS = 100  # J: L-point bins used on either side of each wanted N-point bin
+_LOW_ERF_SCALE = 12.0  # taper half-width / erf scale: plateau error erfc(6) = 2e-17
+_LOW_MAX_PHASES = 256  # larger Q (rare ladder steps): the chirp-z transform instead
+
+
+@lru_cache(maxsize=4)
+def _low_bins_kernel(n_conv: int, n_fft: int) -> tuple[int, int, np.ndarray] | None:
+    """(P, Q, weights) of :func:`low_bins_from_conv_spectrum` for (L, N), or None if Q is
+    above _LOW_MAX_PHASES. weights[i, f] multiplies L-bin P r + i - J - 1 for N-bin Q r + f."""
+    g = math.gcd(int(n_conv), int(n_fft))
+    p_, q_ = n_conv // g, n_fft // g
+    if q_ > _LOW_MAX_PHASES:
+        return None
+    jt = _LOW_TAPS
+    t_max = n_conv // 2 + 1  # longest record of this ladder step
+    taper = 0.5 * (n_conv - t_max)  # samples of zeros on either side of the plateau
+    s = taper / _LOW_ERF_SCALE
+    t1, t2 = -0.5 * taper, t_max - 1 + 0.5 * taper  # centres of the two erf edges
+    f = np.arange(q_)
+    m_f = (f * p_) // q_
+    x_f = (f * p_ - m_f * q_) / q_  # exact fractions of 1/Q
+    j = np.arange(p_ + 2 * jt + 2)[:, None] - m_f[None, :] - jt - 1
+    nu = (x_f[None, :] - j) / n_conv  # cycles per sample
+    span = t2 - t1
+    with np.errstate(invalid="ignore", divide="ignore"):
+        box = np.where(nu == 0, span, np.sin(np.pi * span * nu) / (np.pi * nu))
+    w = np.exp((-2j * np.pi * 0.5 * (t1 + t2)) * nu) * (box * np.exp(-((np.pi * s * nu) ** 2)))
+    w /= n_conv
+    w[np.abs(j) > jt] = 0.0
+    w.flags.writeable = False
+    return p_, q_, w
+
+
+def low_bins_from_conv_spectrum(
+    spec_conv: np.ndarray, n_conv: int, n_fft: int, n_bins: int
+) -> np.ndarray | None:
+    """The first ``n_bins`` bins of ``rfft(a, n_fft)`` from ``rfft(a, n_conv)``.
+
+    Parameters
+    ----------
+    spec_conv : ndarray, complex, shape (L//2 + 1,)
+        ``scipy.fft.rfft(a, n_conv)`` of a real record of T <= L/2 + 1 samples.
+    n_conv : int
+        L (:func:`conv_length` of T).
+    n_fft : int
+        N.
+    n_bins : int
+        Number of bins wanted (k = 0 .. n_bins-1).
+
+    Returns
+    -------
+    ndarray of complex128, shape (n_bins,), or None
+        Equal to ``scipy.fft.rfft(a, n_fft)[:n_bins]`` to rounding (~1e-15 of the largest
+        bin, like :func:`low_bins`); None when (L, N) has too many fractional offsets or the
+        bins reach beyond the given spectrum (then use :func:`low_bins`).
+    """
+    kern = _low_bins_kernel(int(n_conv), int(n_fft))
+    if kern is None:
+        return None
+    p_, q_, w = kern
+    jt = _LOW_TAPS
+    rows = -(-int(n_bins) // q_)
+    width = p_ + 2 * jt + 2
+    n_ext = p_ * (rows - 1) + width  # L-bins -(J+1) .. n_ext - J - 2
+    if n_ext - jt - 1 > spec_conv.size:
+        return None
+    ext = np.empty(n_ext, dtype=complex)
+    ext[: jt + 1] = np.conj(spec_conv[jt + 1 : 0 : -1])  # negative bins of the real record
+    ext[jt + 1 :] = spec_conv[: n_ext - jt - 1]
+    # rows of P-strided windows of the L-bins (a small gathered copy, then one product)
+    win = np.lib.stride_tricks.sliding_window_view(ext, width)[::p_]
+    return (np.ascontiguousarray(win) @ w).reshape(-1)[:n_bins]
+
+
 @lru_cache(maxsize=2)
 def _fdi_kernel(n_fft: int, fs_hz: float) -> np.ndarray:
     """Lags 0..N/2 of the even FDI kernel h = irfft(-g0/omega^2, N) (one irfft per (N, fs))."""
@@ -317,7 +405,9 @@ def conv_path_pays(n_samples: int, n_fft: int, n_bins: int) -> bool:
     return 2 * n_conv + 4 * (n_conv // 4 + 2 * n_bins) < 1.2 * 2 * n_fft and n_conv <= n_fft
 
 
-def full_band_conv(a_detrended: np.ndarray, fs_hz: float, n_fft: int) -> np.ndarray:
+def full_band_conv(
+    a_detrended: np.ndarray, fs_hz: float, n_fft: int, spec_conv: np.ndarray | None = None
+) -> np.ndarray:
     """``irfft(rfft(a) * (-g0/omega^2), N)[:T]`` from a length-L ~ 2T convolution.
 
     Parameters
@@ -328,6 +418,8 @@ def full_band_conv(a_detrended: np.ndarray, fs_hz: float, n_fft: int) -> np.ndar
         Sampling rate, Hz.
     n_fft : int
         N of the zero-padded FDI being reproduced (T <= N/2).
+    spec_conv : ndarray, complex, optional
+        ``rfft(a_detrended, conv_length(T))`` if already computed; it is overwritten.
 
     Returns
     -------
@@ -340,9 +432,10 @@ def full_band_conv(a_detrended: np.ndarray, fs_hz: float, n_fft: int) -> np.ndar
     if n_conv > n_fft:
         raise ValueError("convolution path needs 2T - 1 <= N")
     g = _fdi_kernel_spectrum(int(n_fft), float(fs_hz), n_conv)
-    spec = sfft.rfft(a_detrended, n=n_conv, workers=1)
-    spec *= g
-    return sfft.irfft(spec, n=n_conv, workers=1, overwrite_x=True)[:n]
+    if spec_conv is None:
+        spec_conv = sfft.rfft(a_detrended, n=n_conv, workers=1)
+    spec_conv *= g
+    return sfft.irfft(spec_conv, n=n_conv, workers=1, overwrite_x=True)[:n]
 
 
 def low_sinusoid_sum(amp: np.ndarray, n_fft: int, n_samples: int, step: int = 64) -> np.ndarray:
@@ -1164,9 +1257,10 @@ def reconstruct_displacement(
         Fix f_p instead of searching (the criterion is still reported).
     fft_path : {"auto", "padded", "convolution"}
         How the N-point FDI is evaluated; the result is the same to rounding. "padded": rfft and
-        irfft of N. "convolution": the low bins from a chirp-z transform and the output from a
-        length ~2T convolution with the cached FDI kernel (:func:`full_band_conv`), about 3x
-        cheaper at 5 s / 20 kHz. "auto" takes the convolution path when it pays
+        irfft of N. "convolution": the output from a length ~2T convolution with the cached
+        FDI kernel (:func:`full_band_conv`) and the low bins from that convolution's spectrum
+        (:func:`low_bins_from_conv_spectrum`, or a chirp-z transform), about 4x cheaper at
+        5 s / 20 kHz. "auto" takes the convolution path when it pays
         (:func:`conv_path_pays`) and the search is exhaustive or fixed; the two-stage scan
         always uses the padded N-point transforms of the paper (one IFFT per candidate).
     basin_gls : bool
@@ -1248,9 +1342,16 @@ def reconstruct_displacement(
                 acc_g = _zero_lead_in(acc_g, fs_hz, n_zeroed)
             else:
                 n_zeroed = 0
+    spec_conv: np.ndarray | None = None
     if use_conv:
         a_det = quadratic_detrend(acc_g)
-        spec = low_bins(a_det, n_fft, n_bins)
+        # The length-L spectrum of the convolution serves the low bins too (and is reused by
+        # full_band_conv after the search); the chirp-z transform for the rare (L, N) pairs
+        # with too many fractional offsets.
+        spec_conv = sfft.rfft(a_det, n=conv_length(n), workers=1)
+        spec = low_bins_from_conv_spectrum(spec_conv, conv_length(n), n_fft, n_bins)
+        if spec is None:
+            spec = low_bins(a_det, n_fft, n_bins)
         spec *= _fdi_factor(n_fft, fs_hz, n_bins)
     else:
         spec = displacement_spectrum(acc_g, fs_hz, n_fft)
@@ -1386,9 +1487,9 @@ def reconstruct_displacement(
             if p_opt > p_max:
                 raise ValueError("cutoff_hz above fmax_hz on the convolution path")
             prob.irffts += 1
-            full = full_band_conv(a_det, fs_hz, n_fft)
+            full = full_band_conv(a_det, fs_hz, n_fft, spec_conv)
             objective, d_int, dc = prob.from_full_band(p_opt, full, known)
-            del full
+            del full, spec_conv
         else:
             objective, d_int, dc = prob.candidate(p_opt)
     elif cutoff_search == "two_stage":

@@ -16,12 +16,14 @@ from app.processing.reconstruction import (
     CutoffProblem,
     PaperBaseline,
     SplineBaseline,
+    conv_length,
     displacement_spectrum,
     eq11_objective,
     fft_length,
     full_band_conv,
     integrate_acceleration,
     low_bins,
+    low_bins_from_conv_spectrum,
     low_sinusoid_sum,
     reconstruct_displacement,
 )
@@ -185,6 +187,37 @@ def test_convolution_path_pieces_equal_padded_fft(n: int) -> None:
     exact = (amp[:, None] * np.exp(2j * np.pi * np.outer(kk, np.arange(n)) / n_fft)).real.sum(0)
     got_s = low_sinusoid_sum(amp, n_fft, n, step=4)
     assert np.max(np.abs(got_s - exact)) < 1e-10 * np.max(np.abs(exact))
+
+
+@pytest.mark.parametrize(
+    ("n", "fs_hz"), [(8000, FS), (12_345, FS), (48_000, 20000.0), (100_000, 20000.0)]
+)
+def test_low_bins_from_conv_spectrum_equal_padded_fft(n: int, fs_hz: float) -> None:
+    # The N-point low bins interpolated from the length-L spectrum of the convolution path
+    # (window weights in closed form) against the N-point FFT itself, for records of several
+    # ladder steps, up to the N/(2q) bins the search needs.
+    rng = np.random.default_rng(n)
+    t = np.arange(n) / fs_hz
+    a = quadratic_detrend(rng.normal(0, 1.0, n) + 3.0 * np.sin(2 * np.pi * 0.7 * t))
+    a[n // 3 : n // 3 + 50] += 40.0  # an impact-like burst: a broad spectrum
+    n_fft, n_conv = fft_length(n, fs_hz), conv_length(n)
+    k = n_fft // 128 + 1
+    ref = np.fft.rfft(a, n_fft)[:k]
+    got = low_bins_from_conv_spectrum(np.fft.rfft(a, n_conv), n_conv, n_fft, k)
+    assert got is not None
+    assert np.max(np.abs(got - ref)) < 1e-12 * np.max(np.abs(ref))
+    # the chirp-z transform's result is as close (the same rounding level)
+    assert np.max(np.abs(low_bins(a, n_fft, k) - ref)) < 1e-12 * np.max(np.abs(ref))
+
+
+def test_low_bins_from_conv_spectrum_declines_many_phases() -> None:
+    # L = 172800 and N = 2^19 have 2048 fractional bin offsets: no table, the caller uses the
+    # chirp-z transform (reconstruct_displacement does).
+    n = 80_000
+    n_fft, n_conv = fft_length(n, 20000.0), conv_length(n)
+    assert n_conv == 172_800
+    spec = np.fft.rfft(np.ones(n), n_conv)
+    assert low_bins_from_conv_spectrum(spec, n_conv, n_fft, 100) is None
 
 
 @pytest.mark.parametrize("method", ["robust", "paper"])
