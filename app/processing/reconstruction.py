@@ -348,6 +348,54 @@ def low_bins_from_conv_spectrum(
     return (np.ascontiguousarray(win) @ w).reshape(-1)[:n_bins]
 
 
+def low_sinusoids_conv_spectrum(amp: np.ndarray, n_conv: int, n_fft: int) -> np.ndarray | None:
+    """Length-L spectrum of the sum of the low N-point sinusoids, for :func:`full_band_conv`.
+
+    The same window as :func:`low_bins_from_conv_spectrum`, the other way round: the signal
+    s(n) = sum_k Re(amp[k-1] exp(2 i pi k n / N)), k = 1..p, times the window (1 on the
+    record, 0 across the zero part of the L-circle) has a length-L spectrum concentrated on
+    ~p L / N + 100 bins, with the same weights (conjugated). Subtracting it from the
+    convolution's spectrum before its inverse FFT gives the output minus s on the record, to
+    rounding, instead of evaluating s at every sample (:func:`low_sinusoid_sum`).
+
+    Parameters
+    ----------
+    amp : ndarray, complex, shape (p,)
+        Amplitudes of bins 1..p (``2/N`` times the spectrum values), mm.
+    n_conv, n_fft : int
+        L and N.
+
+    Returns
+    -------
+    ndarray, complex, or None
+        Bins 0 .. M-1 of that spectrum (M ~ p L / N + 100; the rest is < 1e-19 of the
+        largest), or None when :func:`low_bins_from_conv_spectrum` declines (L, N).
+    """
+    kern = _low_bins_kernel(int(n_conv), int(n_fft))
+    amp = np.asarray(amp, dtype=complex)
+    if kern is None:
+        return None
+    p_, q_, w = kern
+    jt = _LOW_TAPS
+    rows = -(-(amp.size + 1) // q_)
+    a_mat = np.zeros(rows * q_, dtype=complex)
+    a_mat[1 : amp.size + 1] = amp  # bin k = Q r + f (k = 0 has no sinusoid)
+    # bin k contributes amp_k / 2 * W((j - x_k) / L) = amp_k / 2 * L * conj(w[i, f]) at L-bin
+    # P r + i - J - 1 (i = m_f + j + J + 1): one product, then overlap-add of the rows
+    c = (0.5 * n_conv) * (a_mat.reshape(rows, q_) @ np.conj(w).T)  # (rows, P + 2J + 2)
+    width = c.shape[1]
+    t1 = np.zeros(p_ * (rows - 1) + width, dtype=complex)  # L-bins -(J+1) ..
+    for r in range(rows):
+        t1[p_ * r : p_ * r + width] += c[r]
+    out = t1[jt + 1 :].copy()  # L-bins 0 ..
+    if out.size < jt + 2:
+        return None
+    # the real signal's spectrum: the positive-frequency term plus the conjugate mirror of the
+    # negative-frequency bins
+    out[: jt + 2] += np.conj(t1[jt + 1 :: -1])
+    return out
+
+
 @lru_cache(maxsize=2)
 def _fdi_kernel(n_fft: int, fs_hz: float) -> np.ndarray:
     """Lags 0..N/2 of the even FDI kernel h = irfft(-g0/omega^2, N) (one irfft per (N, fs))."""
@@ -406,7 +454,12 @@ def conv_path_pays(n_samples: int, n_fft: int, n_bins: int) -> bool:
 
 
 def full_band_conv(
-    a_detrended: np.ndarray, fs_hz: float, n_fft: int, spec_conv: np.ndarray | None = None
+    a_detrended: np.ndarray,
+    fs_hz: float,
+    n_fft: int,
+    spec_conv: np.ndarray | None = None,
+    minus_spec: np.ndarray | None = None,
+    offset: float = 0.0,
 ) -> np.ndarray:
     """``irfft(rfft(a) * (-g0/omega^2), N)[:T]`` from a length-L ~ 2T convolution.
 
@@ -420,12 +473,17 @@ def full_band_conv(
         N of the zero-padded FDI being reproduced (T <= N/2).
     spec_conv : ndarray, complex, optional
         ``rfft(a_detrended, conv_length(T))`` if already computed; it is overwritten.
+    minus_spec : ndarray, complex, optional
+        Subtracted from the lowest bins of the length-L output spectrum
+        (:func:`low_sinusoids_conv_spectrum`), mm.
+    offset : float
+        Added to every output sample, mm (the DC bin the FDI leaves at 0).
 
     Returns
     -------
     ndarray, shape (T,)
-        Full-band displacement (no high-pass, DC bin 0), mm; equal to the N-point result to
-        rounding.
+        Full-band displacement (no high-pass, DC bin 0), minus the signal of ``minus_spec``,
+        plus ``offset``, mm; equal to the N-point result to rounding.
     """
     n = a_detrended.size
     n_conv = conv_length(n)
@@ -435,6 +493,9 @@ def full_band_conv(
     if spec_conv is None:
         spec_conv = sfft.rfft(a_detrended, n=n_conv, workers=1)
     spec_conv *= g
+    if minus_spec is not None:
+        spec_conv[: minus_spec.size] -= minus_spec
+    spec_conv[0] += offset * n_conv
     return sfft.irfft(spec_conv, n=n_conv, workers=1, overwrite_x=True)[:n]
 
 
@@ -1097,6 +1158,7 @@ class CutoffProblem:
         p: int,
         full_band: np.ndarray,
         known: tuple[float, np.ndarray] | None = None,
+        removed: bool = False,
     ) -> tuple[float, np.ndarray, np.ndarray]:
         """Candidate p from the full-band output of :func:`full_band_conv`, no N-point IFFT.
 
@@ -1104,15 +1166,20 @@ class CutoffProblem:
         bin minus the low sinusoids of bins 1..p (:func:`low_sinusoid_sum`). Same result as
         :meth:`candidate` to rounding, and ``self.spec`` may hold only the low bins. ``known``:
         (score, coarse samples) of candidate p if already computed (:meth:`exhaustive`).
+        ``removed``: ``full_band`` already is the candidate (:func:`full_band_conv` with the
+        :meth:`low_amplitudes` removed and the DC bin added); it is used as it is.
 
         Returns (score, full-rate displacement, coarse samples).
         """
-        amp = (2.0 / self.n_fft) * self.delta[:p]
-        step = 64
-        while step > 1 and self.n_fft // step <= 2 * p:
-            step //= 2
-        d = full_band - low_sinusoid_sum(amp, self.n_fft, self.n, step=step)
-        d += self.spec[0].real / self.n_fft
+        if removed:
+            d = full_band
+        else:
+            amp = self.low_amplitudes(p)
+            step = 64
+            while step > 1 and self.n_fft // step <= 2 * p:
+                step //= 2
+            d = full_band - low_sinusoid_sum(amp, self.n_fft, self.n, step=step)
+            d += self.dc_offset()
         if known is not None:
             return float(known[0]), d, known[1]
         s = self.spec[: self.n_fft // (2 * self.q) + 1].copy()
@@ -1120,6 +1187,14 @@ class CutoffProblem:
         dc = self.coarse(s)
         score = self.score((dc - self.baseline.apply(dc))[None, :], np.array([p]))
         return float(score[0]), d, dc
+
+    def low_amplitudes(self, p: int) -> np.ndarray:
+        """Amplitudes (2/N times the bin values) of what candidate p removes from bins 1..p."""
+        return (2.0 / self.n_fft) * self.delta[:p]
+
+    def dc_offset(self) -> float:
+        """The DC bin's constant in the time domain, mm."""
+        return float(self.spec[0].real / self.n_fft)
 
     def two_stage(
         self, coarse_step_hz: float = 0.2
@@ -1487,8 +1562,14 @@ def reconstruct_displacement(
             if p_opt > p_max:
                 raise ValueError("cutoff_hz above fmax_hz on the convolution path")
             prob.irffts += 1
-            full = full_band_conv(a_det, fs_hz, n_fft, spec_conv)
-            objective, d_int, dc = prob.from_full_band(p_opt, full, known)
+            # The candidate's low sinusoids and DC go into the convolution's spectrum (no
+            # evaluation at every sample) where the window weights exist.
+            minus = low_sinusoids_conv_spectrum(prob.low_amplitudes(p_opt), conv_length(n), n_fft)
+            if minus is not None:
+                full = full_band_conv(a_det, fs_hz, n_fft, spec_conv, minus, prob.dc_offset())
+            else:
+                full = full_band_conv(a_det, fs_hz, n_fft, spec_conv)
+            objective, d_int, dc = prob.from_full_band(p_opt, full, known, minus is not None)
             del full, spec_conv
         else:
             objective, d_int, dc = prob.candidate(p_opt)

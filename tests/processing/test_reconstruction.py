@@ -25,6 +25,7 @@ from app.processing.reconstruction import (
     low_bins,
     low_bins_from_conv_spectrum,
     low_sinusoid_sum,
+    low_sinusoids_conv_spectrum,
     reconstruct_displacement,
 )
 
@@ -208,6 +209,26 @@ def test_low_bins_from_conv_spectrum_equal_padded_fft(n: int, fs_hz: float) -> N
     assert np.max(np.abs(got - ref)) < 1e-12 * np.max(np.abs(ref))
     # the chirp-z transform's result is as close (the same rounding level)
     assert np.max(np.abs(low_bins(a, n_fft, k) - ref)) < 1e-12 * np.max(np.abs(ref))
+
+
+@pytest.mark.parametrize(("n", "p"), [(12_345, 30), (100_000, 105), (100_000, 1)])
+def test_low_sinusoids_removed_in_conv_spectrum(n: int, p: int) -> None:
+    # full_band_conv with the low sinusoids' windowed spectrum subtracted (and the DC offset
+    # added) against the full-band output minus their exact sum at every sample.
+    fs_hz = FS if n < 50_000 else 20000.0
+    rng = np.random.default_rng(p)
+    a = quadratic_detrend(rng.normal(0, 1.0, n))
+    n_fft, n_conv = fft_length(n, fs_hz), conv_length(n)
+    spec = displacement_spectrum(a, fs_hz, n_fft)
+    amp = (2.0 / n_fft) * spec[1 : p + 1]
+    kk = np.arange(1, p + 1)
+    exact = (amp[:, None] * np.exp(2j * np.pi * np.outer(kk, np.arange(n)) / n_fft)).real.sum(0)
+    ref = full_band_conv(a, fs_hz, n_fft) - exact + 0.25
+    minus = low_sinusoids_conv_spectrum(amp, n_conv, n_fft)
+    assert minus is not None and minus.size < 1000
+    got = full_band_conv(a, fs_hz, n_fft, None, minus, 0.25)
+    assert np.max(np.abs(exact)) > 1e-3 * np.max(np.abs(ref))  # not vacuous
+    assert np.max(np.abs(got - ref)) < 1e-11 * np.max(np.abs(ref))
 
 
 def test_low_bins_from_conv_spectrum_declines_many_phases() -> None:
