@@ -1085,7 +1085,7 @@ class CutoffProblem:
         amp = (2.0 / self.n_fft) * self.delta
         return (amp[:, None] * self._unit_phasors(self.nc)).real
 
-    def exhaustive(self, chunk: int | None = None) -> np.ndarray:
+    def exhaustive(self, chunk: int | None = None, lower: np.ndarray | None = None) -> np.ndarray:
         """Score every bin 1..p_max from one small inverse FFT.
 
         Candidates are built on the coarse grid as the full-band result minus cumulative sums of
@@ -1093,10 +1093,18 @@ class CutoffProblem:
         The coarse samples of the best candidate are kept in ``self.best_coarse`` (what
         :meth:`from_full_band` would recompute with one more small inverse FFT).
 
+        ``lower`` (optional, shape (p_max,)): a lower bound of every bin's score that holds in
+        floating point (the robust criterion without its held-out term, which is >= 0). Then,
+        for short records (one chunk), the baseline solves and scores are only computed for the
+        bins whose bound does not exceed the best score found (the 8 lowest bounds first, then
+        every bin left that could still win); the others get +inf. The minimum, its bin and
+        its coarse samples are the same as without the bound, bit for bit (each bin's solve
+        and score do not depend on which other bins are in the batch).
+
         Returns
         -------
         ndarray, shape (p_max,)
-            scores[p-1] is the criterion for f_p = p fs / N.
+            scores[p-1] is the criterion for f_p = p fs / N (+inf where ``lower`` excluded it).
         """
         if chunk is None:
             chunk = int(np.clip(1_000_000 // max(1, self.nc.size), 4, 256))
@@ -1125,6 +1133,8 @@ class CutoffProblem:
             for i in range(1, m):  # cumulative sum over bins, row by row (2.5x np.cumsum's time)
                 np.add(cand[i - 1], cand[i], out=cand[i])
             np.subtract(run[None, :], cand, out=cand)
+            if lower is not None and m == self.p_max:
+                return self._bounded_scores(cand, np.asarray(lower, dtype=np.float64))
             ps = np.arange(k0 + 1, k0 + m + 1)
             d_bd = self.baseline.apply(cand)
             np.subtract(cand, d_bd, out=d_bd)
@@ -1134,6 +1144,26 @@ class CutoffProblem:
             if best is None or sc[j] < best:  # first minimum, as np.argmin over all scores
                 best, self.best_coarse = float(sc[j]), cand[j].copy()
             run = cand[-1].copy()
+        return scores
+
+    def _bounded_scores(self, cand: np.ndarray, lower: np.ndarray) -> np.ndarray:
+        """:meth:`exhaustive`'s scores of all candidate rows ``cand`` (bins 1..p_max) that can
+        beat the best, given the lower bounds ``lower``; +inf for the others."""
+        scores = np.full(cand.shape[0], np.inf)
+        done = np.zeros(cand.shape[0], dtype=bool)
+        todo = np.sort(np.argsort(lower, kind="stable")[:8])
+        best = np.inf
+        while todo.size:
+            sub = cand[todo]
+            d_bd = self.baseline.apply(sub)
+            np.subtract(sub, d_bd, out=d_bd)
+            sc = self.score(d_bd, todo + 1)
+            scores[todo], done[todo] = sc, True
+            best = min(best, float(np.min(sc)))
+            # score >= lower exactly, so a bin whose bound exceeds the best cannot win or tie
+            todo = np.flatnonzero(~done & (lower <= best))
+        j = int(np.argmin(scores))  # first minimum, as over all scores
+        self.best_coarse = cand[j].copy()
         return scores
 
     def candidate(self, p: int) -> tuple[float, np.ndarray, np.ndarray]:
@@ -1441,6 +1471,7 @@ def reconstruct_displacement(
         "fft_path": "convolution" if use_conv else "padded",
     }
 
+    lower_bound: np.ndarray | None = None  # of the scores (robust); Eq. 11 has no useful one
     if method == "paper":
         rest = paper_at_rest_mask(acc_g, fs_hz, speed_mps)
         rest_c = rest[::q]
@@ -1530,6 +1561,10 @@ def reconstruct_displacement(
         # + integrated noise left above f_p (at-rest noise PSD / omega^4, unpinned).
         bias = np.concatenate([[0.0], np.cumsum(bias_k)])
         tail = tail_k
+        # The score minus its held-out term (>= 0): a floating-point lower bound of every bin's
+        # score, with which the search skips the bins that cannot win (same optimum).
+        ps_all = np.arange(1, p_max + 1)
+        lower_bound = bias[ps_all] + tail[ps_all]
         if held.any():
             crit_op = (
                 SplineBaseline(rest_c & ~held, fs_c, base_cut_hz) if pin_baseline else final_op
@@ -1552,7 +1587,7 @@ def reconstruct_displacement(
         if cutoff_hz is not None:
             p_opt = max(0, int(np.floor(cutoff_hz * n_fft / fs_hz + 1e-9)))
         else:
-            scores = prob.exhaustive()
+            scores = prob.exhaustive(lower=lower_bound)
             p_opt = int(np.argmin(scores)) + 1
             # The search already has the winner's score and coarse samples (equal to what
             # from_full_band recomputes, to rounding).

@@ -146,6 +146,45 @@ def test_exhaustive_equals_brute_force(method: str) -> None:
     assert scores.min() <= j_two * (1 + 1e-9) + 1e-15  # equal up to rounding
 
 
+@pytest.mark.parametrize("offset", [0.0, 0.05])
+def test_exhaustive_with_lower_bound_finds_the_same_optimum(offset: float) -> None:
+    # With a valid lower bound (the score minus a term >= 0) the search solves only the bins
+    # that can still win: the same minimum, bin and coarse samples, bit for bit, as scoring
+    # every bin, and the bins it scored have exactly the full search's scores.
+    rng = np.random.default_rng(4)
+    t = np.arange(int(4.0 * FS)) / FS
+    axles = np.array([1.0, 1.07, 1.5, 1.57, 2.6, 2.67])
+    _d, a_g = _bumps(t, [(1.0, ta, 0.03) for ta in axles])
+    a_g = a_g + rng.normal(0, 0.02, t.size)
+    n_fft = fft_length(t.size, FS)
+    spec = displacement_spectrum(a_g, FS, n_fft)
+    q, p_max = 4, int(np.floor(4.0 * n_fft / FS))
+    rest = axle_at_rest_mask(t.size, FS, 40.0, axles, basin_half_length_m=4.0)[::q]
+    ps = np.arange(1, p_max + 1)
+    # a decreasing "noise tail" plus an increasing "bias": the optimum is inside the range
+    bound = 0.2 / ps + 1e-3 * ps + offset
+    prob = CutoffProblem(
+        spec,
+        n_fft,
+        t.size,
+        FS,
+        q,
+        p_max,
+        SplineBaseline(rest, FS / q, 4.0),
+        lambda x, p: np.mean(x[..., rest] ** 2, axis=-1) + (0.2 / p + 1e-3 * p + offset),
+    )
+    full = prob.exhaustive()
+    coarse_full = prob.best_coarse.copy()
+    pruned = prob.exhaustive(lower=bound)
+    assert int(np.argmin(pruned)) == int(np.argmin(full))
+    assert pruned.min() == full.min()
+    np.testing.assert_array_equal(prob.best_coarse, coarse_full)
+    scored = np.isfinite(pruned)
+    np.testing.assert_array_equal(pruned[scored], full[scored])
+    assert np.all(bound[~scored] > full.min())  # only bins that could not win were skipped
+    assert 0 < scored.sum() < p_max  # the bound did skip some, not all
+
+
 def test_masks() -> None:
     n = int(4.0 * FS)
     axles = np.array([1.0, 1.07, 2.0, 2.07])
