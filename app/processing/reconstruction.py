@@ -285,7 +285,7 @@ def _low_bins_kernel(n_conv: int, n_fft: int) -> tuple[int, int, np.ndarray] | N
     above _LOW_MAX_PHASES. weights[i, f] multiplies L-bin P r + i - J - 1 for N-bin Q r + f."""
     g = math.gcd(int(n_conv), int(n_fft))
     p_, q_ = n_conv // g, n_fft // g
-    if q_ > _LOW_MAX_PHASES:
+    if q_ > _LOW_MAX_PHASES or n_conv < 4096:  # short circles: erf edges of < 100 samples
         return None
     jt = _LOW_TAPS
     t_max = n_conv // 2 + 1  # longest record of this ladder step
@@ -388,7 +388,7 @@ def low_sinusoids_conv_spectrum(amp: np.ndarray, n_conv: int, n_fft: int) -> np.
     for r in range(rows):
         t1[p_ * r : p_ * r + width] += c[r]
     out = t1[jt + 1 :].copy()  # L-bins 0 ..
-    if out.size < jt + 2:
+    if out.size < jt + 2 or out.size > n_conv // 2 + 1:
         return None
     # the real signal's spectrum: the positive-frequency term plus the conjugate mirror of the
     # negative-frequency bins
@@ -1133,7 +1133,7 @@ class CutoffProblem:
             for i in range(1, m):  # cumulative sum over bins, row by row (2.5x np.cumsum's time)
                 np.add(cand[i - 1], cand[i], out=cand[i])
             np.subtract(run[None, :], cand, out=cand)
-            if lower is not None and m == self.p_max:
+            if lower is not None and m == self.p_max and np.all(np.isfinite(lower)):
                 return self._bounded_scores(cand, np.asarray(lower, dtype=np.float64))
             ps = np.arange(k0 + 1, k0 + m + 1)
             d_bd = self.baseline.apply(cand)
