@@ -207,13 +207,13 @@ def fit_basins(
     # (zr^T diag(w_b) zr + zi^T diag(w_b) zi); long trains (K n^2 large) keep the per-beta loop,
     # whose memory is O(K n).
     batched = k.size * t.size * t.size <= 2_000_000
-    # Re(conj(z_ki) z_kj) per bin, once for the three scans: each scan's Gram matrices are then
-    # one (n_beta x K) @ (K x n^2) product.
+    # Re(conj(z_ki) z_kj) per bin for i <= j (the Gram matrices are symmetric), once for the
+    # three scans: each scan's Gram matrices are then one (n_beta x K) @ (K x n(n+1)/2) product.
     pair = None
+    iu, ju = np.triu_indices(t.size)
     if batched:
-        pair = zr[:, :, None] * zr[:, None, :]
-        pair += zi[:, :, None] * zi[:, None, :]
-        pair = pair.reshape(k.size, t.size * t.size)
+        pair = zr[:, iu] * zr[:, ju]
+        pair += zi[:, iu] * zi[:, ju]
 
     def scan_loop(betas: np.ndarray, deltas: np.ndarray, wt: np.ndarray) -> tuple:
         # Reference form (one Cholesky per beta); used when a Gram matrix is not definite.
@@ -243,7 +243,10 @@ def fit_basins(
         yy = float(np.sum(wt * np.abs(y) ** 2))
         nb, nd, na = betas.size, deltas.size, t.size
         g = winkler_spectrum((om / v)[None, :], betas[:, None]) * (fs_hz / v)  # (nb, K)
-        gm = ((wt * g * g) @ pair).reshape(nb, na, na)  # zr^T diag(w_b) zr + zi^T diag(w_b) zi
+        tri = (wt * g * g) @ pair  # zr^T diag(w_b) zr + zi^T diag(w_b) zi, upper triangles
+        gm = np.empty((nb, na, na))
+        gm[:, iu, ju] = tri
+        gm[:, ju, iu] = tri
         reg = 1e-12 * np.trace(gm, axis1=1, axis2=2) / na
         gm[:, np.arange(na), np.arange(na)] += reg[:, None]
         shift = _phasors(float(om[0]), dom, k.size, -deltas / v)  # exp(i om delta / v)
