@@ -28,14 +28,20 @@ the energy *between* impacts, and asks:
    (running minimum of the 50 ms RMS) reaches the train's between-impact level.
 3. Train already on the sensor: the onset must stand 3x above the floor and 2x above the train's
    own between-impact level (95th percentile of the masked envelope after 1 s), die away within
-   1 s, and swing the integrated velocity beyond what a sleeper can move (0.25 m/s, and twice
-   any later window): a loud stretch of the train itself passes none of these.
+   1 s, and be something no wheel made: either energy between the impacts sustained for at
+   least 40 ms in all (unmasked 5 ms blocks above the train's level; the tail of an impact
+   that outlasts its mask gives <= 25 ms), which needs the train's level to be measured after
+   the horizon (inside the span of its wheels) or else an onset 10x above the floor; or a swing
+   of the integrated velocity beyond what a sleeper can move (0.25 m/s, and twice any later
+   window). A loud stretch of the train itself passes none of these. (Short bursts of ringing
+   and hiss move the velocity by only 0.1-0.25 m/s: the energy test finds those.)
 
 The cut is stretched by up to 1.5x for the residual tail, never into the approach of the next
-wheel. If a wheel impact lies inside the cut, or (train on the sensor) the envelope rises well
-above the decaying trend or a sample spikes far above it like an impact, the transient overlaps
-axles: it is still cut (paper 2.1: "the corrupted part of the signal was discarded") and the
-passage is flagged ``transient_overlaps_axles``. Figures: bench/screening_wakeup.py.
+wheel, and (a burst running into the train) never ends inside an impact's masked block, but
+after it. If a wheel impact lies inside the cut, or (train on the sensor) the envelope rises
+well above the decaying trend or a sample spikes far above it like an impact, the transient
+overlaps axles: it is still cut (paper 2.1: "the corrupted part of the signal was discarded")
+and the passage is flagged ``transient_overlaps_axles``. Figures: bench/screening_wakeup.py.
 
 Clipping and the weak-signal test are judged on the part that is kept (after the cut), so a
 burst that saturated the sensor during wake-up does not reject an otherwise good passage.
@@ -86,6 +92,14 @@ _MIN_REST_S = 0.1  # a lead-in at rest at least this long (before the approach) 
 # short train), so there the onset must also be non-physical for a sleeper (velocity swing).
 _VELOCITY_FACTOR = 2.0
 _PHYS_SWING_MPS = 0.25  # onset velocity swing beyond what mm-scale sleeper motion gives, m/s
+# ... or, instead of the swing, energy that no impact explains: unmasked blocks above the train's
+# between-impact level for this long in all. An impact's tail that outlasts its mask (stiff pad,
+# fast train) gives <= 25 ms, at the start of a mid-train recording too (synthetic seeds 11+5:
+# <= 5 blocks; bursts the swing missed: 8-28 blocks); a wake-up of >= 0.1 s gives more.
+_MIN_LOUD_FREE_S = 0.040
+# Without a train level (the train leaves within the horizon) the onset must also be strong
+# against the floor (mid-train starts without a burst: <= 8.3x on the synthetic seeds 11+5).
+_STRONG_ONSET_OVER_FLOOR = 10.0
 _APPROACH_S = 0.05  # the sleeper is at rest until this long before the first wheel impact
 _RISE_FACTOR = 2.0  # a new event: envelope this far above the running minimum of the trend
 _SPIKE_FACTOR = 4.0  # an impact inside the transient: sample peak / local trend RMS
@@ -356,7 +370,7 @@ def detect_wakeup_transient(acc_g: np.ndarray, fs_hz: float) -> WakeupTransient 
     # sleeper is at rest, so there the floor is the reference; a recording that starts with the
     # train on the sensor must also stand out of the train's own level between its impacts.
     onset = float(np.median(envm[:n_onset]))
-    body_level = _between_impact_level(envm, near, t_block, wheels, horizon)
+    body_level, train_level_known = _between_impact_level(envm, near, t_block, wheels, horizon)
     h = min(horizon, n_ex)
     first_wheel_s = float(wheels[0]) if wheels.size else np.inf
     rest_blocks = int(min(h, max(0.0, (first_wheel_s - _APPROACH_S) / _BLOCK_S)))
@@ -397,7 +411,10 @@ def detect_wakeup_transient(acc_g: np.ndarray, fs_hz: float) -> WakeupTransient 
     sustain_blocks = int(half[0]) if half.size else h
     if sustain_blocks * _BLOCK_S < _MIN_SUSTAIN_S or end_block * _BLOCK_S < _MIN_DURATION_S:
         return None  # too short to be a wake-up (and too short to matter)
-    if not starts_at_rest and not _velocity_swing_unique(acc_g, fs_hz, block, end_block, h):
+    if not starts_at_rest and not _non_physical_onset(
+        acc_g, fs_hz, env, near, end_block, h,
+        train_end_level, train_level_known, onset >= _STRONG_ONSET_OVER_FLOOR * floor,
+    ):
         return None
 
     # The trend reaches the end band before the burst has quite died away: cut a little
@@ -412,6 +429,8 @@ def detect_wakeup_transient(acc_g: np.ndarray, fs_hz: float) -> WakeupTransient 
     if later.size:
         extended = min(extended, int((later[0] - _APPROACH_S) / _BLOCK_S))
     end_block = max(end_block, min(extended, h))
+    if from_trend:
+        end_block = min(h, _past_impacts(end_block, events))
 
     # 3. overlap with axles: a wheel impact inside the cut, or inside the transient the 25 ms
     # envelope rises well above the decaying trend (a new event, sustained over two blocks, not
@@ -428,6 +447,21 @@ def detect_wakeup_transient(acc_g: np.ndarray, fs_hz: float) -> WakeupTransient 
         # (at rest, before the first wheel's approach, a rise or a peak is that approach)
         overlaps = overlaps or sustained_rise or bool(np.any(spikes))
     return WakeupTransient(end_index=min(acc_g.size, end_block * block), overlaps_axles=overlaps)
+
+
+def _past_impacts(end_block: int, events_s: np.ndarray) -> int:
+    """The first block at or after ``end_block`` that is not inside an impact's masked block.
+
+    A cut that ends inside an impact keeps a chopped impact (its rising edge or its ringing
+    without the peak); it ends after it instead (a wheel there is then inside the cut and flags
+    the overlap).
+    """
+    t_block = (end_block + 0.5) * _BLOCK_S
+    for ev in events_s:
+        if ev - _MASK_BEFORE_S <= t_block < ev + _MASK_AFTER_S:
+            end_block = int(np.ceil((ev + _MASK_AFTER_S) / _BLOCK_S - 0.5))
+            t_block = (end_block + 0.5) * _BLOCK_S
+    return end_block
 
 
 def _median_bias(acc_g: np.ndarray) -> float:
@@ -455,18 +489,56 @@ def _near_events(
 
 def _between_impact_level(
     envm: np.ndarray, near: np.ndarray, t_s: np.ndarray, wheels_s: np.ndarray, start: int
-) -> float:
+) -> tuple[float, bool]:
     """High percentile of the masked envelope after ``start`` (the train's own level between
-    its impacts; the span of the wheels when it holds enough blocks, else everything), g."""
+    its impacts; the span of the wheels when it holds enough blocks, else everything), g, and
+    whether it was taken inside that span (the train goes on after ``start``)."""
     free = ~near
     free[:start] = False
     if wheels_s.size >= 2:
         inside = free & (t_s > wheels_s[0]) & (t_s < wheels_s[-1])
         if np.count_nonzero(inside) >= _MIN_BODY_BLOCKS:
-            free = inside
+            return float(np.percentile(envm[inside], _BODY_PERCENTILE)), True
     if np.count_nonzero(free) < _MIN_BODY_BLOCKS:
-        return 0.0
-    return float(np.percentile(envm[free], _BODY_PERCENTILE))
+        return 0.0, False
+    return float(np.percentile(envm[free], _BODY_PERCENTILE)), False
+
+
+def _non_physical_onset(
+    acc_g: np.ndarray,
+    fs_hz: float,
+    env: np.ndarray,
+    near: np.ndarray,
+    end_block: int,
+    horizon: int,
+    train_level: float,
+    train_level_known: bool,
+    strong: bool,
+) -> bool:
+    """Train on the sensor at the start: is the onset something no wheel made?
+
+    Either its energy between the impacts is sustained (:func:`_sustained_between_impacts`;
+    against a train level measured after the horizon, or, if the train has left by then, for an
+    onset ``strong`` against the floor), or its velocity swing is non-physical
+    (:func:`_velocity_swing_unique`).
+    """
+    if (train_level_known or strong) and _sustained_between_impacts(
+        env, near, end_block, train_level
+    ):
+        return True
+    block = max(1, round(_BLOCK_S * fs_hz))
+    return _velocity_swing_unique(acc_g, fs_hz, block, end_block, horizon)
+
+
+def _sustained_between_impacts(
+    env: np.ndarray, near: np.ndarray, end_block: int, level: float
+) -> bool:
+    """True if at least _MIN_LOUD_FREE_S of the unmasked 5 ms blocks before ``end_block`` (real
+    envelope, not interpolated across an impact) stand above ``level`` (the train's
+    between-impact level, at least 3x the floor)."""
+    free = ~near[:end_block]
+    loud = int(np.count_nonzero(free & (env[:end_block] > level)))
+    return loud * _BLOCK_S >= _MIN_LOUD_FREE_S
 
 
 def _velocity_swing_unique(

@@ -209,3 +209,29 @@ def test_wakeup_without_offset_before_the_first_wheel_is_cut(seed: int) -> None:
                  FS)
     assert res.flags == ["wakeup_transient"]
     assert 0.1 <= res.transient_end_s < t_axle[0] - 0.02
+
+
+@pytest.mark.parametrize("seed", range(3))
+@pytest.mark.parametrize("ring_hz", [120.0, 200.0])
+def test_mid_train_burst_without_velocity_swing_is_cut_and_flagged(
+    seed: int, ring_hz: float
+) -> None:
+    # A late wake-up over the first axles whose ringing and hiss barely move the integrated
+    # velocity (no offset, >= 120 Hz: swing ~0.06 m/s, below what a sleeper can do): it is
+    # still cut, as energy between the impacts that no wheel made, sustained over the whole
+    # burst, far above this train's own level between its impacts.
+    acc, t_axle = passage(seed)
+    start_s = t_axle[2] - 0.03  # the recording starts 30 ms before an axle, mid-train
+    late = acc[int(start_s * FS):]
+    dur_s = 0.25
+    res = screen(late + wakeup(late.size, seed, dur_s=dur_s, amp_g=10.0, ring_hz=ring_hz,
+                               offset=0.0), FS)
+    assert res.flags == ["wakeup_transient", "transient_overlaps_axles"]
+    assert res.accepted
+    axles_s = t_axle - start_s
+    # most of the burst (its envelope is at ~13 % of its peak at 0.1 s), no axle after it
+    assert res.transient_end_s >= 0.1
+    assert not np.any((axles_s >= dur_s) & (axles_s < res.transient_end_s))
+    # the same recording without the burst is not cut
+    twin = screen(late, FS)
+    assert twin.accepted and twin.start_index == 0 and twin.flags == []
