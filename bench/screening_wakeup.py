@@ -138,6 +138,40 @@ def large_check(kind: str, seeds: list[int]) -> None:
           + (f"; clean: false cuts {clean_fp}/{n}" if kind == "V" else ""))
 
 
+def mid_train_check(seeds: list[int]) -> None:
+    """X: no burst, the recording starts anywhere inside the train (sensor noise): false cuts.
+
+    validation_specs with ``sensor_noise()`` less the burst, 4 starts drawn uniformly over the
+    train and 2 from 12 ms before to 4 ms after an axle passes the sensor (the impact on the
+    crossing comes up to ~15 ms before or after that, so these often start on an impact's tail),
+    slices shorter than 1.2 s skipped.
+    """
+    n = fp = fp_axles = fp_rest = 0
+    for seed in seeds:
+        for i, spec in enumerate(syn.validation_specs(40, seed)):
+            noise = dataclasses.replace(syn.sensor_noise(), wakeup=False)
+            p = syn.simulate_passage(noise=noise, **spec)
+            fs, acc, ax = p.fs_hz, p.acc_g, p.axle_times_s
+            rng = np.random.default_rng([seed, i, 7])
+            for k in range(6):
+                if k < 4:
+                    t0 = rng.uniform(ax[0] - 0.02, ax[-1] - 0.3)
+                else:
+                    t0 = ax[int(rng.integers(len(ax) - 1))] + rng.uniform(-0.012, 0.004)
+                sl = acc[int(max(t0, 0.0) * fs):]
+                if sl.size < 1.2 * fs:
+                    continue
+                r = screen(sl, fs)
+                n += 1
+                if "wakeup_transient" in r.flags:
+                    fp += 1
+                    rel = ax - int(max(t0, 0.0) * fs) / fs
+                    fp_axles += int(np.sum((rel >= 0) & (rel < r.start_index / fs)))
+                    fp_rest += "transient_overlaps_axles" not in r.flags
+    print(f"[X] {n} mid-train starts without a burst: false cuts {fp} (axles cut {fp_axles}; "
+          f"{fp_rest} without the overlap flag)")
+
+
 syn_g = 9.80665
 
 
@@ -145,12 +179,16 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=40)
     ap.add_argument("--seed", type=int, default=11)
-    ap.add_argument("--sets", default="", help="V,M,D: the larger sensor-noise check instead")
+    ap.add_argument("--sets", default="", help="V,M,D,X: the larger sensor-noise check instead")
     ap.add_argument("--seeds", default="11,5,77")
     args = ap.parse_args()
     if args.sets:
+        seeds = [int(x) for x in args.seeds.split(",")]
         for kind in args.sets.split(","):
-            large_check(kind, [int(x) for x in args.seeds.split(",")])
+            if kind == "X":
+                mid_train_check(seeds)
+            else:
+                large_check(kind, seeds)
         return
     a_n = a_det = a_axles_cut = a_flag = 0
     ratios: list[float] = []

@@ -360,6 +360,12 @@ def detect_wakeup_transient(acc_g: np.ndarray, fs_hz: float) -> WakeupTransient 
     if edge_impact:
         near |= t_block < _MASK_AFTER_S
         wheels = np.concatenate([[0.0], wheels])
+    # The sustained-energy test (step 3) masks only these wheels and the voids: the peaks of a
+    # burst's hiss that passed for a wheel are part of the burst.
+    near_impact = _near_events(
+        t_block, np.sort(np.concatenate([wheels, bursts.void_times_s])), _MASK_BEFORE_S,
+        _MASK_AFTER_S,
+    )
     envm = env[:n_ex].copy()
     free = np.flatnonzero(~near)
     if free.size == 0:  # impacts everywhere in the excerpt: no lead-in to judge
@@ -412,7 +418,7 @@ def detect_wakeup_transient(acc_g: np.ndarray, fs_hz: float) -> WakeupTransient 
     if sustain_blocks * _BLOCK_S < _MIN_SUSTAIN_S or end_block * _BLOCK_S < _MIN_DURATION_S:
         return None  # too short to be a wake-up (and too short to matter)
     if not starts_at_rest and not _non_physical_onset(
-        acc_g, fs_hz, env, near, end_block, h,
+        acc_g, fs_hz, env, near_impact, end_block, h,
         train_end_level, train_level_known, onset >= _STRONG_ONSET_OVER_FLOOR * floor,
     ):
         return None
