@@ -2,6 +2,7 @@
 
     python bench/screening_wakeup.py [--n 40] [--seed 11]
     python bench/screening_wakeup.py --sets V,M,D [--seeds 11,5,77]   (the larger check, ~4 min)
+    python bench/screening_wakeup.py --sets X [--seeds 11,5,77]       (mid-train, no burst, ~1 min)
 
 Four situations per simulated passage (validation_specs: all trains, 20-60 m/s, all pads):
 
@@ -36,6 +37,22 @@ V passages) count false cuts. Seeds 11, 5, 77 (before -> after):
      burst's end), overlap flag right 106/108 -> 109/109; false cuts 0/113 -> 0/113
   D: cut 75/84 -> 84/84; left > 10x floor 9 -> 0; cut - effective end +0.010/+0.030/+0.049 s;
      false cuts 0/84 -> 0/84
+
+Train on the sensor, energy test (before = e239ace^, after = current: a mid-train onset is also
+a wake-up when >= 40 ms of unmasked blocks pass the onset test against a train level measured
+after the horizon; a cut running into the train ends after an impact's block, not inside it).
+Tuned on seeds 11+5, seed 77 held out:
+  M 11+5: cut 63/73 -> 66/73; left > 10x floor 8 -> 5; velocity swing left 14 -> 11; too early
+     18 -> 15; too late 0 -> 0 (axles cut 31 -> 36); overlap flag right 73/73 -> 73/73; false
+     cuts 0/76 -> 0/76
+  M 77:   cut 33/36 -> 33/36; left > 10x floor 3 -> 3; velocity swing left 4 -> 4; too early
+     10 -> 9; too late 0 -> 0 (axles cut 12 -> 12); flag 36/36 -> 36/36; false cuts 0/37 -> 0/37
+  V, D: no cut position or flag changed (seeds 11, 5, 77); single seed 11: D 64/80 -> 67/80
+     (overlap flag 38 right / 1 false / 3 missed -> 42 / 1 / 2), A, B, C unchanged (C 1/200).
+  X (mid-train starts without a burst, seeds 11, 5, 77): false cuts 12/602 -> 12/602, the same
+     recordings. Of the 9 of seeds 11+5, 8 start on the tail of an impact that came just before
+     the first sample (so not in the record): "at rest" until the next bogie, step 2 cuts the
+     tail (50-85 ms); 1 (X31, 60 m/s) passes the velocity test (swing 0.37 m/s).
 """
 
 from __future__ import annotations

@@ -28,13 +28,14 @@ the energy *between* impacts, and asks:
    (running minimum of the 50 ms RMS) reaches the train's between-impact level.
 3. Train already on the sensor: the onset must stand 3x above the floor and 2x above the train's
    own between-impact level (95th percentile of the masked envelope after 1 s), die away within
-   1 s, and be something no wheel made: either energy between the impacts sustained for at
-   least 40 ms in all (unmasked 5 ms blocks above the train's level; the tail of an impact
-   that outlasts its mask gives <= 25 ms), which needs the train's level to be measured after
-   the horizon (inside the span of its wheels) or else an onset 10x above the floor; or a swing
-   of the integrated velocity beyond what a sleeper can move (0.25 m/s, and twice any later
-   window). A loud stretch of the train itself passes none of these. (Short bursts of ringing
-   and hiss move the velocity by only 0.1-0.25 m/s: the energy test finds those.)
+   1 s, and be something no wheel made: either energy between the impacts that passes the
+   onset test (3x the floor, 2x the train's level) in unmasked 5 ms blocks for at least 40 ms
+   in all (the tail of an impact that outlasts its mask gives less), which needs the train's
+   level measured after the horizon (inside the span of its wheels: a train that has left by
+   then leaves only rest to compare with); or a swing of the integrated velocity beyond what a
+   sleeper can move (0.25 m/s, and twice any later window). A loud stretch of the train itself
+   passes none of these. (Short bursts of ringing and hiss move the velocity by only
+   0.1-0.25 m/s: the energy test finds those.)
 
 The cut is stretched by up to 1.5x for the residual tail, never into the approach of the next
 wheel, and (a burst running into the train) never ends inside an impact's masked block, but
@@ -92,14 +93,12 @@ _MIN_REST_S = 0.1  # a lead-in at rest at least this long (before the approach) 
 # short train), so there the onset must also be non-physical for a sleeper (velocity swing).
 _VELOCITY_FACTOR = 2.0
 _PHYS_SWING_MPS = 0.25  # onset velocity swing beyond what mm-scale sleeper motion gives, m/s
-# ... or, instead of the swing, energy that no impact explains: unmasked blocks above the train's
-# between-impact level for this long in all. An impact's tail that outlasts its mask (stiff pad,
-# fast train) gives <= 25 ms, at the start of a mid-train recording too (synthetic seeds 11+5:
-# <= 5 blocks; bursts the swing missed: 8-28 blocks); a wake-up of >= 0.1 s gives more.
+# ... or, instead of the swing, energy that no impact explains: unmasked blocks that pass the
+# onset test (3x the floor, 2x the train's between-impact level) for this long in all. An
+# impact's tail that outlasts its mask (stiff pad, fast train) gives less, at the start of a
+# mid-train recording too (synthetic seeds 11+5, such starts without a burst: <= 10 ms in all,
+# the bursts at that stage: up to 150 ms); a wake-up of >= 0.1 s gives more.
 _MIN_LOUD_FREE_S = 0.040
-# Without a train level (the train leaves within the horizon) the onset must also be strong
-# against the floor (mid-train starts without a burst: <= 8.3x on the synthetic seeds 11+5).
-_STRONG_ONSET_OVER_FLOOR = 10.0
 _APPROACH_S = 0.05  # the sleeper is at rest until this long before the first wheel impact
 _RISE_FACTOR = 2.0  # a new event: envelope this far above the running minimum of the trend
 _SPIKE_FACTOR = 4.0  # an impact inside the transient: sample peak / local trend RMS
@@ -417,9 +416,9 @@ def detect_wakeup_transient(acc_g: np.ndarray, fs_hz: float) -> WakeupTransient 
     sustain_blocks = int(half[0]) if half.size else h
     if sustain_blocks * _BLOCK_S < _MIN_SUSTAIN_S or end_block * _BLOCK_S < _MIN_DURATION_S:
         return None  # too short to be a wake-up (and too short to matter)
+    loud_level = max(_ONSET_OVER_FLOOR * floor, _ONSET_OVER_BODY * body_level)
     if not starts_at_rest and not _non_physical_onset(
-        acc_g, fs_hz, env, near_impact, end_block, h,
-        train_end_level, train_level_known, onset >= _STRONG_ONSET_OVER_FLOOR * floor,
+        acc_g, fs_hz, env, near_impact, end_block, h, loud_level, train_level_known
     ):
         return None
 
@@ -517,20 +516,17 @@ def _non_physical_onset(
     near: np.ndarray,
     end_block: int,
     horizon: int,
-    train_level: float,
+    loud_level: float,
     train_level_known: bool,
-    strong: bool,
 ) -> bool:
     """Train on the sensor at the start: is the onset something no wheel made?
 
-    Either its energy between the impacts is sustained (:func:`_sustained_between_impacts`;
-    against a train level measured after the horizon, or, if the train has left by then, for an
-    onset ``strong`` against the floor), or its velocity swing is non-physical
-    (:func:`_velocity_swing_unique`).
+    Either its energy between the impacts is sustained above ``loud_level``
+    (:func:`_sustained_between_impacts`; only against a train level measured after the horizon:
+    if the train has left by then, that level is rest and says nothing about the train), or its
+    velocity swing is non-physical (:func:`_velocity_swing_unique`).
     """
-    if (train_level_known or strong) and _sustained_between_impacts(
-        env, near, end_block, train_level
-    ):
+    if train_level_known and _sustained_between_impacts(env, near, end_block, loud_level):
         return True
     block = max(1, round(_BLOCK_S * fs_hz))
     return _velocity_swing_unique(acc_g, fs_hz, block, end_block, horizon)
@@ -540,8 +536,7 @@ def _sustained_between_impacts(
     env: np.ndarray, near: np.ndarray, end_block: int, level: float
 ) -> bool:
     """True if at least _MIN_LOUD_FREE_S of the unmasked 5 ms blocks before ``end_block`` (real
-    envelope, not interpolated across an impact) stand above ``level`` (the train's
-    between-impact level, at least 3x the floor)."""
+    envelope, not interpolated across an impact) stand above ``level``, g."""
     free = ~near[:end_block]
     loud = int(np.count_nonzero(free & (env[:end_block] > level)))
     return loud * _BLOCK_S >= _MIN_LOUD_FREE_S
