@@ -34,6 +34,11 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import argparse  # noqa: E402
+import copy  # noqa: E402
+import dataclasses  # noqa: E402
+import hashlib  # noqa: E402
+import json  # noqa: E402
+import multiprocessing  # noqa: E402
 import sys  # noqa: E402
 from contextlib import contextmanager  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -92,25 +97,144 @@ def scale_bound(p: syn.SyntheticPassage) -> float:
     return float(1.0 / np.sqrt(info))
 
 
-def history_prior(
-    spec: dict, k: int, noise: syn.NoiseParams, key: tuple[int, int]
-) -> tuple[float, float]:
-    """Beta prior pooled from ``k`` other passages over the track of ``spec`` (see docstring)."""
+HIST_FIELDS = ("beta_own_per_m", "beta_std_per_m", "delta_own_m", "delta_std_m", "speed_mps")
+
+
+def _code_tag() -> str:
+    """Hash of the code a cached history fit depends on (a change invalidates the cache)."""
+    root = Path(__file__).resolve().parents[1] / "app" / "processing"
+    h = hashlib.sha1()
+    for name in sorted(root.glob("*.py")):
+        h.update(name.read_bytes())
+    return h.hexdigest()[:12]
+
+
+def _history_draws(spec: dict, k: int, key: tuple[int, int]) -> list[dict]:
+    """The ``k`` earlier passages over the track of ``spec``: other trains, 20-60 m/s, their own
+    noise seeds; the first k of a longer draw are the same passages (subsets nest)."""
     rng = np.random.default_rng([*key, 123])
-    betas, stds = [], []
+    out = []
     for _ in range(k):
-        q = syn.simulate_passage(
-            str(rng.choice(sorted(syn.TRAINS))),
-            float(rng.uniform(20.0, 60.0)),
-            track=spec["track"],
-            noise=noise,
-            seed=int(rng.integers(0, 2**31 - 1)),
-            load_spread=0.03,
+        out.append(
+            {
+                "train": str(rng.choice(sorted(syn.TRAINS))),
+                "speed_mps": float(rng.uniform(20.0, 60.0)),
+                "track": spec["track"],
+                "seed": int(rng.integers(0, 2**31 - 1)),
+                "load_spread": 0.03,
+            }
         )
-        r = rec.reconstruct_displacement(q.acc_g, q.fs_hz, q.speed_mps)
-        betas.append(r.params.get("basin_beta_per_m", np.nan))
-        stds.append(r.params.get("basin_beta_std_per_m", np.nan))
-    return pool_beta(np.asarray(betas), np.asarray(stds))
+    return out
+
+
+def _simulate_all_noises(draw: dict) -> dict[str, syn.SyntheticPassage]:
+    """One clean simulation, corrupted with every noise of NOISES: bitwise the passages
+    ``simulate_passage(noise=..., **draw)`` gives (the noise stream continues the random
+    stream where the clean simulation left it), at the cost of one simulation."""
+    captured = {}
+    real = syn._corrupt
+
+    def capture(acc_clean, axle_times_s, speed_mps, fs_hz, noise, rng):  # type: ignore[no-untyped-def]
+        captured.update(args=(acc_clean, axle_times_s, speed_mps, fs_hz), rng=copy.deepcopy(rng))
+        return real(acc_clean, axle_times_s, speed_mps, fs_hz, noise, rng)
+
+    with mock.patch.object(syn, "_corrupt", capture):
+        q = syn.simulate_passage(noise=None, **draw)
+    out = {}
+    for name, noise in NOISES.items():
+        acc, _ = real(*captured["args"], noise, copy.deepcopy(captured["rng"]))
+        out[name] = dataclasses.replace(q, acc_g=acc, noise=noise)
+    return out
+
+
+def history_fits(spec: dict, k: int, key: tuple[int, int], cache: Path | None) -> dict:
+    """Own (no prior) basin fits of the ``k`` earlier passages of :func:`_history_draws`, per
+    noise: {noise name: array (k, len(HIST_FIELDS))}. Cached per (seed, passage) under
+    ``cache`` (tagged with the code hash); a longer history extends a cached shorter one."""
+    path = None
+    done: dict[str, np.ndarray] = {name: np.zeros((0, len(HIST_FIELDS))) for name in NOISES}
+    if cache is not None:
+        path = cache / f"{_code_tag()}_{key[0]}_{key[1]}.npz"
+        if path.exists():
+            with np.load(path) as z:
+                done = {name: z[name] for name in NOISES}
+    have = min(v.shape[0] for v in done.values())
+    if have < k:
+        rows: dict[str, list] = {name: list(done[name][:have]) for name in NOISES}
+        for draw in _history_draws(spec, k, key)[have:]:
+            for name, q in _simulate_all_noises(draw).items():
+                r = rec.reconstruct_displacement(q.acc_g, q.fs_hz, q.speed_mps)
+                rows[name].append(
+                    [r.params.get(f"basin_{f}", np.nan) for f in HIST_FIELDS[:4]] + [q.speed_mps]
+                )
+        done = {
+            name: np.asarray(v, dtype=float).reshape(-1, len(HIST_FIELDS))
+            for name, v in rows.items()
+        }
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_suffix(".tmp.npz")
+            np.savez(tmp, **done)
+            tmp.replace(path)
+    return {name: v[:k] for name, v in done.items()}
+
+
+def _fill(job: tuple) -> tuple:
+    seed, i, spec, k, cache = job
+    return (seed, i), history_fits(spec, k, (seed, i), cache)
+
+
+def evaluate(job: tuple) -> dict:
+    """Every row for one validation passage under one noise: {row: signed error} + classes."""
+    _seed, _i, spec, noise_name, ks, hist = job
+    noise = NOISES[noise_name]
+    p = syn.simulate_passage(noise=noise, **spec)
+    out: dict = {
+        "train": p.train.split()[0] if p.train else spec["train"],
+        "voided": bool(spec["track"].voided_sleepers),
+        "gap": float(spec["track"].void_gap_mm) if spec["track"].voided_sleepers else -1.0,
+        "direction": spec["track"].direction,
+        "err": {},
+    }
+    err = out["err"]
+
+    def run(**kw):  # type: ignore[no-untyped-def]
+        return rec.reconstruct_displacement(p.acc_g, p.fs_hz, p.speed_mps, **kw)
+
+    r = run()
+    err["1 default"] = p.mean_axle_max_error(r.disp_mm)
+    own_beta, own_delta = r.params.get("basin_beta_own_per_m"), r.params.get("basin_delta_own_m")
+    with basin_fit_from(p.acc_clean_g):
+        r = run()
+    err["2 basin fit from the clean twin"] = p.mean_axle_max_error(r.disp_mm)
+    clean_beta, clean_delta = r.params.get("basin_beta_per_m"), r.params.get("basin_delta_m")
+    out.update(
+        own_beta=own_beta, own_delta=own_delta, clean_beta=clean_beta, clean_delta=clean_delta
+    )
+    out["bound"] = scale_bound(p)
+    if hist is None:
+        return out
+    h = hist[noise_name]
+    if h.shape[0]:
+        # the oracle delta alone / with the oracle beta (locates what delta carries)
+        r = run(basin_delta_prior=(clean_delta, 0.0))
+        err["D delta from the clean twin"] = p.mean_axle_max_error(r.disp_mm)
+        r = run(basin_beta_prior=(clean_beta, 0.0))
+        err["B beta from the clean twin"] = p.mean_axle_max_error(r.disp_mm)
+        r = run(basin_beta_prior=(clean_beta, 0.0), basin_delta_prior=(clean_delta, 0.0))
+        err["BD beta + delta from the clean twin"] = p.mean_axle_max_error(r.disp_mm)
+    out["priors"] = {}
+    for k in ks:
+        bp = pool_beta(h[:k, 0], h[:k, 1])
+        dp = pool_beta(h[:k, 2], h[:k, 3])
+        out["priors"][k] = {"beta": bp, "delta": dp}
+        r = run(basin_beta_prior=bp)
+        err[f"4 beta pooled, K={k}"] = p.mean_axle_max_error(r.disp_mm)
+        r = run(basin_beta_prior=bp, basin_delta_prior=(clean_delta, 0.0))
+        err[f"5 beta pooled K={k} + clean delta"] = p.mean_axle_max_error(r.disp_mm)
+        r = run(basin_beta_prior=bp, basin_delta_prior=dp)
+        err[f"6 beta + delta pooled, K={k}"] = p.mean_axle_max_error(r.disp_mm)
+    return out
 
 
 def summary(errs: list[float]) -> str:
@@ -119,43 +243,77 @@ def summary(errs: list[float]) -> str:
     return f"{med:7.2f} {p90:7.2f} {mean:+8.2f} {a.size:4d}"
 
 
+def _classes(res: list[dict]) -> dict[str, list[int]]:
+    cls: dict[str, list[int]] = {}
+    for j, o in enumerate(res):
+        cls.setdefault(o["train"], []).append(j)
+        cls.setdefault("voided" if o["voided"] else "not voided", []).append(j)
+        if o["voided"]:
+            cls.setdefault("voided, gap 1-2 mm" if o["gap"] > 0 else "voided, full", []).append(j)
+        cls.setdefault(o["direction"], []).append(j)
+    return dict(sorted(cls.items()))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", default="11,5")
     ap.add_argument("--n", type=int, default=40)
-    ap.add_argument("--history", type=int, default=0, help="K earlier passages (row 4)")
+    ap.add_argument(
+        "--history", default="0", help="K earlier passages (rows 4-6), e.g. 6 or 6,15,40"
+    )
+    ap.add_argument("--cache", default="", help="directory for the history fits (reused)")
+    ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--classes", action="store_true", help="per-class rows (train, voids, ...)")
+    ap.add_argument("--dump", default="", help="write every passage's figures to this JSON")
     args = ap.parse_args()
     seeds = [int(s) for s in args.seeds.split(",")]
-    print(f"{'set':26s} {'row':34s} {'median%':>7s} {'p90%':>7s} {'mean±%':>8s} {'n':>4s}")
-    for noise_name, noise in NOISES.items():
-        default, oracle, bound, history = [], [], [], []
-        for seed in seeds:
-            specs = syn.validation_specs(args.n, seed)
-            for i, p in enumerate(syn.iter_validation_set(args.n, seed=seed, noise=noise)):
-                r = rec.reconstruct_displacement(p.acc_g, p.fs_hz, p.speed_mps)
-                default.append(p.mean_axle_max_error(r.disp_mm))
-                with basin_fit_from(p.acc_clean_g):
-                    r = rec.reconstruct_displacement(p.acc_g, p.fs_hz, p.speed_mps)
-                oracle.append(p.mean_axle_max_error(r.disp_mm))
-                bound.append(scale_bound(p))
-                if args.history:
-                    prior = history_prior(specs[i], args.history, noise, (seed, i))
-                    r = rec.reconstruct_displacement(
-                        p.acc_g, p.fs_hz, p.speed_mps, basin_beta_prior=prior
-                    )
-                    history.append(p.mean_axle_max_error(r.disp_mm))
+    ks = [int(k) for k in args.history.split(",") if int(k) > 0]
+    cache = Path(args.cache) if args.cache else None
+    specs = {seed: syn.validation_specs(args.n, seed) for seed in seeds}
+    pool = multiprocessing.Pool(args.workers) if args.workers > 1 else None
+    mapper = pool.imap if pool is not None else map
+    hists: dict = {}
+    if ks:
+        jobs = [(seed, i, sp, max(ks), cache) for seed in seeds for i, sp in enumerate(specs[seed])]
+        hists = dict(mapper(_fill, jobs))
+    dump = {}
+    print(f"{'set':26s} {'row':40s} {'median%':>7s} {'p90%':>7s} {'mean±%':>8s} {'n':>4s}")
+    for noise_name in NOISES:
+        jobs = [
+            (seed, i, sp, noise_name, ks, hists.get((seed, i)))
+            for seed in seeds
+            for i, sp in enumerate(specs[seed])
+        ]
+        res = list(mapper(evaluate, jobs))
+        dump[noise_name] = res
         label = f"{noise_name}, seeds {args.seeds}"
-        print(f"{label:26s} {'1 default':34s} {summary(default)}")
-        print(f"{'':26s} {'2 basin fit from the clean twin':34s} {summary(oracle)}")
-        b = 100 * np.asarray(bound)
-        print(
-            f"{'':26s} {'3 scale bound (std), median/p90':34s} {np.nanmedian(b):7.2f} "
-            f"{np.nanpercentile(b, 90):7.2f}   (efficient estimator: median |error| "
-            f"~{0.674 * np.nanmedian(b):.2f} %)"
-        )
-        if history:
-            row = f"4 beta pooled from {args.history} passages"
-            print(f"{'':26s} {row:34s} {summary(history)}")
+        rows = list(res[0]["err"])
+        for row in rows:
+            print(f"{label:26s} {row:40s} {summary([o['err'][row] for o in res])}")
+            label = ""
+            if row.startswith("2 "):
+                b = 100 * np.asarray([o["bound"] for o in res])
+                print(
+                    f"{'':26s} {'3 scale bound (std), median/p90':40s} {np.nanmedian(b):7.2f} "
+                    f"{np.nanpercentile(b, 90):7.2f}   (efficient estimator: median |error| "
+                    f"~{0.674 * np.nanmedian(b):.2f} %)"
+                )
+        if args.classes:
+            for cname, idx in _classes(res).items():
+                for row in rows:
+                    print(f"  {cname:24s} {row:40s} {summary([res[j]['err'][row] for j in idx])}")
+    if pool is not None:
+        pool.close()
+    if args.dump:
+        Path(args.dump).write_text(json.dumps(dump, default=_json_default))
+
+
+def _json_default(x):  # type: ignore[no-untyped-def]
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    raise TypeError(type(x))
 
 
 if __name__ == "__main__":

@@ -63,6 +63,12 @@ class BasinFit:
     beta_own_per_m : float
         This passage's own beta, 1/m, before it was combined with a ``beta_prior`` (what
         :func:`pool_beta` pools); equal to ``beta_per_m`` without a prior (the default).
+    delta_std_m : float
+        Standard deviation of delta caused by the measured noise, m, from this passage's data
+        alone (as ``beta_std_per_m``); NaN without a noise PSD.
+    delta_own_m : float
+        This passage's own delta, m, before any prior (``beta_prior`` or ``delta_prior``)
+        moved it; equal to ``delta_m`` without priors.
     """
 
     beta_per_m: float
@@ -72,10 +78,14 @@ class BasinFit:
     amplitude_rel_std: float = float("nan")
     beta_std_per_m: float = float("nan")
     beta_own_per_m: float = float("nan")
+    delta_std_m: float = float("nan")
+    delta_own_m: float = float("nan")
 
     def __post_init__(self) -> None:
         if np.isnan(self.beta_own_per_m):  # no prior: the own beta is the fitted one
             object.__setattr__(self, "beta_own_per_m", self.beta_per_m)
+        if np.isnan(self.delta_own_m):
+            object.__setattr__(self, "delta_own_m", self.delta_m)
 
 
 _PHASOR_BLOCK = 32
@@ -141,6 +151,7 @@ def fit_basins(
     noise_psd: float = 0.0,
     n_samples: int = 0,
     beta_prior: tuple[float, float] | None = None,
+    delta_prior: tuple[float, float] | None = None,
 ) -> BasinFit:
     """Fit per-axle Winkler basins to a displacement spectrum.
 
@@ -177,6 +188,13 @@ def fit_basins(
         std is ~2 % and the restored amplitude moves ~1.7x as much, in the opposite
         direction); the 3-15 Hz band cannot identify it better on one passage (see
         docs/reconstruction.md, "Basin shape under noise").
+    delta_prior : (float, float), optional
+        Independent knowledge of delta, (mean, std) in m (the impact point relative to the
+        sensor sleeper is fixed by the crossing geometry and the running direction), e.g.
+        :func:`pool_beta` of earlier passages' own deltas in the same direction. Combined
+        with this passage's delta (after the beta prior, at the combined beta) by precision
+        weighting (needs ``noise_psd``), then the amplitudes are refitted; a std <= 0 means
+        delta is known.
 
     Notes
     -----
@@ -285,7 +303,8 @@ def fit_basins(
     oversampling = n_fft / (n_samples * stride)
     cov = _fit_covariance(b, dl, p, om, z, fs_hz, v, wt2, noise, oversampling)
     beta_std = float(np.sqrt(max(cov[t.size, t.size], 0.0)))
-    b_own = b
+    delta_std = float(np.sqrt(max(cov[t.size + 1, t.size + 1], 0.0)))
+    b_own, dl_own = b, dl
     if beta_prior is not None and beta_std > 0:
         b_post, post_std = _combine_beta(b, beta_std, beta_prior)
         if b_post != b:
@@ -294,7 +313,18 @@ def fit_basins(
             b = b_post
             cov = _fit_covariance(b, dl, p, om, z, fs_hz, v, wt2, noise, oversampling)
         cov = _condition_on_beta(cov, t.size, post_std)
-    return BasinFit(b, dl, p, res / yy, _mean_rel_std(cov, p), beta_std, b_own)
+    if delta_prior is not None and delta_std > 0:
+        # delta given beta (the std of delta at the combined beta), then the amplitudes at
+        # the combined delta; sequential, so the beta-prior path above is unchanged
+        d_std = float(np.sqrt(max(cov[t.size + 1, t.size + 1], 0.0)))
+        d_post, d_post_std = _combine(dl, d_std if d_std > 0 else delta_std, delta_prior)
+        if d_post != dl:
+            res, _, dl, p, yy = scan(np.array([b]), np.array([d_post]), wt2)
+            cov_b = cov[t.size, t.size]
+            cov = _fit_covariance(b, dl, p, om, z, fs_hz, v, wt2, noise, oversampling)
+            cov = _condition_on_beta(cov, t.size, float(np.sqrt(max(cov_b, 0.0))))
+        cov = _condition_on_beta(cov, t.size + 1, d_post_std)
+    return BasinFit(b, dl, p, res / yy, _mean_rel_std(cov, p), beta_std, b_own, delta_std, dl_own)
 
 
 def _fit_covariance(
@@ -341,13 +371,22 @@ def _mean_rel_std(cov: np.ndarray, amp: np.ndarray) -> float:
 def _combine_beta(beta: float, beta_std: float, prior: tuple[float, float]) -> tuple[float, float]:
     """Precision-weighted beta from this fit (beta, beta_std) and a prior (mean, std), 1/m;
     returns (beta, its std). A prior std <= 0 means beta is known."""
-    mu, s = float(prior[0]), float(prior[1])
-    if not (np.isfinite(mu) and mu > 0 and np.isfinite(s)):
+    if not float(prior[0]) > 0:
         return beta, beta_std
+    return _combine(beta, beta_std, prior)
+
+
+def _combine(value: float, std: float, prior: tuple[float, float]) -> tuple[float, float]:
+    """Precision-weighted mean of this fit's (value, std) and a prior (mean, std), same units;
+    returns (value, its std). A prior std <= 0 means the value is known; a non-finite prior
+    is ignored."""
+    mu, s = float(prior[0]), float(prior[1])
+    if not (np.isfinite(mu) and np.isfinite(s)):
+        return value, std
     if s <= 0:
         return mu, 0.0
-    w_fit, w_prior = 1.0 / beta_std**2, 1.0 / s**2
-    post = (w_fit * beta + w_prior * mu) / (w_fit + w_prior)
+    w_fit, w_prior = 1.0 / std**2, 1.0 / s**2
+    post = (w_fit * value + w_prior * mu) / (w_fit + w_prior)
     return float(post), float(1.0 / np.sqrt(w_fit + w_prior))
 
 

@@ -1109,6 +1109,7 @@ def reconstruct_displacement(
     uncertain_above: float = 0.10,
     zero_loud_lead_in: bool = True,
     basin_beta_prior: tuple[float, float] | None = None,
+    basin_delta_prior: tuple[float, float] | None = None,
 ) -> Reconstruction:
     """Reconstruct sleeper displacement from sleeper acceleration.
 
@@ -1178,6 +1179,10 @@ def reconstruct_displacement(
         :func:`.basin.fit_basins` and recorded as ``params["basin_beta_prior"]``. None
         (default): this passage alone. ``params["basin_beta_own_per_m"]`` is the passage's
         own beta before the prior (equal to ``basin_beta_per_m`` without one).
+    basin_delta_prior : (float, float), optional
+        Robust: (mean, std) of the basin's impact-to-axle offset delta, m, the same way
+        (``params["basin_delta_own_m"]``, ``params["basin_delta_std_m"]``; recorded as
+        ``params["basin_delta_prior"]``). None (default): this passage alone.
 
     Returns
     -------
@@ -1283,6 +1288,7 @@ def reconstruct_displacement(
                 noise_psd=noise_psd if basin_gls else 0.0,
                 n_samples=n,
                 beta_prior=basin_beta_prior,
+                delta_prior=basin_delta_prior,
             )
             k15 = max(p_max, int(np.floor(15.0 * n_fft / fs_hz)))
             # One model spectrum for the bias (bins 0..k15) and, after the search, the
@@ -1307,10 +1313,14 @@ def reconstruct_displacement(
                 basin_amplitude_rel_std=fit.amplitude_rel_std,
                 basin_beta_std_per_m=fit.beta_std_per_m,
                 basin_beta_own_per_m=fit.beta_own_per_m,
+                basin_delta_std_m=fit.delta_std_m,
+                basin_delta_own_m=fit.delta_own_m,
                 noise_psd_mm2_s4_hz=noise_psd,
             )
             if basin_beta_prior is not None:
                 params["basin_beta_prior"] = [float(x) for x in basin_beta_prior]
+            if basin_delta_prior is not None:
+                params["basin_delta_prior"] = [float(x) for x in basin_delta_prior]
             # Per-passage relative uncertainty of the restored basins: noise propagated
             # through the fit, combined with the measured model misfit (both relative to the
             # basin amplitude). A screening aid, see docs/reconstruction.md for how well it

@@ -170,3 +170,50 @@ def test_pool_beta() -> None:
     np.testing.assert_allclose(mean, 1.0)
     np.testing.assert_allclose(std, 0.1 / np.sqrt(3))
     assert np.isnan(pool_beta(np.array([np.nan]), np.array([0.01]))[0])
+
+
+def test_delta_std_and_own_delta() -> None:
+    # The fit reports delta's own noise std (data only, as beta's): of the size of the actual
+    # scatter of delta, and the own delta equals the fitted one without priors.
+    d_err, d_std = [], []
+    for seed in range(8):
+        spec, psd, n, n_fft = _spectra(1200.0, seed)
+        f = fit_basins(spec, n_fft, FS, V, AXLES, noise_psd=float(psd[0]), n_samples=n)
+        assert f.delta_own_m == f.delta_m
+        d_err.append(f.delta_m - TRUE.delta_m)
+        d_std.append(f.delta_std_m)
+    rms = float(np.sqrt(np.mean(np.square(d_err))))
+    assert np.median(d_std) > 0.0
+    assert np.median(d_std) / 3.0 < max(rms, 5e-3) < 3.0 * np.median(d_std)
+    spec, _, _, n_fft = _spectra(0.0)
+    assert np.isnan(fit_basins(spec, n_fft, FS, V, AXLES).delta_std_m)  # no noise PSD
+
+
+def test_delta_prior_fixes_or_leaves_delta() -> None:
+    spec, psd, n, n_fft = _spectra(1200.0, seed=3)
+    kw = dict(noise_psd=float(psd[0]), n_samples=n)
+    f0 = fit_basins(spec, n_fft, FS, V, AXLES, **kw)
+    # a known delta (std 0) is used as it is; the own delta and both stds stay the data's
+    f1 = fit_basins(spec, n_fft, FS, V, AXLES, delta_prior=(-0.137, 0.0), **kw)
+    assert f1.delta_m == -0.137 and f1.delta_own_m == f0.delta_m
+    assert f1.delta_std_m == f0.delta_std_m and f1.beta_std_per_m == f0.beta_std_per_m
+    assert f1.beta_per_m == f0.beta_per_m  # beta is not refitted at the new delta
+    assert not np.allclose(f1.amplitude_mm, f0.amplitude_mm)  # the amplitudes are
+    # a vague prior changes nothing that matters; a tight one moves delta most of the way
+    f2 = fit_basins(spec, n_fft, FS, V, AXLES, delta_prior=(TRUE.delta_m + 0.3, 10.0), **kw)
+    assert abs(f2.delta_m - f0.delta_m) < 1e-4
+    np.testing.assert_allclose(f2.amplitude_mm, f0.amplitude_mm, rtol=1e-3)
+    target = f0.delta_m + 0.1
+    f3 = fit_basins(spec, n_fft, FS, V, AXLES, delta_prior=(target, 0.1 * f0.delta_std_m), **kw)
+    assert abs(f3.delta_m - target) < 0.002  # precision weights 100 : 1
+    # knowing delta takes its share out of the amplitude uncertainty (at the same delta)
+    f6 = fit_basins(spec, n_fft, FS, V, AXLES, delta_prior=(f0.delta_m, 1e-6), **kw)
+    assert f6.amplitude_rel_std < f0.amplitude_rel_std
+    # combined with a beta prior: beta from its prior, delta from its own
+    f4 = fit_basins(
+        spec, n_fft, FS, V, AXLES, beta_prior=(0.95, 0.0), delta_prior=(0.05, 0.0), **kw
+    )
+    assert f4.beta_per_m == 0.95 and f4.delta_m == 0.05 and f4.beta_own_per_m == f0.beta_per_m
+    # without a noise PSD there is no delta std to weigh it against: the prior is ignored
+    f5 = fit_basins(spec, n_fft, FS, V, AXLES, delta_prior=(-0.137, 0.0))
+    assert f5.delta_m != -0.137
