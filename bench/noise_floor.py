@@ -19,11 +19,19 @@ For every passage of ``synthetic.validation_set`` (the noisy recording and its n
 Row 2 is an oracle (it needs the truth); it exists only to locate the error, never as a
 method. It replaces ``reconstruction.fit_basins`` for the duration of one call.
 
-With ``--history K`` a fourth row is the deployment case the shape error points to: beta (the
-support stiffness, a property of the track) pooled from K earlier passages of other trains at
-random speeds (20-60 m/s, their own noise) over the SAME track (``basin.pool_beta`` of their
-``params``), given to the passage's fit as a prior (``basin_beta_prior``). Not an oracle: it
-uses only other recordings. K passages per validation passage are simulated, so it is slow.
+With ``--history K`` (a list: ``--history 6,15,40``) the deployment case the shape error
+points to: beta (the support stiffness, a property of the track) pooled from K earlier
+passages of other trains at random speeds (20-60 m/s, their own noise) over the SAME track
+(``basin.pool_beta`` of their own fits' ``params``), given to the passage's fit as a prior
+(``basin_beta_prior``), row 4. Not an oracle: it uses only other recordings. The K passages
+are the first K of one simulated history per validation passage (the lists nest), simulated
+once for both noises; ``--cache DIR`` keeps their fits on disk (keyed by a hash of
+app/processing, so a code change starts afresh) and ``--workers`` runs passages in parallel.
+The history rows come with oracle rows for the other shape parameter, delta (the impact-to-
+axle offset): D delta from the clean twin (beta fitted), B beta from the clean twin, BD both,
+and 5 pooled beta + clean-twin delta (what a perfect delta prior could add to row 4).
+``--classes`` repeats every row per train type, voids and direction; ``--dump FILE`` writes
+every passage's errors, fits and priors as JSON.
 """
 
 from __future__ import annotations
@@ -226,14 +234,11 @@ def evaluate(job: tuple) -> dict:
     out["priors"] = {}
     for k in ks:
         bp = pool_beta(h[:k, 0], h[:k, 1])
-        dp = pool_beta(h[:k, 2], h[:k, 3])
-        out["priors"][k] = {"beta": bp, "delta": dp}
+        out["priors"][k] = {"beta": bp}
         r = run(basin_beta_prior=bp)
         err[f"4 beta pooled, K={k}"] = p.mean_axle_max_error(r.disp_mm)
         r = run(basin_beta_prior=bp, basin_delta_prior=(clean_delta, 0.0))
         err[f"5 beta pooled K={k} + clean delta"] = p.mean_axle_max_error(r.disp_mm)
-        r = run(basin_beta_prior=bp, basin_delta_prior=dp)
-        err[f"6 beta + delta pooled, K={k}"] = p.mean_axle_max_error(r.disp_mm)
     return out
 
 
