@@ -45,6 +45,7 @@ import argparse  # noqa: E402
 import copy  # noqa: E402
 import dataclasses  # noqa: E402
 import hashlib  # noqa: E402
+import inspect  # noqa: E402
 import json  # noqa: E402
 import multiprocessing  # noqa: E402
 import sys  # noqa: E402
@@ -109,11 +110,17 @@ HIST_FIELDS = ("beta_own_per_m", "beta_std_per_m", "delta_own_m", "delta_std_m",
 
 
 def _code_tag() -> str:
-    """Hash of the code a cached history fit depends on (a change invalidates the cache)."""
+    """Hash of the code a cached history fit depends on (a change invalidates the cache):
+    app/processing, except the pooling (applied to the cached fits, never part of them)."""
     root = Path(__file__).resolve().parents[1] / "app" / "processing"
+    pooling = [inspect.getsource(f) for f in (basin.pool_beta, basin._pool_moments)]
     h = hashlib.sha1()
     for name in sorted(root.glob("*.py")):
-        h.update(name.read_bytes())
+        text = name.read_text()
+        if name.name == "basin.py":
+            for src in pooling:
+                text = text.replace(src, "")
+        h.update(text.encode())
     return h.hexdigest()[:12]
 
 

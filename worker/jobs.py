@@ -138,6 +138,8 @@ def beta_prior(
     )
     if len(betas) < need:
         return None
+    # newest first (earlier_betas' order): on a track whose fits scatter beyond their noise
+    # pool_beta keeps only the newest few
     mean, std = pool_beta([b for b, _ in betas], [s for _, s in betas])
     return (mean, std) if mean > 0 and std > 0 else None
 

@@ -404,7 +404,13 @@ def _condition_on_beta(cov: np.ndarray, i_beta: int, beta_std: float) -> np.ndar
     return cond + np.outer(slope, slope) * beta_std**2
 
 
-def pool_beta(beta_per_m: np.ndarray, beta_std_per_m: np.ndarray) -> tuple[float, float]:
+def pool_beta(
+    beta_per_m: np.ndarray,
+    beta_std_per_m: np.ndarray,
+    *,
+    overdispersion: float = 2.0,
+    keep_newest: int = 6,
+) -> tuple[float, float]:
     """Pool the betas of several passages over the same sleeper into a prior (mean, std), 1/m.
 
     Inverse-variance weighted mean of the fits' own betas with their noise
@@ -413,11 +419,26 @@ def pool_beta(beta_per_m: np.ndarray, beta_std_per_m: np.ndarray) -> tuple[float
     different effective basins on voided sleepers, which the noise std does not cover.
     Non-finite or non-positive entries are ignored; returns (nan, nan) if none is left.
 
+    When the fits scatter more than ``overdispersion`` times their own noise (the root of
+    the reduced chi-square about the weighted mean), the track's effective beta differs
+    between passages (voided sleepers: the basin depends on the load and speed), so a
+    passage's own effective beta need not be the track's mean: then only the newest
+    ``keep_newest`` fits are pooled, so the prior keeps the weight of a few passages instead
+    of tightening as 1 / sqrt(n) with the history. Measured with ``bench/noise_floor.py
+    --history`` (docs/reconstruction.md, "How many earlier passages"): with 15 or 40
+    passages this changed 12 of 19 voided and 1-2 of 61 other passages and lowered the voided
+    passages' mean |error| by 0.4-0.7 points; a looser prior for every track (a between-
+    passage variance term, a std floor of 1-2 %) was worse.
+
     Parameters
     ----------
     beta_per_m, beta_std_per_m : ndarray, shape (n,)
         :attr:`BasinFit.beta_own_per_m` (never a combined beta: a prior would count twice) and
-        :attr:`BasinFit.beta_std_per_m` of earlier passages.
+        :attr:`BasinFit.beta_std_per_m` of earlier passages, newest first.
+    overdispersion : float
+        Root reduced chi-square above which only the newest fits are pooled (inf: never).
+    keep_newest : int
+        How many of the newest usable fits are pooled then.
 
     Returns
     -------
@@ -430,11 +451,20 @@ def pool_beta(beta_per_m: np.ndarray, beta_std_per_m: np.ndarray) -> tuple[float
     b, s = b[ok], s[ok]
     if b.size == 0:
         return float("nan"), float("nan")
+    mean, var_noise, var_scatter = _pool_moments(b, s)
+    # var_scatter / var_noise is the reduced chi-square sum w (b - mean)^2 / (n - 1)
+    if b.size > keep_newest >= 1 and var_scatter > overdispersion**2 * var_noise:
+        mean, var_noise, var_scatter = _pool_moments(b[:keep_newest], s[:keep_newest])
+    return mean, float(np.sqrt(max(var_noise, var_scatter)))
+
+
+def _pool_moments(b: np.ndarray, s: np.ndarray) -> tuple[float, float, float]:
+    """Weighted mean, its propagated variance and the weighted scatter variance / (n - 1)."""
     w = 1.0 / s**2
     mean = float(np.sum(w * b) / np.sum(w))
     var_noise = 1.0 / float(np.sum(w))
     var_scatter = float(np.sum(w * (b - mean) ** 2) / np.sum(w)) / max(1, b.size - 1)
-    return mean, float(np.sqrt(max(var_noise, var_scatter)))
+    return mean, var_noise, var_scatter
 
 
 def basin_spectrum(

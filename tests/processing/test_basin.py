@@ -217,3 +217,29 @@ def test_delta_prior_fixes_or_leaves_delta() -> None:
     # without a noise PSD there is no delta std to weigh it against: the prior is ignored
     f5 = fit_basins(spec, n_fft, FS, V, AXLES, delta_prior=(-0.137, 0.0))
     assert f5.delta_m != -0.137
+
+
+def test_pool_beta_keeps_the_newest_when_the_fits_scatter_beyond_their_noise() -> None:
+    rng = np.random.default_rng(4)
+    std = np.full(40, 0.02)
+    # Fits that agree within their noise: all 40 are pooled (the std shrinks with n), and the
+    # rule never fires on them (reduced chi-square > 4 at 39 dof: p = 6e-16; 1e-3 at 5 dof).
+    fired = 0
+    for _ in range(200):
+        b = 1.0 + rng.normal(0.0, 0.02, 40)
+        mean, s = pool_beta(b, std)
+        fired += not np.isclose(mean, np.mean(b))
+    assert fired == 0
+    # A voided-like track: the fits scatter 4x their noise. Only the newest 6 (first) count.
+    b = 1.0 + rng.normal(0.0, 0.08, 40)
+    mean, s = pool_beta(b, std)
+    ref = pool_beta(b[:6], std[:6], overdispersion=np.inf)
+    assert (mean, s) == ref
+    np.testing.assert_allclose(mean, np.mean(b[:6]))
+    assert s > pool_beta(b, std, overdispersion=np.inf)[1]  # the prior stays loose
+    # the newest 6 of the USABLE fits: invalid entries are dropped first
+    b2, std2 = np.r_[np.nan, b], np.r_[0.02, std]
+    assert pool_beta(b2, std2) == ref
+    # switched off, or with no more fits than it keeps: the plain pool
+    np.testing.assert_allclose(pool_beta(b, std, overdispersion=np.inf)[0], np.mean(b))
+    np.testing.assert_allclose(pool_beta(b[:6], std[:6])[0], np.mean(b[:6]))
