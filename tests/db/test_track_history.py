@@ -99,3 +99,25 @@ def test_beta_prior_needs_min_passages_and_pools_the_own_betas(session_factory) 
         assert 0.88 < prior[0] < 0.97 and prior[1] > 0
         off = SimpleNamespace(beta_prior_min_passages=0, beta_prior_window_days=14.0)
         assert beta_prior(s, _cid(s, "A"), T0, off) is None
+
+
+def test_beta_prior_keeps_the_newest_six_when_the_betas_scatter(session_factory) -> None:
+    # A voided-like history: 12 own betas that scatter far beyond their 1 % noise, the
+    # older six low, the newest six high. The worker's prior pools the newest six only
+    # (earlier_betas gives them newest first); a consistent history keeps all twelve.
+    f = session_factory
+    old = [0.80, 0.84, 0.78, 0.82, 0.81, 0.79]
+    new = [0.95, 0.99, 0.97, 1.01, 0.96, 0.98]
+    for i, b in enumerate(old + new):  # oldest first
+        _add(f, "V", T0 - dt.timedelta(hours=20 - i), _beta(b, 0.01))
+        _add(f, "C", T0 - dt.timedelta(hours=20 - i), _beta(0.9 + 0.002 * (i % 3), 0.01))
+    settings = SimpleNamespace(beta_prior_min_passages=6, beta_prior_window_days=14.0)
+    with f() as s:
+        prior = beta_prior(s, _cid(s, "V"), T0, settings)
+        assert prior == pytest.approx(pool_beta(new[::-1], [0.01] * 6), rel=1e-12)
+        assert 0.95 < prior[0] < 1.01  # the newest state of the track, not the 12-mean
+        consistent = beta_prior(s, _cid(s, "C"), T0, settings)
+        assert len(earlier_betas(s, _cid(s, "C"), T0)) == 12
+        everything = pool_beta([b for b, _ in earlier_betas(s, _cid(s, "C"), T0)], [0.01] * 12)
+        assert consistent == pytest.approx(everything, rel=1e-12)
+        assert consistent[1] < pool_beta([0.9] * 6, [0.01] * 6)[1]  # 12 fits: tighter than 6
