@@ -25,7 +25,8 @@ from app.processing.result import Axle, Bogie, PassageResult, SpeedSource
 
 # Bump the suffix on ANY change that alters results (stored results are keyed by it).
 # robust-11: mid-train wake-up bursts found by their sustained energy, a cut into the train
-# never ends inside an impact; faster search (same results to 2e-12 mm).
+# never ends inside an impact; faster search (same results to 2e-12 mm); the worker's beta
+# prior pools only the 6 newest fits when the crossing's betas scatter (voided sleepers).
 # robust-10: wake-up detector between wheel impacts (screening.py); robust-9: at-rest noise
 # floor, loud lead-in zeroed, displacement_uncertain flag.
 ALGORITHM_VERSION = "crossmon-0.1.0+robust-11"
