@@ -18,7 +18,9 @@ class Settings(BaseSettings):
     # environment, .env, or one file per setting in CROSSMON_SECRETS_DIR (docker/k8s secrets:
     # a file named crossmon_admin_token); never from the command line, never logged.
     model_config = SettingsConfigDict(
-        env_prefix="CROSSMON_", env_file=".env", extra="ignore",
+        env_prefix="CROSSMON_",
+        env_file=".env",
+        extra="ignore",
         secrets_dir=os.environ.get("CROSSMON_SECRETS_DIR") or None,
     )
 

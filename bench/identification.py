@@ -59,13 +59,16 @@ def build_references(pad: str, per_type: int, seed: int, cut: str) -> ident.Refe
         for k, v in enumerate(np.linspace(28.0, 55.0, per_type)):
             v = float(np.round(v + rng.uniform(-2.0, 2.0), 2))
             p = syn.simulate_passage(
-                t, v,
+                t,
+                v,
                 track=syn.TrackParams(pad=pad, ballast_stiffness_mn_m2=float(rng.uniform(20, 40))),
-                noise=syn.NoiseParams(wakeup=True), seed=int(rng.integers(1 << 31)),
+                noise=syn.NoiseParams(wakeup=True),
+                seed=int(rng.integers(1 << 31)),
             )
             start = _cut(p, cut)
-            labelled.append(ident.LabelledPassage(p.acc_g[start:], p.fs_hz, p.train, v,
-                                                  source=f"{pad}-{t}-{k}"))
+            labelled.append(
+                ident.LabelledPassage(p.acc_g[start:], p.fs_hz, p.train, v, source=f"{pad}-{t}-{k}")
+            )
     return ident.build_reference_set(labelled, cut_transients=False)
 
 
@@ -84,10 +87,15 @@ def simulate_mix(n: int, seed: int):
             "seed": int(rng.integers(1 << 31)),
         }
         p = syn.simulate_passage(
-            t, spec["speed_mps"],
-            track=syn.TrackParams(pad=spec["pad"], direction=spec["direction"],
-                                  ballast_stiffness_mn_m2=spec["ballast"]),
-            noise=syn.NoiseParams(wakeup=spec["wakeup"]), seed=spec["seed"],
+            t,
+            spec["speed_mps"],
+            track=syn.TrackParams(
+                pad=spec["pad"],
+                direction=spec["direction"],
+                ballast_stiffness_mn_m2=spec["ballast"],
+            ),
+            noise=syn.NoiseParams(wakeup=spec["wakeup"]),
+            seed=spec["seed"],
             first_bogies_missing=spec["missing"],
         )
         yield spec, p
@@ -103,13 +111,17 @@ def _pct(x, q) -> str:
 def accuracy(args: argparse.Namespace) -> None:
     cut = args.cut
     t0 = time.perf_counter()
-    refs = {pad: build_references(pad, args.refs_per_type, args.seed + 100 + j, cut)
-            for j, pad in enumerate(CROSSINGS)}
+    refs = {
+        pad: build_references(pad, args.refs_per_type, args.seed + 100 + j, cut)
+        for j, pad in enumerate(CROSSINGS)
+    }
     print(f"references built in {time.perf_counter() - t0:.1f} s (transient cut: {cut})")
     for pad, r in refs.items():
         counts = Counter(s.train_type for s in r.segments)
-        print(f"  {pad:5s} crossing: version {r.version[:12]}, {dict(counts)}, "
-              f"separable {r.separable}, skipped {len(r.skipped)}")
+        print(
+            f"  {pad:5s} crossing: version {r.version[:12]}, {dict(counts)}, "
+            f"separable {r.separable}, skipped {len(r.skipped)}"
+        )
 
     try:
         from app.processing import speed as speed_mod
@@ -139,12 +151,16 @@ def accuracy(args: argparse.Namespace) -> None:
             except (ValueError, FloatingPointError):
                 est = None
         rows.append((spec, res, est))
-    print(f"{len(rows)} unknown passages simulated and identified in "
-          f"{time.perf_counter() - t0:.1f} s (identify median {1e3 * np.median(t_ident):.0f} ms,"
-          f" 4 types x {args.refs_per_type} references, passages "
-          f"{min(durations):.1f}-{max(durations):.1f} s)")
-    print(f"wake-up transients: {wakeups}; the {cut} cut removed less than half of "
-          f"{short_cuts} of them (what identification's onset guard is for)")
+    print(
+        f"{len(rows)} unknown passages simulated and identified in "
+        f"{time.perf_counter() - t0:.1f} s (identify median {1e3 * np.median(t_ident):.0f} ms,"
+        f" 4 types x {args.refs_per_type} references, passages "
+        f"{min(durations):.1f}-{max(durations):.1f} s)"
+    )
+    print(
+        f"wake-up transients: {wakeups}; the {cut} cut removed less than half of "
+        f"{short_cuts} of them (what identification's onset guard is for)"
+    )
 
     classes = ["X2/X31", "freight", "regional"]
     preds = [*classes, "none"]
@@ -160,16 +176,17 @@ def accuracy(args: argparse.Namespace) -> None:
     fn = sum(conf["X2/X31"].values()) - tp
     prec = tp / (tp + fp) if tp + fp else float("nan")
     rec = tp / (tp + fn) if tp + fn else float("nan")
-    print(f"X2/X31 class: precision {prec:.3f} (target >= 0.97), recall {rec:.3f} "
-          f"(target >= 0.90)")
+    print(f"X2/X31 class: precision {prec:.3f} (target >= 0.97), recall {rec:.3f} (target >= 0.90)")
     for cname in ("freight", "regional"):
         tpc = conf[cname][cname]
         fpc = sum(conf[c][cname] for c in classes if c != cname)
         tot = sum(conf[cname].values())
         print(f"{cname} class: precision {tpc / max(tpc + fpc, 1):.3f}, recall {tpc / tot:.3f}")
 
-    print("\nsubtype separation of true X2/X31 passages (threshold "
-          f"{refs['soft'].params.subtype_threshold})")
+    print(
+        "\nsubtype separation of true X2/X31 passages (threshold "
+        f"{refs['soft'].params.subtype_threshold})"
+    )
     for pad in CROSSINGS:
         sub = Counter()
         for spec, res, _ in rows:
@@ -203,18 +220,26 @@ def accuracy(args: argparse.Namespace) -> None:
             err_est.append(abs(est - v) / v)
     q = (50, 90, 95, 99, 100)
     print("\nspeed error |v - v_true| / v_true, %")
-    print(f"  identified ({len(err_id)}):            "
-          + _pct(100 * np.asarray(err_id), q) + "   (target: p50 <= 0.5, p95 <= 2)")
+    print(
+        f"  identified ({len(err_id)}):            "
+        + _pct(100 * np.asarray(err_id), q)
+        + "   (target: p50 <= 0.5, p95 <= 2)"
+    )
     print(f"  identified, right class ({len(err_ok)}): " + _pct(100 * np.asarray(err_ok), q))
     for key in sorted(by):
-        print(f"    missing bogies {key[0]}, wake-up {key[1]!s:5s} ({len(by[key])}): "
-              + _pct(100 * np.asarray(by[key]), (50, 95, 100)))
+        print(
+            f"    missing bogies {key[0]}, wake-up {key[1]!s:5s} ({len(by[key])}): "
+            + _pct(100 * np.asarray(by[key]), (50, 95, 100))
+        )
     if speed_mod is None:
         print("  reference-free: app.processing.speed not importable")
     else:
         n_fail = len(rows) - len(err_est)
-        print(f"  reference-free estimate_speed ({len(err_est)}, {n_fail} failed): "
-              + _pct(100 * np.asarray(err_est), q) + "   (target: p50 <= 5)")
+        print(
+            f"  reference-free estimate_speed ({len(err_est)}, {n_fail} failed): "
+            + _pct(100 * np.asarray(err_est), q)
+            + "   (target: p50 <= 5)"
+        )
 
     print("\nsimilarity distribution per true class (best similarity to each candidate class)")
     for c in classes:
@@ -230,8 +255,11 @@ def accuracy(args: argparse.Namespace) -> None:
     for t in ("X2", "X31"):
         for cand in ("X2", "X31"):
             for pad in CROSSINGS:
-                vals = [res.similarities[cand] for spec, res, _ in rows
-                        if spec["train"] == t and spec["pad"] == pad]
+                vals = [
+                    res.similarities[cand]
+                    for spec, res, _ in rows
+                    if spec["train"] == t and spec["pad"] == pad
+                ]
                 print(f"    {t:4s} vs {cand:4s} {pad:5s}: " + _pct(vals, (5, 50, 95)))
 
 
@@ -240,17 +268,27 @@ def timing(args: argparse.Namespace) -> None:
     labelled = []
     for t in ("X2", "X31"):
         for k, v in enumerate((32.0, 41.0, 50.0)):
-            p = syn.simulate_passage(t, v, track=syn.TrackParams(pad="soft"),
-                                     noise=syn.NoiseParams(), seed=int(rng.integers(1 << 31)))
+            p = syn.simulate_passage(
+                t,
+                v,
+                track=syn.TrackParams(pad="soft"),
+                noise=syn.NoiseParams(),
+                seed=int(rng.integers(1 << 31)),
+            )
             labelled.append(ident.LabelledPassage(p.acc_g, p.fs_hz, t, v, source=f"{t}-{k}"))
     refs = ident.build_reference_set(labelled, cut_transients=False)
-    p = syn.simulate_passage("X2", 42.0, track=syn.TrackParams(pad="soft"),
-                             noise=syn.NoiseParams(), seed=99)
+    p = syn.simulate_passage(
+        "X2", 42.0, track=syn.TrackParams(pad="soft"), noise=syn.NoiseParams(), seed=99
+    )
     grid = refs.params.speed_grid()
-    print(f"\ntiming: one {p.duration_s:.2f} s passage at {p.fs_hz:.0f} Hz, 2 types x 3 "
-          f"references, {grid.size} speeds ({grid[0]}-{grid[-1]} m/s), single-threaded")
-    print(f"  load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs: wall time is "
-          "inflated by other processes; CPU time (process_time, one thread) is the cost")
+    print(
+        f"\ntiming: one {p.duration_s:.2f} s passage at {p.fs_hz:.0f} Hz, 2 types x 3 "
+        f"references, {grid.size} speeds ({grid[0]}-{grid[-1]} m/s), single-threaded"
+    )
+    print(
+        f"  load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs: wall time is "
+        "inflated by other processes; CPU time (process_time, one thread) is the cost"
+    )
 
     def clock(fn, n, clear=False):
         wall, cpu = [], []
@@ -269,19 +307,28 @@ def timing(args: argparse.Namespace) -> None:
 
     res, w_cold, c_cold = clock(fast, 3, clear=True)
     res, w_warm, c_warm = clock(fast, args.repeat)
-    print(f"  batched identify, reference spectra cached (once per crossing): median "
-          f"CPU {c_warm:.1f} ms, wall {w_warm:.1f} ms over {args.repeat} runs "
-          "(target <= 150 ms)")
-    print(f"  batched identify, cold (reference spectra built in the call):    median "
-          f"CPU {c_cold:.1f} ms, wall {w_cold:.1f} ms over 3 runs")
-    slow, w_loop, c_loop = clock(lambda: ident.identify_loop(p.acc_g, p.fs_hz, refs),
-                                 args.loop_repeat)
-    print(f"  plain per-speed loop (1 kHz, scipy.signal.correlate per speed):  median "
-          f"CPU {c_loop:.0f} ms, wall {w_loop:.0f} ms over {args.loop_repeat} runs "
-          f"({c_loop / c_warm:.0f}x the batched CPU time)")
-    print(f"  agreement: batched {res.train_type} {res.speed_mps} m/s "
-          f"sims {res.similarities}; loop {slow.train_type} {slow.speed_mps} m/s "
-          f"sims {slow.similarities}")
+    print(
+        f"  batched identify, reference spectra cached (once per crossing): median "
+        f"CPU {c_warm:.1f} ms, wall {w_warm:.1f} ms over {args.repeat} runs "
+        "(target <= 150 ms)"
+    )
+    print(
+        f"  batched identify, cold (reference spectra built in the call):    median "
+        f"CPU {c_cold:.1f} ms, wall {w_cold:.1f} ms over 3 runs"
+    )
+    slow, w_loop, c_loop = clock(
+        lambda: ident.identify_loop(p.acc_g, p.fs_hz, refs), args.loop_repeat
+    )
+    print(
+        f"  plain per-speed loop (1 kHz, scipy.signal.correlate per speed):  median "
+        f"CPU {c_loop:.0f} ms, wall {w_loop:.0f} ms over {args.loop_repeat} runs "
+        f"({c_loop / c_warm:.0f}x the batched CPU time)"
+    )
+    print(
+        f"  agreement: batched {res.train_type} {res.speed_mps} m/s "
+        f"sims {res.similarities}; loop {slow.train_type} {slow.speed_mps} m/s "
+        f"sims {slow.similarities}"
+    )
 
 
 def main() -> None:
@@ -289,9 +336,12 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=240, help="unknown passages (>= 200 for issue 4)")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--refs-per-type", type=int, default=3)
-    ap.add_argument("--cut", choices=("screening", "oracle", "none"), default="screening",
-                    help="wake-up transient cut: screening (as the pipeline), the synthetic "
-                         "truth, or none")
+    ap.add_argument(
+        "--cut",
+        choices=("screening", "oracle", "none"),
+        default="screening",
+        help="wake-up transient cut: screening (as the pipeline), the synthetic truth, or none",
+    )
     ap.add_argument("--repeat", type=int, default=30, help="timing repetitions")
     ap.add_argument("--loop-repeat", type=int, default=3)
     ap.add_argument("--skip-accuracy", action="store_true")

@@ -78,7 +78,9 @@ def peak_memory_mb(name: str, data: bytes) -> float:
     try:
         out = subprocess.run(
             [sys.executable, "-c", _CHILD, f.name, name.split()[0]],
-            capture_output=True, text=True, check=True,
+            capture_output=True,
+            text=True,
+            check=True,
         ).stdout.split()
     finally:
         os.unlink(f.name)
@@ -92,8 +94,10 @@ def main() -> None:
     files = build()
     print(f"read_passage, {DURATION_S:g} s x {FS_HZ:g} Hz = {int(DURATION_S * FS_HZ)} samples")
     # CPU time as well: on a loaded machine the wall time says more about the neighbours
-    print(f"{'format':22s} {'size MB':>9s} {'median s':>9s} {'min s':>7s} {'min CPU s':>10s} "
-          f"{'+peak RSS MiB':>14s}")
+    print(
+        f"{'format':22s} {'size MB':>9s} {'median s':>9s} {'min s':>7s} {'min CPU s':>10s} "
+        f"{'+peak RSS MiB':>14s}"
+    )
     for name, (data, kwargs) in files.items():
         times, cpu = [], []
         for _ in range(args.repeat):
@@ -103,8 +107,10 @@ def main() -> None:
             cpu.append(time.process_time() - c0)
         assert rec.acc_g.size == int(DURATION_S * FS_HZ), name
         mem = peak_memory_mb(name, data)
-        print(f"{name:22s} {len(data) / 1e6:9.1f} {statistics.median(times):9.3f} "
-              f"{min(times):7.3f} {min(cpu):10.3f} {mem:14.0f}")
+        print(
+            f"{name:22s} {len(data) / 1e6:9.1f} {statistics.median(times):9.3f} "
+            f"{min(times):7.3f} {min(cpu):10.3f} {mem:14.0f}"
+        )
 
 
 if __name__ == "__main__":

@@ -186,9 +186,7 @@ def analyse(ctx: JobContext) -> StoreFn:
     # result's params): the same file gives the same result through the service.
     # (A speed in the file's metadata is not taken as "given"; labelled reference files carry
     # their true speed there, which would bypass identification.)
-    result = analyse_passage(
-        recording, references=_references(ctx, row.code), beta_prior=prior
-    )
+    result = analyse_passage(recording, references=_references(ctx, row.code), beta_prior=prior)
 
     def store(session: Session) -> None:
         stored = store_result(session, job.passage_id, result, job_id=job.id)

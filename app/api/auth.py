@@ -56,8 +56,11 @@ class UserOut(BaseModel):
     @classmethod
     def of(cls, user: User) -> UserOut:
         return cls(
-            username=user.username, role=user.role, created_at=user.created_at,
-            last_login_at=user.last_login_at, disabled=user.disabled_at is not None,
+            username=user.username,
+            role=user.role,
+            created_at=user.created_at,
+            last_login_at=user.last_login_at,
+            disabled=user.disabled_at is not None,
         )
 
 
@@ -72,9 +75,9 @@ class UserPatch(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True)
     role: Annotated[str | None, Field(pattern="^(" + "|".join(ROLES) + ")$")] = None
     disabled: bool | None = None
-    password: Annotated[
-        str | None, Field(min_length=repo.MIN_PASSWORD_LENGTH, max_length=1024)
-    ] = None
+    password: Annotated[str | None, Field(min_length=repo.MIN_PASSWORD_LENGTH, max_length=1024)] = (
+        None
+    )
 
 
 class AuditOut(BaseModel):
@@ -98,7 +101,12 @@ def login_limiters(request: Request) -> tuple[SlidingWindowLimiter, SlidingWindo
 
 
 def sign_in(
-    request: Request, username: str, password: str, *, kind: str, lifetime: dt.timedelta,
+    request: Request,
+    username: str,
+    password: str,
+    *,
+    kind: str,
+    lifetime: dt.timedelta,
     name: str | None = None,
 ) -> tuple[User, str, dt.datetime]:
     """Check a password and open a session; 429 when rate-limited, 401 when wrong."""
@@ -107,7 +115,9 @@ def sign_in(
     wait = by_ip.hit(ip) or by_user.hit(username.lower())
     if wait is not None:
         raise ProblemError(
-            429, "rate_limited", "too many sign-in attempts; wait and try again",
+            429,
+            "rate_limited",
+            "too many sign-in attempts; wait and try again",
             headers=retry_after_header(wait),
         )
     with request.app.state.session_factory() as session:
@@ -125,14 +135,20 @@ def sign_in(
 
 
 @router.post(
-    "/auth/token", response_model=TokenOut, status_code=201,
+    "/auth/token",
+    response_model=TokenOut,
+    status_code=201,
     summary="Exchange a username and password for an API bearer token",
     responses=problem_responses(400, 401, 422, 429),
 )
 def create_token(body: TokenRequest, request: Request) -> TokenOut:
     user, token, expires_at = sign_in(
-        request, body.username, body.password, kind="api",
-        lifetime=dt.timedelta(days=body.days), name=body.name,
+        request,
+        body.username,
+        body.password,
+        kind="api",
+        lifetime=dt.timedelta(days=body.days),
+        name=body.name,
     )
     return TokenOut(token=token, username=user.username, role=user.role, expires_at=expires_at)
 
@@ -151,24 +167,41 @@ def list_users(request: Request, _admin: AdminRoleDep) -> list[UserOut]:
         return [UserOut.of(u) for u in repo.list_users(session)]
 
 
-@router.post("/users", response_model=UserOut, status_code=201, summary="Create a user (admin)",
-             responses=problem_responses(400, 409, 422))
+@router.post(
+    "/users",
+    response_model=UserOut,
+    status_code=201,
+    summary="Create a user (admin)",
+    responses=problem_responses(400, 409, 422),
+)
 def create_user(body: UserCreate, request: Request, admin: AdminRoleDep) -> UserOut:
     with request.app.state.session_factory() as session:
         if repo.get_user(session, body.username) is not None:
             raise ProblemError(409, "user_exists", f"user {body.username!r} exists")
         user = repo.create_user(session, body.username, body.password, body.role)
-        repo.audit(session, admin.actor, "user.create", target=user.username,
-                   ip=client_ip(request), details={"role": user.role})
+        repo.audit(
+            session,
+            admin.actor,
+            "user.create",
+            target=user.username,
+            ip=client_ip(request),
+            details={"role": user.role},
+        )
         session.commit()
         return UserOut.of(user)
 
 
-@router.patch("/users/{username}", response_model=UserOut, summary="Change a user (admin)",
-              responses=problem_responses(400, 404, 422))
+@router.patch(
+    "/users/{username}",
+    response_model=UserOut,
+    summary="Change a user (admin)",
+    responses=problem_responses(400, 404, 422),
+)
 def patch_user(
     username: Annotated[str, Path(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.@-]+$")],
-    body: UserPatch, request: Request, admin: AdminRoleDep,
+    body: UserPatch,
+    request: Request,
+    admin: AdminRoleDep,
 ) -> UserOut:
     from app.db.models import utcnow
 
@@ -185,8 +218,14 @@ def patch_user(
         if body.password is not None:
             user.password_hash = repo.hash_password(body.password)
             changes["password"] = "changed"
-        repo.audit(session, admin.actor, "user.update", target=username,
-                   ip=client_ip(request), details=changes)
+        repo.audit(
+            session,
+            admin.actor,
+            "user.update",
+            target=username,
+            ip=client_ip(request),
+            details=changes,
+        )
         session.commit()
         return UserOut.of(user)
 
@@ -194,8 +233,16 @@ def patch_user(
 def _audit_rows(request: Request, since: dt.datetime | None, limit: int) -> list[AuditOut]:
     with request.app.state.read_session_factory() as session:
         return [
-            AuditOut(at=e.at, actor=e.actor, action=e.action, target=e.target, ip=e.ip,
-                     outcome=e.outcome, details=e.details, comment=e.comment)
+            AuditOut(
+                at=e.at,
+                actor=e.actor,
+                action=e.action,
+                target=e.target,
+                ip=e.ip,
+                outcome=e.outcome,
+                details=e.details,
+                comment=e.comment,
+            )
             for e in repo.list_audit(session, since=since, limit=limit)
         ]
 
@@ -204,8 +251,12 @@ SinceQ = Annotated[IsoDatetime | None, Query(description="Only events at or afte
 LimitQ = Annotated[int, Query(ge=1, le=100_000)]
 
 
-@router.get("/audit", response_model=list[AuditOut], summary="The audit log, newest first (admin)",
-            responses=problem_responses(422))
+@router.get(
+    "/audit",
+    response_model=list[AuditOut],
+    summary="The audit log, newest first (admin)",
+    responses=problem_responses(422),
+)
 def audit_log(
     request: Request, admin: AdminRoleDep, since: SinceQ = None, limit: LimitQ = 1000
 ) -> list[AuditOut]:
@@ -213,7 +264,8 @@ def audit_log(
 
 
 @router.get(
-    "/audit.csv", summary="The audit log as CSV (admin)",
+    "/audit.csv",
+    summary="The audit log as CSV (admin)",
     responses={200: {"content": {"text/csv": {}}}, **problem_responses(422)},
 )
 def audit_csv(
@@ -227,8 +279,11 @@ def audit_csv(
     frame["at"] = pd.to_datetime(frame["at"], utc=True).dt.strftime("%Y-%m-%dT%H:%M:%S.%fZ")
     buffer = io.StringIO()
     frame.to_csv(buffer, index=False)
-    return Response(buffer.getvalue(), media_type="text/csv",
-                    headers={"Content-Disposition": 'attachment; filename="audit.csv"'})
+    return Response(
+        buffer.getvalue(),
+        media_type="text/csv",
+        headers={"Content-Disposition": 'attachment; filename="audit.csv"'},
+    )
 
 
 async def audit_export(request: Request) -> None:
@@ -243,8 +298,12 @@ async def audit_export(request: Request) -> None:
     def write() -> None:
         with request.app.state.session_factory() as session:
             repo.audit(
-                session, principal.actor, "export", target=request.url.path,
-                ip=client_ip(request), details=dict(request.query_params.multi_items()) or None,
+                session,
+                principal.actor,
+                "export",
+                target=request.url.path,
+                ip=client_ip(request),
+                details=dict(request.query_params.multi_items()) or None,
             )
             session.commit()
 

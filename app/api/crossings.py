@@ -97,7 +97,12 @@ def reprocess(
     enqueued, skipped = ingest.reprocess_crossing(
         session, crossing.id, max_attempts=settings.job_max_attempts
     )
-    users_repo.audit(session, who.actor, "reprocess", target=crossing.code,
-                     details={"enqueued": enqueued, "skipped": skipped})
+    users_repo.audit(
+        session,
+        who.actor,
+        "reprocess",
+        target=crossing.code,
+        details={"enqueued": enqueued, "skipped": skipped},
+    )
     session.commit()
     return ReprocessOut(crossing_code=crossing.code, enqueued=enqueued, skipped=skipped)

@@ -44,9 +44,17 @@ def create_key(body: KeyCreate, session: SessionDep, admin: AdminDep) -> KeyCrea
             raise ProblemError(404, "unknown_crossing", f"no crossing with code {code!r}")
         crossings.append(crossing)
     key, plaintext = keys_repo.create_key(session, body.name, crossings)
-    users_repo.audit(session, admin.actor, "key.create", target=f"key:{key.id}",
-                     details={"name": key.name, "prefix": key.prefix,
-                              "crossings": sorted(c.code for c in crossings)})  # never the key
+    users_repo.audit(
+        session,
+        admin.actor,
+        "key.create",
+        target=f"key:{key.id}",
+        details={
+            "name": key.name,
+            "prefix": key.prefix,
+            "crossings": sorted(c.code for c in crossings),
+        },
+    )  # never the key
     session.commit()
     return KeyCreated(**key_out(key).model_dump(), key=plaintext)
 
@@ -74,7 +82,12 @@ def revoke_key(
     if key is None:
         raise ProblemError(404, "unknown_key", f"no gateway key with id {key_id}")
     keys_repo.revoke(session, key)
-    users_repo.audit(session, admin.actor, "key.revoke", target=f"key:{key.id}",
-                     details={"name": key.name, "prefix": key.prefix})
+    users_repo.audit(
+        session,
+        admin.actor,
+        "key.revoke",
+        target=f"key:{key.id}",
+        details={"name": key.name, "prefix": key.prefix},
+    )
     session.commit()
     return key_out(key)

@@ -215,7 +215,11 @@ def _audit_user_upload(
         return
     with request.app.state.session_factory() as session:
         users_repo.audit(
-            session, gw.key_name, action, target=target, ip=client_ip(request),
+            session,
+            gw.key_name,
+            action,
+            target=target,
+            ip=client_ip(request),
             details={"crossing": gw.crossing_code, **details},
         )
         session.commit()
@@ -233,8 +237,11 @@ _PASSAGE_LINKS = {
         for name, operation_id, description in (
             ("GetPassage", "get_passage_api_v1_passages__passage_id__get", "status and result"),
             ("GetRaw", "get_raw_api_v1_passages__passage_id__raw_get", "the stored file"),
-            ("GetDisplacement", "get_displacement_api_v1_passages__passage_id__displacement_get",
-             "reconstructed displacement"),
+            (
+                "GetDisplacement",
+                "get_displacement_api_v1_passages__passage_id__displacement_get",
+                "reconstructed displacement",
+            ),
         )
     }
 }
@@ -257,8 +264,11 @@ def _accepted(outcome: IngestOutcome) -> UploadAccepted:
     summary="Upload one passage file (gateway key)",
     responses={
         202: _PASSAGE_LINKS,
-        200: {"model": UploadAccepted, "description": "Already stored: the existing passage",
-              **_PASSAGE_LINKS},
+        200: {
+            "model": UploadAccepted,
+            "description": "Already stored: the existing passage",
+            **_PASSAGE_LINKS,
+        },
         **problem_responses(400, 401, 403, 404, 413, 415, 422, 429),
     },
     openapi_extra=_UPLOAD_BODY,
@@ -291,7 +301,11 @@ async def upload_passage(
     )
     if gw.key_id is None:  # gateway uploads are not audited: spare them the threadpool hop
         await run_in_threadpool(
-            _audit_user_upload, request, gw, "passage.upload", f"passage:{outcome.passage_id}",
+            _audit_user_upload,
+            request,
+            gw,
+            "passage.upload",
+            f"passage:{outcome.passage_id}",
             {"duplicate": outcome.duplicate, "sha256": outcome.sha256},
         )
     response.status_code = 200 if outcome.duplicate else 202
@@ -351,9 +365,16 @@ def _ingest_archive(
     stored = [r.passage_id for r in results if r.passage_id is not None]
     if stored:
         _audit_user_upload(
-            request, gw, "passage.upload_batch", f"crossing:{gw.crossing_code}",
-            {"accepted": batch.accepted, "duplicates": batch.duplicates,
-             "rejected": batch.rejected, "passage_ids": stored[:1000]},
+            request,
+            gw,
+            "passage.upload_batch",
+            f"crossing:{gw.crossing_code}",
+            {
+                "accepted": batch.accepted,
+                "duplicates": batch.duplicates,
+                "rejected": batch.rejected,
+                "passage_ids": stored[:1000],
+            },
         )
     return batch
 

@@ -41,8 +41,8 @@ PUBLIC_PREFIXES = ("/static/",)
 # Declared only so that the OpenAPI document names the two ways to authenticate; the checks
 # themselves are in current_principal (auto_error=False: they never raise).
 _bearer_scheme = HTTPBearer(
-    auto_error=False, description="A user's API token (cms_...), a gateway key (cmk_...) "
-    "or the admin token",
+    auto_error=False,
+    description="A user's API token (cms_...), a gateway key (cmk_...) or the admin token",
 )
 _cookie_scheme = APIKeyCookie(
     name=SESSION_COOKIE, auto_error=False, description="Browser session (from POST /login)"
@@ -140,8 +140,12 @@ def _resolve(request: Request, bearer: str | None, cookie: str | None) -> Princi
             return None
         row, user = found
         return Principal(
-            kind="user", name=user.username, role=user.role, via_cookie=True,
-            csrf_token=row.csrf_token, user_id=user.id,
+            kind="user",
+            name=user.username,
+            role=user.role,
+            via_cookie=True,
+            csrf_token=row.csrf_token,
+            user_id=user.id,
         )
     return None
 
@@ -182,7 +186,8 @@ async def _check_csrf(request: Request, principal: Principal) -> None:
     expected = principal.csrf_token or ""
     if not isinstance(sent, str) or not expected or not hmac.compare_digest(sent, expected):
         raise ProblemError(
-            403, "csrf_failed",
+            403,
+            "csrf_failed",
             "missing or wrong CSRF token: reload the page and try again",
         )
 
@@ -198,7 +203,9 @@ def require_role(minimum: str):  # type: ignore[no-untyped-def]
         principal = await current_principal(request)
         if principal is None:
             raise ProblemError(
-                401, "not_authenticated", "sign in or send 'Authorization: Bearer <token>'",
+                401,
+                "not_authenticated",
+                "sign in or send 'Authorization: Bearer <token>'",
                 headers=_WWW_AUTH,
             )
         if principal.kind == "gateway":
@@ -207,7 +214,8 @@ def require_role(minimum: str):  # type: ignore[no-untyped-def]
             )
         if not users_repo.role_at_least(principal.role or "", minimum):
             raise ProblemError(
-                403, "insufficient_role",
+                403,
+                "insufficient_role",
                 f"this needs the {minimum} role; you are {principal.role}",
             )
         await _check_csrf(request, principal)

@@ -63,7 +63,8 @@ def _upload_limiters(app_state: object) -> tuple[SlidingWindowLimiter, SlidingWi
     if not hasattr(app_state, "upload_limiters"):
         limit = app_state.settings.upload_rate_per_minute  # type: ignore[attr-defined]
         app_state.upload_limiters = (  # type: ignore[attr-defined]
-            SlidingWindowLimiter(limit), SlidingWindowLimiter(limit)
+            SlidingWindowLimiter(limit),
+            SlidingWindowLimiter(limit),
         )
     return app_state.upload_limiters  # type: ignore[attr-defined]
 
@@ -84,6 +85,8 @@ def check_upload_rate(request: object, *, ip: str | None = None, client: str | N
         wait = by_client.hit(client)
     if wait is not None:
         raise ProblemError(
-            429, "rate_limited", "too many uploads; wait and try again",
+            429,
+            "rate_limited",
+            "too many uploads; wait and try again",
             headers=retry_after_header(wait),
         )

@@ -44,11 +44,16 @@ class ReferenceCreate(BaseModel):
     passage_id: int = Field(ge=1, le=2**63 - 1, description="A stored passage of this crossing")
     train_type: str = Field(pattern=TYPE_PATTERN, max_length=64, examples=["X2"])
     train_subtype: str | None = Field(
-        default=None, pattern=TYPE_PATTERN, max_length=64,
+        default=None,
+        pattern=TYPE_PATTERN,
+        max_length=64,
         description="Optional; with a subtype, train_type is the class (e.g. X2/X31 + X2)",
     )
     speed_mps: float | None = Field(
-        default=None, ge=REFERENCE_SPEED_MPS[0], le=REFERENCE_SPEED_MPS[1], allow_inf_nan=False,
+        default=None,
+        ge=REFERENCE_SPEED_MPS[0],
+        le=REFERENCE_SPEED_MPS[1],
+        allow_inf_nan=False,
         description="The train's known speed, m/s; default: the file's speed_mps metadata",
     )
 
@@ -107,7 +112,8 @@ def _passage_of(session: Session, crossing: Crossing, passage_id: int) -> Passag
         raise ProblemError(404, "unknown_passage", f"no passage with id {passage_id}")
     if passage.crossing_id != crossing.id:
         raise ProblemError(
-            409, "wrong_crossing",
+            409,
+            "wrong_crossing",
             f"passage {passage_id} was recorded at another crossing, not {crossing.code}",
         )
     return passage
@@ -125,7 +131,8 @@ def _known_speed(body: ReferenceCreate, passage: Passage) -> tuple[float, str]:
         # An estimated speed is no reference: its error (median 3.5 %) would pass into
         # every identified speed.
         raise ProblemError(
-            422, "speed_required",
+            422,
+            "speed_required",
             "the train's known speed is needed: send speed_mps (the file has no usable "
             "speed_mps metadata)",
         )
@@ -146,8 +153,15 @@ def _check_usable(
         raise ProblemError(
             409, "raw_file_missing", "the raw file of this passage is not in the store"
         ) from None
-    label = repo.LabelRow(0, passage.id, body.train_type, body.train_subtype, speed_mps,
-                          passage.storage_key, passage.fs_hz)
+    label = repo.LabelRow(
+        0,
+        passage.id,
+        body.train_type,
+        body.train_subtype,
+        speed_mps,
+        passage.storage_key,
+        passage.fs_hz,
+    )
     try:
         from app.processing.identification import build_reference_set
 
@@ -168,9 +182,7 @@ def _check_usable(
 def list_references(
     code: CodePath,
     session: ReadSessionDep,
-    include_inactive: Annotated[
-        bool, Query(description="Also list deactivated labels")
-    ] = False,
+    include_inactive: Annotated[bool, Query(description="Also list deactivated labels")] = False,
 ) -> list[ReferenceOut]:
     crossing = _crossing(session, code)
     rows = repo.list_references(session, crossing.id, include_inactive=include_inactive)
@@ -207,14 +219,27 @@ def label_reference(
     passage = _passage_of(session, crossing, body.passage_id)
     try:
         row = repo.label_passage(
-            session, passage, train_type=body.train_type, train_subtype=body.train_subtype,
-            speed_mps=speed, speed_source=source, labelled_by=who.actor,
+            session,
+            passage,
+            train_type=body.train_type,
+            train_subtype=body.train_subtype,
+            speed_mps=speed,
+            speed_source=source,
+            labelled_by=who.actor,
         )
         users_repo.audit(
-            session, who.actor, "reference.label", target=f"reference:{row.id}",
-            details={"crossing": crossing.code, "passage_id": passage.id,
-                     "train_type": row.train_type, "train_subtype": row.train_subtype,
-                     "speed_mps": row.speed_mps, "speed_source": source},
+            session,
+            who.actor,
+            "reference.label",
+            target=f"reference:{row.id}",
+            details={
+                "crossing": crossing.code,
+                "passage_id": passage.id,
+                "train_type": row.train_type,
+                "train_subtype": row.train_subtype,
+                "speed_mps": row.speed_mps,
+                "speed_source": source,
+            },
         )
         session.commit()
     except repo.ReferenceConflictError as exc:
@@ -249,9 +274,16 @@ def deactivate_reference(
         )
     if repo.deactivate(session, row, who.actor):
         users_repo.audit(
-            session, who.actor, "reference.deactivate", target=f"reference:{row.id}",
-            details={"crossing": crossing.code, "passage_id": row.passage_id,
-                     "train_type": row.train_type, "train_subtype": row.train_subtype},
+            session,
+            who.actor,
+            "reference.deactivate",
+            target=f"reference:{row.id}",
+            details={
+                "crossing": crossing.code,
+                "passage_id": row.passage_id,
+                "train_type": row.train_type,
+                "train_subtype": row.train_subtype,
+            },
         )
         session.commit()
     return _out(row, crossing.code)

@@ -30,36 +30,62 @@ def _classes(spec: list[str] | None) -> dict[str, str] | None:
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("files", nargs="+", metavar="FILE", help="passage files to identify")
     parser.add_argument(
-        "--references", required=True, metavar="DIR",
+        "--references",
+        required=True,
+        metavar="DIR",
         help="directory of labelled passage files (train_type and speed_mps metadata)",
     )
     parser.add_argument("--json", action="store_true", help="print JSON")
-    parser.add_argument("--fs-hz", type=float, default=None,
-                        help="sampling rate for files that do not state it, Hz")
     parser.add_argument(
-        "--class", dest="classes", action="append", metavar="CLASS=TYPE,TYPE",
+        "--fs-hz", type=float, default=None, help="sampling rate for files that do not state it, Hz"
+    )
+    parser.add_argument(
+        "--class",
+        dest="classes",
+        action="append",
+        metavar="CLASS=TYPE,TYPE",
         help="group train types into a class identified together (repeatable; default "
-             "X2/X31=X2,X31 as in the paper)",
+        "X2/X31=X2,X31 as in the paper)",
     )
     parser.add_argument(
-        "--separate-subtypes", choices=("auto", "yes", "no"), default="auto",
+        "--separate-subtypes",
+        choices=("auto", "yes", "no"),
+        default="auto",
         help="tell subtypes of a class apart at --subtype-threshold: auto decides from the "
-             "references (leave-one-out), default auto",
+        "references (leave-one-out), default auto",
     )
     parser.add_argument(
-        "--subtype-rule", choices=("similarity", "wheelbase"), default="similarity",
+        "--subtype-rule",
+        choices=("similarity", "wheelbase"),
+        default="similarity",
         help="separate subtypes by --subtype-threshold (paper, default) or by the only member "
-             "whose wheelbase matches the wheel impacts",
+        "whose wheelbase matches the wheel impacts",
     )
-    parser.add_argument("--threshold", type=float, default=0.80,
-                        help="similarity that identifies a class (default 0.80)")
-    parser.add_argument("--subtype-threshold", type=float, default=0.95,
-                        help="similarity that separates subtypes (default 0.95)")
-    parser.add_argument("--speed-range", type=float, nargs=3, default=(20.0, 60.0, 0.1),
-                        metavar=("MIN", "MAX", "STEP"),
-                        help="speed grid, m/s (default 20 60 0.1)")
-    parser.add_argument("--no-transient-cut", action="store_true",
-                        help="do not cut the wake-up transient found by screening")
+    parser.add_argument(
+        "--threshold",
+        type=float,
+        default=0.80,
+        help="similarity that identifies a class (default 0.80)",
+    )
+    parser.add_argument(
+        "--subtype-threshold",
+        type=float,
+        default=0.95,
+        help="similarity that separates subtypes (default 0.95)",
+    )
+    parser.add_argument(
+        "--speed-range",
+        type=float,
+        nargs=3,
+        default=(20.0, 60.0, 0.1),
+        metavar=("MIN", "MAX", "STEP"),
+        help="speed grid, m/s (default 20 60 0.1)",
+    )
+    parser.add_argument(
+        "--no-transient-cut",
+        action="store_true",
+        help="do not cut the wake-up transient found by screening",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -73,15 +99,22 @@ def run(args: argparse.Namespace) -> int:
         return 2
     lo, hi, step = args.speed_range
     params = ident.IdentificationParams(
-        speed_min_mps=lo, speed_max_mps=hi, speed_step_mps=step,
-        type_threshold=args.threshold, subtype_threshold=args.subtype_threshold,
+        speed_min_mps=lo,
+        speed_max_mps=hi,
+        speed_step_mps=step,
+        type_threshold=args.threshold,
+        subtype_threshold=args.subtype_threshold,
         subtype_rule=args.subtype_rule,
     )
     sep = {"auto": None, "yes": True, "no": False}[args.separate_subtypes]
     try:
         refs = ident.load_reference_dir(
-            args.references, classes=classes, params=params, fs_hz=args.fs_hz,
-            separate_subtypes=sep, cut_transients=not args.no_transient_cut,
+            args.references,
+            classes=classes,
+            params=params,
+            fs_hz=args.fs_hz,
+            separate_subtypes=sep,
+            cut_transients=not args.no_transient_cut,
         )
     except ident.ReferenceError as err:
         print(f"crossmon identify: references: {err}", file=sys.stderr)
@@ -93,8 +126,7 @@ def run(args: argparse.Namespace) -> int:
         entry: dict[str, Any] = {"file": name}
         try:
             rec = read_passage(Path(name).read_bytes(), fs_hz=args.fs_hz)
-            start = 0 if args.no_transient_cut else ident.transient_cut_index(rec.acc_g,
-                                                                              rec.fs_hz)
+            start = 0 if args.no_transient_cut else ident.transient_cut_index(rec.acc_g, rec.fs_hz)
             res = ident.identify(rec.acc_g[start:], rec.fs_hz, refs)
         except (OSError, PassageFileError, ValueError) as err:
             entry["error"] = str(err)
@@ -122,10 +154,13 @@ def run(args: argparse.Namespace) -> int:
             continue
         sims = " ".join(f"{t}={v:.3f}" for t, v in e["similarities"].items())
         if e["train_type"] is None:
-            print(f"{e['file']}: not identified (best {e['best_type']} {e['similarity']:.3f}; "
-                  f"{sims})")
+            print(
+                f"{e['file']}: not identified (best {e['best_type']} {e['similarity']:.3f}; {sims})"
+            )
         else:
             sub = f" [{e['train_subtype']}]" if e["train_subtype"] else ""
-            print(f"{e['file']}: {e['train_type']}{sub} at {e['speed_mps']:.2f} m/s "
-                  f"(similarity {e['similarity']:.3f}; {sims})")
+            print(
+                f"{e['file']}: {e['train_type']}{sub} at {e['speed_mps']:.2f} m/s "
+                f"(similarity {e['similarity']:.3f}; {sims})"
+            )
     return status

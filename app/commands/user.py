@@ -20,7 +20,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     create.add_argument("username")
     create.add_argument("--role", choices=("viewer", "engineer", "admin"), required=True)
     create.add_argument(
-        "--password-stdin", action="store_true",
+        "--password-stdin",
+        action="store_true",
         help="read the password from the first line of stdin (for scripts); "
         "else CROSSMON_NEW_PASSWORD or an interactive prompt",
     )
@@ -65,17 +66,20 @@ def run(args: argparse.Namespace) -> int:
             except ValueError as exc:
                 print(f"error: {exc}", file=sys.stderr)
                 return 1
-            repo.audit(session, "cli", "user.create", target=user.username,
-                       details={"role": user.role})
+            repo.audit(
+                session, "cli", "user.create", target=user.username, details={"role": user.role}
+            )
             session.commit()
             print(f"user {user.username} created with role {user.role}")
             return 0
         if args.action == "list":
             print(f"{'username':<24} {'role':<9} {'last login':<26} disabled")
             for u in repo.list_users(session):
-                print(f"{u.username:<24} {u.role:<9} "
-                      f"{u.last_login_at.isoformat() if u.last_login_at else '-':<26} "
-                      f"{u.disabled_at.isoformat() if u.disabled_at else '-'}")
+                print(
+                    f"{u.username:<24} {u.role:<9} "
+                    f"{u.last_login_at.isoformat() if u.last_login_at else '-':<26} "
+                    f"{u.disabled_at.isoformat() if u.disabled_at else '-'}"
+                )
             return 0
         user = repo.get_user(session, args.username)
         if user is None:
@@ -85,11 +89,18 @@ def run(args: argparse.Namespace) -> int:
             _row, plaintext = repo.open_session(
                 session, user, kind="api", lifetime=dt.timedelta(days=args.days), name=args.name
             )
-            repo.audit(session, "cli", "token.create", target=user.username,
-                       details={"name": args.name, "days": args.days})
+            repo.audit(
+                session,
+                "cli",
+                "token.create",
+                target=user.username,
+                details={"name": args.name, "days": args.days},
+            )
             session.commit()
-            print(f"API token for {user.username} ({user.role}), valid {args.days:g} days. "
-                  "Shown once; store it now:")
+            print(
+                f"API token for {user.username} ({user.role}), valid {args.days:g} days. "
+                "Shown once; store it now:"
+            )
             print(plaintext)
             return 0
         user.disabled_at = utcnow()

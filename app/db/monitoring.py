@@ -238,10 +238,7 @@ def signature_rows(
         .order_by(Passage.recorded_at.desc())
     )
     count_stmt = (
-        select(func.count())
-        .select_from(Passage)
-        .join(PassageResult, _current_join())
-        .where(*conds)
+        select(func.count()).select_from(Passage).join(PassageResult, _current_join()).where(*conds)
     )
     matched = int(session.scalar(count_stmt) or 0)
     if matched > max_rows:
@@ -396,7 +393,11 @@ def _rule_event(
 ) -> AlertEvent:
     """A history row written by the rules (not by a person) for ``alert``."""
     return AlertEvent(
-        alert_id=alert.id, event=event, at=now, level=result.level, value=result.value,
+        alert_id=alert.id,
+        event=event,
+        at=now,
+        level=result.level,
+        value=result.value,
         comment=comment,
     )
 

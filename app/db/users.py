@@ -40,7 +40,11 @@ def verify_password(password: str, stored: str) -> bool:
         if scheme != "scrypt":
             return False
         digest = hashlib.scrypt(
-            password.encode(), salt=bytes.fromhex(salt_hex), n=int(n), r=int(r), p=int(p),
+            password.encode(),
+            salt=bytes.fromhex(salt_hex),
+            n=int(n),
+            r=int(r),
+            p=int(p),
             dklen=len(digest_hex) // 2,
         )
     except (ValueError, TypeError):
@@ -147,8 +151,13 @@ def audit(
     Never pass secrets (passwords, tokens, keys) in ``details``.
     """
     event = AuditEvent(
-        actor=actor, action=action, target=target, ip=ip, outcome=outcome,
-        details=details, comment=comment,
+        actor=actor,
+        action=action,
+        target=target,
+        ip=ip,
+        outcome=outcome,
+        details=details,
+        comment=comment,
     )
     session.add(event)
     session.flush()

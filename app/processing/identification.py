@@ -272,8 +272,12 @@ class ReferenceSet:
         per_type: dict[str, list[dict[str, Any]]] = {}
         for s in self.segments:
             per_type.setdefault(s.train_type, []).append(
-                {"speed_mps": s.speed_mps, "source": s.source, "duration_s": round(
-                    s.acc.size / self.params.fs_hz, 3), "n_bogies": s.n_bogies}
+                {
+                    "speed_mps": s.speed_mps,
+                    "source": s.source,
+                    "duration_s": round(s.acc.size / self.params.fs_hz, 3),
+                    "n_bogies": s.n_bogies,
+                }
             )
         return {
             "version": self.version,
@@ -290,14 +294,11 @@ class ReferenceSet:
             "params": self.params.as_dict(),
             "classes": self.classes,
             "separable": self.separable,
-            "segments": [
-                {k: v for k, v in asdict(s).items() if k != "acc"} for s in self.segments
-            ],
+            "segments": [{k: v for k, v in asdict(s).items() if k != "acc"} for s in self.segments],
         }
         buf = io.BytesIO()
         arrays = {f"seg{i}": s.acc for i, s in enumerate(self.segments)}
-        np.savez_compressed(buf, meta=np.frombuffer(json.dumps(meta).encode(), np.uint8),
-                            **arrays)
+        np.savez_compressed(buf, meta=np.frombuffer(json.dumps(meta).encode(), np.uint8), **arrays)
         return buf.getvalue()
 
     @classmethod
@@ -383,8 +384,11 @@ def _zero_phase_gain(f_hz: np.ndarray, params: IdentificationParams) -> np.ndarr
     g = 1.0 / (1.0 + (np.abs(f_hz) / params.lowpass_hz) ** (2 * params.filter_order))
     if params.highpass_hz:
         with np.errstate(divide="ignore"):
-            g = g / (1.0 + (params.highpass_hz / np.maximum(np.abs(f_hz), 1e-12))
-                     ** (2 * params.filter_order))
+            g = g / (
+                1.0
+                + (params.highpass_hz / np.maximum(np.abs(f_hz), 1e-12))
+                ** (2 * params.filter_order)
+            )
     return g
 
 
@@ -440,7 +444,8 @@ def preprocess(
         y = signal.sosfiltfilt(sos, x, padlen=_padlen(x.size, target, params))
     else:
         y_hi = signal.sosfiltfilt(
-            _sos(fs_hz, params.lowpass_hz, params.highpass_hz, params.filter_order), x,
+            _sos(fs_hz, params.lowpass_hz, params.highpass_hz, params.filter_order),
+            x,
             padlen=_padlen(x.size, fs_hz, params),
         )
         t_out = np.arange(math.floor((x.size - 1) * target / fs_hz) + 1) / target
@@ -504,8 +509,7 @@ def find_bogie_centres(
     sos = signal.butter(4, hp_hz, btype="highpass", fs=fs_hz, output="sos")
     hp = signal.sosfiltfilt(sos, a - np.mean(a))
     win = max(1, round(params.bogie_window_m / speed_mps * fs_hz))
-    env = uniform_filter1d(uniform_filter1d(hp * hp, win, mode="constant"), win,
-                           mode="constant")
+    env = uniform_filter1d(uniform_filter1d(hp * hp, win, mode="constant"), win, mode="constant")
     floor = float(np.percentile(env, 10))
     dist = max(1, round(params.min_bogie_spacing_m / speed_mps * fs_hz))
     height = max(params.bogie_rel_height * float(env.max()), 10.0 * floor)
@@ -569,8 +573,9 @@ def prepare_reference(
         end_s=end / fs,
         n_bogies=int(peaks.size),
         energy_fraction=kappa,
-        wheelbase_m=_wheelbase_m(impact_times(passage.acc_g, passage.fs_hz), passage.speed_mps,
-                                 params),
+        wheelbase_m=_wheelbase_m(
+            impact_times(passage.acc_g, passage.fs_hz), passage.speed_mps, params
+        ),
         source=passage.source,
     )
 
@@ -589,9 +594,16 @@ def _content_version(
     }
     h.update(json.dumps(head, sort_keys=True).encode())
     for s in segments:
-        h.update(json.dumps([s.train_type, round(s.speed_mps, 6), round(s.energy_fraction, 9),
-                             None if s.wheelbase_m is None else round(s.wheelbase_m, 6)]
-                            ).encode())
+        h.update(
+            json.dumps(
+                [
+                    s.train_type,
+                    round(s.speed_mps, 6),
+                    round(s.energy_fraction, 9),
+                    None if s.wheelbase_m is None else round(s.wheelbase_m, 6),
+                ]
+            ).encode()
+        )
         h.update(np.ascontiguousarray(s.acc, dtype="<f8").tobytes())
     return h.hexdigest()
 
@@ -635,8 +647,9 @@ def build_reference_set(
                 p = replace(p, acc_g=np.asarray(p.acc_g)[start:])
             seg = prepare_reference(p, params)
             if start:  # report the kept part on the original recording's time base
-                seg = replace(seg, start_s=seg.start_s + start / p.fs_hz,
-                              end_s=seg.end_s + start / p.fs_hz)
+                seg = replace(
+                    seg, start_s=seg.start_s + start / p.fs_hz, end_s=seg.end_s + start / p.fs_hz
+                )
         except (ReferenceError, ValueError) as err:
             if strict:
                 raise ReferenceError(f"{p.source or f'reference {i}'}: {err}") from err
@@ -649,16 +662,18 @@ def build_reference_set(
         raise ReferenceError("no usable reference passages")
     types = sorted({s.train_type for s in segments})
     used_classes = {t: class_map.get(t, t) for t in types}
-    multi = sorted({c for c in used_classes.values()
-                    if sum(1 for t in types if used_classes[t] == c) > 1})
+    multi = sorted(
+        {c for c in used_classes.values() if sum(1 for t in types if used_classes[t] == c) > 1}
+    )
     separable: dict[str, bool]
     if isinstance(separate_subtypes, bool):
         separable = dict.fromkeys(multi, separate_subtypes)
     elif separate_subtypes is not None:
         separable = {c: bool(separate_subtypes.get(c, False)) for c in multi}
     else:
-        provisional = ReferenceSet(tuple(segments), used_classes, dict.fromkeys(multi, False),
-                                   params)
+        provisional = ReferenceSet(
+            tuple(segments), used_classes, dict.fromkeys(multi, False), params
+        )
         separable = {c: _subtypes_separable(provisional, c) for c in multi}
     return ReferenceSet(tuple(segments), used_classes, separable, params, skipped=skipped)
 
@@ -676,8 +691,9 @@ def _subtypes_separable(refs: ReferenceSet, class_name: str) -> bool:
         # The kept part of the reference is the unknown here; its neighbours are zero padded so
         # the references of other lengths can slide fully over it.
         scores = _segment_scores(seg.acc, refs, exclude=i)
-        own = max(scores[j][0] for j in idx if j != i and refs.segments[j].train_type
-                  == seg.train_type)
+        own = max(
+            scores[j][0] for j in idx if j != i and refs.segments[j].train_type == seg.train_type
+        )
         other = max(scores[j][0] for j in idx if refs.segments[j].train_type != seg.train_type)
         if not (own >= thr > other):
             return False
@@ -749,13 +765,18 @@ def load_reference_dir(
                 speed_mps=speed,
                 source=f.name,
                 train_class=(str(meta["train_class"]).strip() or None)
-                if "train_class" in meta else None,
+                if "train_class" in meta
+                else None,
             )
         )
     try:
-        refs = build_reference_set(labelled, classes=classes, params=params,
-                                   separate_subtypes=separate_subtypes,
-                                   cut_transients=cut_transients)
+        refs = build_reference_set(
+            labelled,
+            classes=classes,
+            params=params,
+            separate_subtypes=separate_subtypes,
+            cut_transients=cut_transients,
+        )
     except ReferenceError as err:
         detail = "; ".join(f"{n}: {r}" for n, r in skipped[:5])
         raise ReferenceError(f"{root}: {err}" + (f" ({detail})" if detail else "")) from err
@@ -797,14 +818,22 @@ def _corr_plan(refs: ReferenceSet, n_unknown: int) -> dict[str, Any]:
             w[-1] = 1.0
         norms = np.sqrt((spec.real * spec.real + spec.imag * spec.imag) @ w / m)
         np.conj(spec, out=spec)
-        segs.append({
-            "conj": spec,
-            "inv_norm": (1.0 / norms).astype(np.float32)[:, None],
-            "lengths": lengths,
-            "kappa": s.energy_fraction,
-        })
-    plan = {"m": m, "offset": max_len - 1, "max_len": max_len, "fs_c": fs_c,
-            "speeds": speeds, "segs": segs}
+        segs.append(
+            {
+                "conj": spec,
+                "inv_norm": (1.0 / norms).astype(np.float32)[:, None],
+                "lengths": lengths,
+                "kappa": s.energy_fraction,
+            }
+        )
+    plan = {
+        "m": m,
+        "offset": max_len - 1,
+        "max_len": max_len,
+        "fs_c": fs_c,
+        "speeds": speeds,
+        "segs": segs,
+    }
     refs._cache[key] = plan
     return plan
 
@@ -961,8 +990,13 @@ def _scaled_reference(seg: ReferenceSegment, v: float, p: IdentificationParams) 
 
 
 def _exact_similarity(
-    u: np.ndarray, csum: np.ndarray, r: np.ndarray, kappa: float, lags: np.ndarray,
-    p: IdentificationParams, coverage: float = 1.0,
+    u: np.ndarray,
+    csum: np.ndarray,
+    r: np.ndarray,
+    kappa: float,
+    lags: np.ndarray,
+    p: IdentificationParams,
+    coverage: float = 1.0,
 ) -> np.ndarray:
     """Similarity of reference ``r`` placed at each of ``lags`` (samples) of ``u``, 1 kHz."""
     n, L = u.size, r.size
@@ -978,9 +1012,14 @@ def _exact_similarity(
 
 
 def _refine_exact(
-    u: np.ndarray, csum: np.ndarray, seg: ReferenceSegment, speeds: np.ndarray,
-    coarse: tuple[float, int, float, np.ndarray, np.ndarray], p: IdentificationParams,
-    coverage: float = 1.0, half_width: int = 2,
+    u: np.ndarray,
+    csum: np.ndarray,
+    seg: ReferenceSegment,
+    speeds: np.ndarray,
+    coarse: tuple[float, int, float, np.ndarray, np.ndarray],
+    p: IdentificationParams,
+    coverage: float = 1.0,
+    half_width: int = 2,
 ) -> tuple[float, float, float]:
     """Exact similarity at the processing rate around the batched optimum.
 
@@ -1042,8 +1081,18 @@ def _decide(
     best_type = max(pool, key=lambda t: per_type[t][0])
     best_sim, best_speed, best_off = per_type[best_type]
     if best_sim < p.type_threshold or not consistent(best_type):
-        return Identification(None, None, round(best_sim, 4), sims, None, refs.version,
-                              best_type, speeds, None, mismatch)
+        return Identification(
+            None,
+            None,
+            round(best_sim, 4),
+            sims,
+            None,
+            refs.version,
+            best_type,
+            speeds,
+            None,
+            mismatch,
+        )
     cls = refs.class_of(best_type)
     members = refs.members(cls)
     subtype = None
@@ -1056,19 +1105,30 @@ def _decide(
         above = [t for t in members if per_type[t][0] >= p.subtype_threshold and consistent(t)]
         if len(above) == 1:
             subtype = above[0]
-    return Identification(cls, subtype, round(best_sim, 4), sims, round(best_speed, 3),
-                          refs.version, best_type, speeds, round(best_off, 4), mismatch)
+    return Identification(
+        cls,
+        subtype,
+        round(best_sim, 4),
+        sims,
+        round(best_speed, 3),
+        refs.version,
+        best_type,
+        speeds,
+        round(best_off, 4),
+        mismatch,
+    )
 
 
 def _type_wheelbase(refs: ReferenceSet, train_type: str) -> float | None:
-    vals = [s.wheelbase_m for s in refs.segments
-            if s.train_type == train_type and s.wheelbase_m is not None]
+    vals = [
+        s.wheelbase_m
+        for s in refs.segments
+        if s.train_type == train_type and s.wheelbase_m is not None
+    ]
     return float(np.median(vals)) if vals else None
 
 
-def identify(
-    acc_g: np.ndarray, fs_hz: float, references: ReferenceSet
-) -> Identification:
+def identify(acc_g: np.ndarray, fs_hz: float, references: ReferenceSet) -> Identification:
     """Identify the train type and speed of one passage (paper section 5, Eqs. 12-14).
 
     Parameters
@@ -1142,8 +1202,7 @@ def similarity_curves(
 
     Returns a dict with ``"speed_mps"`` (grid) and one array per train type.
     """
-    u, coverage = _prepare_unknown(preprocess(acc_g, fs_hz, references.params),
-                                   references.params)
+    u, coverage = _prepare_unknown(preprocess(acc_g, fs_hz, references.params), references.params)
     scores = _segment_scores(u, references, coverage=coverage)
     out: dict[str, np.ndarray] = {"speed_mps": references.params.speed_grid()}
     for seg, (_, _, _, curve, _) in zip(references.segments, scores, strict=True):
@@ -1173,9 +1232,10 @@ def identify_loop(acc_g: np.ndarray, fs_hz: float, references: ReferenceSet) -> 
             lags = np.arange(-r.size + 1, n)
             lo = np.clip(lags, 0, n)
             hi = np.clip(lags + r.size, 0, n)
-            e = np.maximum(csum[hi] - csum[lo],
-                           max(p.coverage_tolerance * seg.energy_fraction, 1e-3) * csum[-1]
-                           * coverage)
+            e = np.maximum(
+                csum[hi] - csum[lo],
+                max(p.coverage_tolerance * seg.energy_fraction, 1e-3) * csum[-1] * coverage,
+            )
             sim = c / (np.sqrt(e) * np.linalg.norm(r))
             j = int(np.argmax(sim))
             curve[i] = sim[j]

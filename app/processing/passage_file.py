@@ -217,7 +217,8 @@ def read_passage(
             "invalid_argument", f"max_duration_s must be a positive number, not {max_duration_s!r}"
         )
     if max_samples is not None and (
-        isinstance(max_samples, bool) or not isinstance(max_samples, int | np.integer)
+        isinstance(max_samples, bool)
+        or not isinstance(max_samples, int | np.integer)
         or max_samples <= 0
     ):
         raise PassageFileError(
@@ -466,8 +467,11 @@ def _short(e: BaseException) -> str:
 def _npy_array(buf: bytes, what: str, limits: _Limits, *, max_count: int) -> np.ndarray:
     """Decode a whole .npy held in ``buf`` into a float64 array (any shape), bounded."""
     shape, dtype, offset = _npy_header(buf, what)
-    if dtype.hasobject or dtype.fields is not None or dtype.subdtype is not None or (
-        dtype.kind not in "fiu"
+    if (
+        dtype.hasobject
+        or dtype.fields is not None
+        or dtype.subdtype is not None
+        or (dtype.kind not in "fiu")
     ):
         raise PassageFileError(
             "bad_dtype",
@@ -527,8 +531,8 @@ def _read_npz_passage(data: bytes, limits: _Limits) -> _Parsed:
         ) from None
     if len(infos) > _MAX_NPZ_MEMBERS:
         raise PassageFileError(
-            "corrupt_npz", f"the .npz archive has {len(infos)} members; at most "
-            f"{_MAX_NPZ_MEMBERS} are accepted"
+            "corrupt_npz",
+            f"the .npz archive has {len(infos)} members; at most {_MAX_NPZ_MEMBERS} are accepted",
         )
     members: dict[str, zipfile.ZipInfo] = {}
     for info in infos:
@@ -582,8 +586,10 @@ def _read_npz_passage(data: bytes, limits: _Limits) -> _Parsed:
                     f"the .npz member 'fs_hz' must be a single number, not shape {arr.shape}",
                 )
             fs_sources.append(
-                ("the .npz field fs_hz", _parse_fs_value(repr(float(arr.ravel()[0])),
-                                                         "the .npz field fs_hz"))
+                (
+                    "the .npz field fs_hz",
+                    _parse_fs_value(repr(float(arr.ravel()[0])), "the .npz field fs_hz"),
+                )
             )
         elif lkey in _TIME_KEYS:
             t = load(key, limits.samples)
@@ -638,9 +644,7 @@ def _npz_scalar_text(
             try:
                 return value.decode("utf-8").strip()
             except UnicodeDecodeError:
-                raise PassageFileError(
-                    "bad_metadata", f"{what} is not valid UTF-8 text"
-                ) from None
+                raise PassageFileError("bad_metadata", f"{what} is not valid UTF-8 text") from None
         return str(value).strip()
     if dtype.kind in "fiu" and dtype.fields is None and dtype.subdtype is None:
         v = float(_npy_array(raw, what, limits, max_count=1).ravel()[0])
@@ -844,8 +848,10 @@ def _read_text_passage(data: bytes, limits: _Limits) -> _Parsed:
     fs_sources: list[tuple[str, float]] = []
     if "fs_hz" in metadata:
         fs_sources.append(
-            ("the metadata line '# fs_hz'",
-             _parse_fs_value(metadata["fs_hz"], "the metadata line '# fs_hz'"))
+            (
+                "the metadata line '# fs_hz'",
+                _parse_fs_value(metadata["fs_hz"], "the metadata line '# fs_hz'"),
+            )
         )
     if roles["time"] is not None:
         tcol = names[roles["time"]]
@@ -873,8 +879,7 @@ def _metadata_line(stripped: str, lineno: int, metadata: dict[str, str]) -> None
     if key in metadata and metadata[key] != value:
         raise PassageFileError(
             "bad_metadata",
-            f"line {lineno} sets '{key}' to {value!r} but it was already set to "
-            f"{metadata[key]!r}",
+            f"line {lineno} sets '{key}' to {value!r} but it was already set to {metadata[key]!r}",
         )
     metadata[key] = value
 
@@ -959,17 +964,22 @@ def _loadtxt(text: bytes, skip_lines: int, delimiter: str, ncols: int) -> np.nda
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # "input contained no data" for an empty body
             table = np.loadtxt(
-                io.BytesIO(text), delimiter=delimiter, dtype=np.float64, ndmin=2,
-                comments="#", encoding="utf-8", skiprows=skip_lines,
+                io.BytesIO(text),
+                delimiter=delimiter,
+                dtype=np.float64,
+                ndmin=2,
+                comments="#",
+                encoding="utf-8",
+                skiprows=skip_lines,
             )
     except ValueError as e:
-        _raise_first_bad_line(_after_lines(text, skip_lines), delimiter, ncols,
-                              skip_lines + 1, e)
+        _raise_first_bad_line(_after_lines(text, skip_lines), delimiter, ncols, skip_lines + 1, e)
     if table.size == 0:
         return np.empty((0, ncols))
     if table.shape[1] != ncols:
-        _raise_first_bad_line(_after_lines(text, skip_lines), delimiter, ncols,
-                              skip_lines + 1, None)
+        _raise_first_bad_line(
+            _after_lines(text, skip_lines), delimiter, ncols, skip_lines + 1, None
+        )
     return table
 
 
@@ -1007,9 +1017,7 @@ def _raise_first_bad_line(
                     "decimal number such as -0.125 or 1.5e-3",
                 )
     detail = f" ({_short(err)})" if err is not None else ""
-    raise PassageFileError(
-        "non_numeric", f"the sample rows could not be read as numbers{detail}"
-    )
+    raise PassageFileError("non_numeric", f"the sample rows could not be read as numbers{detail}")
 
 
 def _data_line_number(body: bytes, row: int, first_lineno: int) -> int:
@@ -1025,6 +1033,7 @@ def _data_line_number(body: bytes, row: int, first_lineno: int) -> int:
 
 def _fs_from_time(t_s: np.ndarray, name: str, line_of: object) -> float:
     """Sample rate from a time column that must advance in regular steps."""
+
     def where(i: int) -> str:
         return line_of(i) if callable(line_of) else f"sample {i}"
 

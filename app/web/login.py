@@ -38,8 +38,13 @@ def _safe_next(target: str) -> str:
 
 
 def _login_page(
-    request: Request, next: str, error: str | None, *, status_code: int = 200,
-    headers: dict[str, str] | None = None, fresh_token: bool = False,
+    request: Request,
+    next: str,
+    error: str | None,
+    *,
+    status_code: int = 200,
+    headers: dict[str, str] | None = None,
+    fresh_token: bool = False,
 ) -> Response:
     """The sign-in form with a login-CSRF token, and the cookie holding the same token.
 
@@ -50,13 +55,20 @@ def _login_page(
     current = request.cookies.get(LOGIN_CSRF_COOKIE, "")
     token = current if _TOKEN_RE.match(current) and not fresh_token else secrets.token_urlsafe(32)
     response = templates.TemplateResponse(
-        request, "login.html",
+        request,
+        "login.html",
         {"next": _safe_next(next), "error": error, "nav": "login", "csrf_token": token},
-        status_code=status_code, headers=headers,
+        status_code=status_code,
+        headers=headers,
     )
     response.set_cookie(
-        LOGIN_CSRF_COOKIE, token, max_age=LOGIN_CSRF_MAX_AGE_S, httponly=True,
-        secure=request.app.state.settings.cookie_secure, samesite="strict", path="/login",
+        LOGIN_CSRF_COOKIE,
+        token,
+        max_age=LOGIN_CSRF_MAX_AGE_S,
+        httponly=True,
+        secure=request.app.state.settings.cookie_secure,
+        samesite="strict",
+        path="/login",
     )
     return response
 
@@ -91,12 +103,20 @@ def login(
         return _login_page(request, next, exc.detail, status_code=exc.status, headers=exc.headers)
     response = RedirectResponse(_safe_next(next), status_code=303)
     response.set_cookie(
-        SESSION_COOKIE, token, max_age=int(lifetime.total_seconds()), httponly=True,
-        secure=settings.cookie_secure, samesite="lax", path="/",
+        SESSION_COOKIE,
+        token,
+        max_age=int(lifetime.total_seconds()),
+        httponly=True,
+        secure=settings.cookie_secure,
+        samesite="lax",
+        path="/",
     )
     # One token per signed-out period: the next sign-in form gets a new one.
     response.delete_cookie(
-        LOGIN_CSRF_COOKIE, path="/login", secure=settings.cookie_secure, httponly=True,
+        LOGIN_CSRF_COOKIE,
+        path="/login",
+        secure=settings.cookie_secure,
+        httponly=True,
         samesite="strict",
     )
     return response
@@ -118,8 +138,7 @@ def logout(request: Request, principal: ViewerDep) -> RedirectResponse:
 @router.get("/session/csrf")
 def csrf_token(principal: ViewerDep) -> dict[str, str | None]:
     """The CSRF token of the signed-in browser session, for the dashboard's fetch calls."""
-    return {"csrf_token": principal.csrf_token, "username": principal.name,
-            "role": principal.role}
+    return {"csrf_token": principal.csrf_token, "username": principal.name, "role": principal.role}
 
 
 def install_login_redirect(app: FastAPI) -> None:

@@ -235,9 +235,7 @@ def _default_title(result: PassageResult) -> str:
     return passage_title(result, len(result.axles), len(result.bogies))
 
 
-def passage_title(
-    indicators: Any, n_axles: int, n_bogies: int, lead: str | None = None
-) -> str:
+def passage_title(indicators: Any, n_axles: int, n_bogies: int, lead: str | None = None) -> str:
     """One-line figure title from anything with ``speed_mps``, ``speed_source``,
     ``train_type``, ``max_disp_mm`` and ``cutoff_hz`` (a fresh or a stored result)."""
     parts = [lead] if lead else []

@@ -54,14 +54,27 @@ PassageIdPath = Annotated[int, Path(ge=1, le=2**63 - 1)]
 
 
 def _set_flash(
-    response: Response, request: Request, path: str, kind: str, text: str,
+    response: Response,
+    request: Request,
+    path: str,
+    kind: str,
+    text: str,
     form: dict[str, str] | None = None,
 ) -> None:
-    value = json.dumps({"kind": kind, "text": text[:FLASH_MAX_CHARS],
-                        "form": {k: v[:64] for k, v in (form or {}).items() if k in FORM_KEYS}})
+    value = json.dumps(
+        {
+            "kind": kind,
+            "text": text[:FLASH_MAX_CHARS],
+            "form": {k: v[:64] for k, v in (form or {}).items() if k in FORM_KEYS},
+        }
+    )
     response.set_cookie(
-        FLASH_COOKIE, base64.urlsafe_b64encode(value.encode()).decode(),
-        max_age=FLASH_MAX_AGE_S, path=path, httponly=True, samesite="lax",
+        FLASH_COOKIE,
+        base64.urlsafe_b64encode(value.encode()).decode(),
+        max_age=FLASH_MAX_AGE_S,
+        path=path,
+        httponly=True,
+        samesite="lax",
         secure=request.app.state.settings.cookie_secure,
     )
 
@@ -90,14 +103,21 @@ def clear_flash(request: Request, response: Response) -> Response:
     """Shown once: a page that displayed the message deletes the cookie."""
     if FLASH_COOKIE in request.cookies:
         response.delete_cookie(
-            FLASH_COOKIE, path=request.url.path, httponly=True, samesite="lax",
+            FLASH_COOKIE,
+            path=request.url.path,
+            httponly=True,
+            samesite="lax",
             secure=request.app.state.settings.cookie_secure,
         )
     return response
 
 
 def _back(
-    request: Request, path: str, kind: str, text: str, anchor: str = "",
+    request: Request,
+    path: str,
+    kind: str,
+    text: str,
+    anchor: str = "",
     form: dict[str, str] | None = None,
 ) -> Response:
     response = RedirectResponse(path + anchor, status_code=303)
@@ -126,14 +146,18 @@ def passage_context(
 ) -> dict[str, Any]:
     """What the passage page's reference panel needs."""
     label = next(
-        (r for r in refs_repo.list_references(session, passage.crossing_id)
-         if r.passage_id == passage.id),
+        (
+            r
+            for r in refs_repo.list_references(session, passage.crossing_id)
+            if r.passage_id == passage.id
+        ),
         None,
     )
     return {
         "ref_label": label,
         "ref_class": refs_repo.effective_label(label.train_type, label.train_subtype)[1]
-        if label else None,
+        if label
+        else None,
         "ref_can_label": can_label(request),
         "ref_types": TRAIN_TYPES,
         "ref_speed": _speed_default(result),
@@ -146,9 +170,15 @@ def passage_context(
 def crossing_context(request: Request, session: Session, crossing: Crossing) -> dict[str, Any]:
     """What the crossing page's References section needs."""
     rows = refs_repo.list_references(session, crossing.id)
-    found = session.execute(
-        select(Passage.id, Passage.recorded_at).where(Passage.id.in_([r.passage_id for r in rows]))
-    ) if rows else []
+    found = (
+        session.execute(
+            select(Passage.id, Passage.recorded_at).where(
+                Passage.id.in_([r.passage_id for r in rows])
+            )
+        )
+        if rows
+        else []
+    )
     recorded = {pid: at for pid, at in found}
     refs = [
         {
@@ -180,8 +210,10 @@ def _validation_message(err: ValidationError) -> str:
         field = _FIELD_NAMES.get(str(e["loc"][0]) if e["loc"] else "", "Input")
         msg = e["msg"]
         if e["type"] == "string_pattern_mismatch":
-            msg = ("use letters, digits, space and _ . / + - (starting with a letter or digit, "
-                   "up to 64 characters)")
+            msg = (
+                "use letters, digits, space and _ . / + - (starting with a letter or digit, "
+                "up to 64 characters)"
+            )
         parts.append(f"{field}: {msg}")
     return "; ".join(parts)
 
@@ -201,8 +233,12 @@ def label_from_page(
     speed_mps: Annotated[str, Form(max_length=32)] = "",
 ) -> Response:
     """Label the passage as a reference (``POST /api/v1/crossings/{code}/references``)."""
-    entered = {"train_type": train_type, "train_type_other": train_type_other,
-               "train_subtype": train_subtype, "speed_mps": speed_mps}
+    entered = {
+        "train_type": train_type,
+        "train_type_other": train_type_other,
+        "train_subtype": train_subtype,
+        "speed_mps": speed_mps,
+    }
     _passage, crossing = _passage_crossing(read, passage_id)
     # Plain values only: the API handler rolls the read session back (expiring the rows).
     page, code = f"/passages/{passage_id}", crossing.code
@@ -210,35 +246,53 @@ def label_from_page(
     chosen = train_type.strip()
     kind = train_type_other.strip() if chosen in ("", "other") else chosen
     if not kind:
-        return _back(request, page, "error",
-                     "Train type: choose one, or choose “other” and type it.", "#reference",
-                     entered)
+        return _back(
+            request,
+            page,
+            "error",
+            "Train type: choose one, or choose “other” and type it.",
+            "#reference",
+            entered,
+        )
     speed: float | None = None
     if speed_mps.strip():
         try:
             speed = float(speed_mps.strip().replace(",", "."))
         except ValueError:
-            return _back(request, page, "error",
-                         f"Speed: not a number of m/s: {speed_mps.strip()!r}", "#reference",
-                         entered)
+            return _back(
+                request,
+                page,
+                "error",
+                f"Speed: not a number of m/s: {speed_mps.strip()!r}",
+                "#reference",
+                entered,
+            )
     try:
         body = references_api.ReferenceCreate(
-            passage_id=passage_id, train_type=kind,
-            train_subtype=train_subtype.strip() or None, speed_mps=speed,
+            passage_id=passage_id,
+            train_type=kind,
+            train_subtype=train_subtype.strip() or None,
+            speed_mps=speed,
         )
     except ValidationError as err:
-        return _back(request, page, "error", _validation_message(err), "#reference",
-                     entered)
+        return _back(request, page, "error", _validation_message(err), "#reference", entered)
     try:
         ref = references_api.label_reference(
-            code=code, body=body, read=read, session=session, store=store, settings=settings,
+            code=code,
+            body=body,
+            read=read,
+            session=session,
+            store=store,
+            settings=settings,
             who=who,
         )
     except ProblemError as exc:
         return _back(request, page, "error", exc.detail, "#reference", entered)
     what = ref.train_type + (f" / {ref.train_subtype}" if ref.train_subtype else "")
     return _back(
-        request, page, "ok",
+        request,
+        page,
+        "ok",
         f"Passage {passage_id} is now reference {ref.id} of {code}: {what} (class "
         f"{ref.train_class}) at {ref.speed_mps:.1f} m/s. New passages are identified against "
         "it; passages stored before keep their result until the crossing is re-identified.",
@@ -260,9 +314,13 @@ def remove_from_page(
     row = refs_repo.get_reference(session, crossing.id, reference_id)
     # The form names the label it showed; one of another passage is not this page's to remove.
     if row is None or row.passage_id != passage.id:
-        return _back(request, page, "error",
-                     f"Reference {reference_id} is not a label of passage {passage.id}.",
-                     "#reference")
+        return _back(
+            request,
+            page,
+            "error",
+            f"Reference {reference_id} is not a label of passage {passage.id}.",
+            "#reference",
+        )
     was_active = row.active
     try:
         references_api.deactivate_reference(
@@ -270,9 +328,12 @@ def remove_from_page(
         )
     except ProblemError as exc:
         return _back(request, page, "error", exc.detail, "#reference")
-    text = (f"Reference {reference_id} removed: new passages of {crossing.code} are no longer "
-            "identified against this passage." if was_active
-            else f"Reference {reference_id} was already removed.")
+    text = (
+        f"Reference {reference_id} removed: new passages of {crossing.code} are no longer "
+        "identified against this passage."
+        if was_active
+        else f"Reference {reference_id} was already removed."
+    )
     return _back(request, page, "ok", text, "#reference")
 
 
@@ -292,9 +353,13 @@ def reprocess_from_page(
         raise HTTPException(404, f"no crossing {code!r}")
     page = f"/crossings/{crossing.code}"
     if confirm != "yes":
-        return _back(request, page, "error",
-                     "Nothing queued: tick the box to confirm re-analysing every passage.",
-                     "#references")
+        return _back(
+            request,
+            page,
+            "error",
+            "Nothing queued: tick the box to confirm re-analysing every passage.",
+            "#references",
+        )
     try:
         out = crossings_api.reprocess(
             code=crossing.code, session=session, settings=settings, who=who
@@ -302,7 +367,9 @@ def reprocess_from_page(
     except ProblemError as exc:
         return _back(request, page, "error", exc.detail, "#references")
     return _back(
-        request, page, "ok",
+        request,
+        page,
+        "ok",
         f"{out.enqueued} passages of {crossing.code} queued for analysis with the current "
         f"references ({out.skipped} already queued). Results update as the worker goes.",
         "#references",

@@ -225,8 +225,14 @@ def passage_page(request: Request, passage_id: int, session: ReadSession) -> HTM
             PassageResult.passage_id == p.id, PassageResult.is_current.is_(True)
         )
     )
-    page = _page(request, "passage.html", p=p, c=c, r=r,
-                 **reference_forms.passage_context(request, session, p, r))
+    page = _page(
+        request,
+        "passage.html",
+        p=p,
+        c=c,
+        r=r,
+        **reference_forms.passage_context(request, session, p, r),
+    )
     return reference_forms.clear_flash(request, page)
 
 
@@ -255,8 +261,13 @@ def _alert_action(
     # Who acted is the signed-in user (engineer or admin), never a free-text field.
     try:
         q.change_alert(session, alert_id, action, who.name[:128], comment.strip() or None)
-        users_repo.audit(session, who.actor, f"alert.{action}", target=f"alert:{alert_id}",
-                         comment=comment.strip() or None)
+        users_repo.audit(
+            session,
+            who.actor,
+            f"alert.{action}",
+            target=f"alert:{alert_id}",
+            comment=comment.strip() or None,
+        )
         session.commit()
     except LookupError:
         raise HTTPException(404, f"no alert {alert_id}") from None

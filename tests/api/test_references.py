@@ -56,7 +56,9 @@ def tok(api: Api) -> dict[str, dict[str, str]]:
 
 def _upload(api: Api, data: bytes, code: str = CODE, minute: int = 0) -> int:
     r = api.upload(
-        data, "application/octet-stream", code=code,
+        data,
+        "application/octet-stream",
+        code=code,
         params={"recorded_at": f"2024-05-01T12:{minute:02d}:00Z"},
     )
     assert r.status_code == 202, r.text
@@ -102,8 +104,9 @@ def test_label_list_deactivate_and_audit(api: Api, tok, files) -> None:
     assert (event.actor, event.target) == ("user:engineer", f"reference:{ref['id']}")
     assert event.details["passage_id"] == pid and event.details["train_type"] == "X2"
 
-    r = api.client.delete(f"/api/v1/crossings/{CODE}/references/{ref['id']}",
-                          headers=tok["engineer"])
+    r = api.client.delete(
+        f"/api/v1/crossings/{CODE}/references/{ref['id']}", headers=tok["engineer"]
+    )
     assert r.status_code == 200, r.text
     gone = r.json()
     assert gone["active"] is False and gone["deactivated_by"] == "user:engineer"
@@ -113,13 +116,20 @@ def test_label_list_deactivate_and_audit(api: Api, tok, files) -> None:
     (event,) = _audit(api, "reference.deactivate")
     assert event.target == f"reference:{ref['id']}"
     # Deactivating again changes nothing (and is not audited twice).
-    r = api.client.delete(f"/api/v1/crossings/{CODE}/references/{ref['id']}",
-                          headers=tok["engineer"])
+    r = api.client.delete(
+        f"/api/v1/crossings/{CODE}/references/{ref['id']}", headers=tok["engineer"]
+    )
     assert r.status_code == 200 and r.json()["deactivated_at"] == gone["deactivated_at"]
     assert len(_audit(api, "reference.deactivate")) == 1
     # The passage can be labelled again (a new label; the old one stays on record).
-    r = _label(api, tok["engineer"], passage_id=pid, train_type="X2/X31", train_subtype="X2",
-               speed_mps=X2_SPEED)
+    r = _label(
+        api,
+        tok["engineer"],
+        passage_id=pid,
+        train_type="X2/X31",
+        train_subtype="X2",
+        speed_mps=X2_SPEED,
+    )
     assert r.status_code == 201, r.text
     assert r.json()["id"] != ref["id"] and r.json()["train_class"] == "X2/X31"
     assert len(_refs(api, include_inactive="true")) == 2 and len(_refs(api)) == 1
@@ -139,8 +149,11 @@ def test_role_refusals(api: Api, tok, files) -> None:
     _problem(api.client.delete(url, headers=tok["viewer"]), 403, "insufficient_role")
     _problem(api.client.delete(url, headers=tok["gateway"]), 403, "gateway_key_forbidden")
     _problem(api.client.delete(url), 401, "not_authenticated")
-    _problem(api.client.get(f"/api/v1/crossings/{CODE}/references", headers=tok["gateway"]),
-             403, "gateway_key_forbidden")
+    _problem(
+        api.client.get(f"/api/v1/crossings/{CODE}/references", headers=tok["gateway"]),
+        403,
+        "gateway_key_forbidden",
+    )
     assert [x["active"] for x in _refs(api)] == [True]
 
 
@@ -151,7 +164,8 @@ def test_label_refusals(api: Api, tok, files) -> None:
     pid = _upload(api, files["x2"])
     # The gateway key is scoped to CODE only: upload to OTHER as the admin.
     r = api.client.post(
-        f"/api/v1/crossings/{OTHER}/passages", content=files["x2_b"],
+        f"/api/v1/crossings/{OTHER}/passages",
+        content=files["x2_b"],
         headers={**ADMIN, "Content-Type": "application/octet-stream"},
     )
     assert r.status_code == 202, r.text
@@ -190,8 +204,11 @@ def test_label_refusals(api: Api, tok, files) -> None:
     assert (r.json()["speed_mps"], r.json()["speed_source"]) == (38.0, "file")
     # Labelled twice; the same label in another class.
     _problem(_label(api, eng, passage_id=meta_pid, **ok), 409, "already_labelled")
-    _problem(_label(api, eng, passage_id=pid, train_type="X2", train_subtype="X2",
-                    speed_mps=X2_SPEED), 409, "label_conflict")
+    _problem(
+        _label(api, eng, passage_id=pid, train_type="X2", train_subtype="X2", speed_mps=X2_SPEED),
+        409,
+        "label_conflict",
+    )
     # Raw file gone from the store.
     with api.client.app.state.session_factory() as s:  # type: ignore[attr-defined]
         from app.db.models import Passage
@@ -202,10 +219,16 @@ def test_label_refusals(api: Api, tok, files) -> None:
     assert len(_refs(api, include_inactive="true")) == 1
     # Deactivation: unknown id, or an id of another crossing.
     ref_id = _refs(api)[0]["id"]
-    _problem(api.client.delete(f"/api/v1/crossings/{CODE}/references/{ref_id + 100}",
-                               headers=eng), 404, "unknown_reference")
-    _problem(api.client.delete(f"/api/v1/crossings/{OTHER}/references/{ref_id}",
-                               headers=eng), 404, "unknown_reference")
+    _problem(
+        api.client.delete(f"/api/v1/crossings/{CODE}/references/{ref_id + 100}", headers=eng),
+        404,
+        "unknown_reference",
+    )
+    _problem(
+        api.client.delete(f"/api/v1/crossings/{OTHER}/references/{ref_id}", headers=eng),
+        404,
+        "unknown_reference",
+    )
     _problem(api.client.get("/api/v1/crossings/NOPE-1/references"), 404, "unknown_crossing")
     assert [x["active"] for x in _refs(api)] == [True]
 
@@ -214,7 +237,10 @@ def _run_worker(api: Api, caplog) -> None:
     cfg = WorkerConfig(
         database_url=api.settings.database_url,
         store_dir=str(api.settings.effective_store_dir),
-        exit_when_idle=True, lease_s=60, job_timeout_s=0, job_memory_mb=0,
+        exit_when_idle=True,
+        lease_s=60,
+        job_timeout_s=0,
+        job_memory_mb=0,
     )
     with caplog.at_level(logging.INFO, logger="crossmon.worker"):
         Worker(cfg).run()
@@ -270,7 +296,8 @@ def test_worker_reference_cache_follows_the_labels(api: Api, tok, files, worker_
     eng = tok["engineer"]
     store_dir = str(api.settings.effective_store_dir)
     ctx = SimpleNamespace(
-        resources={}, config=SimpleNamespace(store_dir=store_dir),
+        resources={},
+        config=SimpleNamespace(store_dir=store_dir),
         reading=api.client.app.state.read_session_factory,  # type: ignore[attr-defined]
     )
     assert jobs._references(ctx, CODE) is None  # no labels, no directory

@@ -41,8 +41,14 @@ def _add(
         s.flush()
         s.add(
             ResultRow(
-                passage_id=p.id, algorithm_version="v-test", is_current=current, status=status,
-                fs_hz=20000.0, duration_s=3.0, peak_acc_g=5.0, params=params,
+                passage_id=p.id,
+                algorithm_version="v-test",
+                is_current=current,
+                status=status,
+                fs_hz=20000.0,
+                duration_s=3.0,
+                peak_acc_g=5.0,
+                params=params,
             )
         )
         return p.id

@@ -57,7 +57,8 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict]:
         key = r.json()["key"]
         r = httpx.post(
             base + "/api/v1/users",
-            json={"username": USER, "password": PASSWORD, "role": "engineer"}, headers=admin,
+            json={"username": USER, "password": PASSWORD, "role": "engineer"},
+            headers=admin,
         )
         r.raise_for_status()
         yield {"base": base, "key": key, "data": data}

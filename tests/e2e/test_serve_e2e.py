@@ -61,8 +61,16 @@ def test_one_command_run_upload_to_done(tmp_path):
         )
         assert key.startswith("cmk_")
         # Reads need a viewer; the gateway key reads nothing (issue 6). A viewer from the CLI.
-        cli("user", "create", "ops", "--role", "viewer", "--data-dir", str(data_dir),
-            env={"CROSSMON_NEW_PASSWORD": "ops-password-1"})
+        cli(
+            "user",
+            "create",
+            "ops",
+            "--role",
+            "viewer",
+            "--data-dir",
+            str(data_dir),
+            env={"CROSSMON_NEW_PASSWORD": "ops-password-1"},
+        )
         viewer = cli("user", "token", "ops", "--data-dir", str(data_dir)).strip().splitlines()[-1]
         assert viewer.startswith("cms_")
         data = _synthetic_file()

@@ -28,8 +28,13 @@ def _labelled(p: syn.SyntheticPassage, name: str) -> ident.LabelledPassage:
 
 @pytest.fixture(scope="module")
 def ref_passages() -> list[syn.SyntheticPassage]:
-    specs = [("X2", 33.0, 1), ("X2", 47.0, 2), ("X31", 36.0, 3), ("X31", 51.0, 4),
-             ("freight", 30.0, 5)]
+    specs = [
+        ("X2", 33.0, 1),
+        ("X2", 47.0, 2),
+        ("X31", 36.0, 3),
+        ("X31", 51.0, 4),
+        ("freight", 30.0, 5),
+    ]
     return [_passage(t, v, s) for t, v, s in specs]
 
 
@@ -88,7 +93,8 @@ def test_uncut_wake_up_remains_do_not_hide_the_train(ref_passages, refs):
     assert guarded.train_type == "X2/X31" and guarded.best_type == "X31"
     assert abs(guarded.speed_mps - 40.0) < 0.2
     unguarded = ident.build_reference_set(
-        [_labelled(q, f"ref{i}") for i, q in enumerate(ref_passages)], cut_transients=False,
+        [_labelled(q, f"ref{i}") for i, q in enumerate(ref_passages)],
+        cut_transients=False,
         params=ident.IdentificationParams(onset_guard=False),
     )
     assert ident.identify(p.acc_g, p.fs_hz, unguarded).similarity < guarded.similarity - 0.1
@@ -118,8 +124,9 @@ def test_pipeline_falls_back_to_estimated_speed_without_a_match(refs):
     from app.processing.passage_file import Recording
 
     fs = 5000.0  # the pipeline's reconstruction wants more than the identification
-    p = syn.simulate_passage("regional", 38.0, track=SOFT, noise=syn.NoiseParams(), seed=31,
-                             fs_hz=fs)
+    p = syn.simulate_passage(
+        "regional", 38.0, track=SOFT, noise=syn.NoiseParams(), seed=31, fs_hz=fs
+    )
     rec = Recording(acc_g=p.acc_g, fs_hz=p.fs_hz, format="npy")
     result = pipeline.analyse_passage(rec, references=refs)
     assert result.status == "ok", result.reject_reason
@@ -129,8 +136,9 @@ def test_pipeline_falls_back_to_estimated_speed_without_a_match(refs):
     assert result.reference_set_version == refs.version
     # ... and a matching passage takes the identified speed.
     q = syn.simulate_passage("X2", 38.0, track=SOFT, noise=syn.NoiseParams(), seed=32, fs_hz=fs)
-    matched = pipeline.analyse_passage(Recording(acc_g=q.acc_g, fs_hz=q.fs_hz, format="npy"),
-                                       references=refs)
+    matched = pipeline.analyse_passage(
+        Recording(acc_g=q.acc_g, fs_hz=q.fs_hz, format="npy"), references=refs
+    )
     assert matched.speed_source == "identified"
     assert matched.train_type == "X2/X31"
     assert abs(matched.speed_mps - 38.0) / 38.0 < 0.01
@@ -145,7 +153,8 @@ def test_a_short_reference_does_not_match_part_of_a_long_train(ref_passages):
     res = ident.identify(x2.acc_g, x2.fs_hz, refs)
     assert res.train_type is None
     loose = ident.build_reference_set(
-        [_labelled(regional, "r")], cut_transients=False,
+        [_labelled(regional, "r")],
+        cut_transients=False,
         params=ident.IdentificationParams(coverage_tolerance=0.0),
     )
     assert ident.identify(x2.acc_g, x2.fs_hz, loose).similarity > res.similarity + 0.2
@@ -159,10 +168,12 @@ def test_subtypes_separate_only_where_allowed(ref_passages, refs):
     # Two references per subtype are few: a lower subtype threshold keeps the test about the
     # rule (one member above it -> subtype; separation off -> none), not about its level.
     params = ident.IdentificationParams(subtype_threshold=0.90)
-    forced = ident.build_reference_set(labelled, cut_transients=False, separate_subtypes=True,
-                                       params=params)
-    never = ident.build_reference_set(labelled, cut_transients=False, separate_subtypes=False,
-                                      params=params)
+    forced = ident.build_reference_set(
+        labelled, cut_transients=False, separate_subtypes=True, params=params
+    )
+    never = ident.build_reference_set(
+        labelled, cut_transients=False, separate_subtypes=False, params=params
+    )
     res = ident.identify(p.acc_g, p.fs_hz, forced)
     assert res.similarities["X31"] >= 0.90 > res.similarities["X2"]
     assert res.train_subtype == "X31"
@@ -175,7 +186,9 @@ def test_subtypes_separate_only_where_allowed(ref_passages, refs):
 def test_subtype_from_the_wheelbase_check(ref_passages):
     labelled = [_labelled(q, f"ref{i}") for i, q in enumerate(ref_passages)]
     refs = ident.build_reference_set(
-        labelled, cut_transients=False, separate_subtypes=False,
+        labelled,
+        cut_transients=False,
+        separate_subtypes=False,
         params=ident.IdentificationParams(subtype_rule="wheelbase"),
     )
     for train, v, seed in (("X2", 29.0, 101), ("X31", 52.5, 102)):
@@ -192,7 +205,8 @@ def test_batched_correlation_matches_the_plain_loop(ref_passages):
     params = ident.IdentificationParams(speed_step_mps=0.4)
     refs = ident.build_reference_set(
         [_labelled(q, f"ref{i}") for i, q in enumerate(ref_passages[1:3])],
-        cut_transients=False, params=params,
+        cut_transients=False,
+        params=params,
     )
     p = _passage("X2", 38.8, 61, track=STIFF)
     fast = ident.identify(p.acc_g, p.fs_hz, refs)
@@ -216,8 +230,11 @@ def test_reference_set_version_and_serialisation(ref_passages, refs):
     assert ident.identify(p.acc_g, p.fs_hz, back) == ident.identify(p.acc_g, p.fs_hz, refs)
     with pytest.raises(ValueError, match="version"):
         ident.ReferenceSet(
-            segments=refs.segments[:-1], classes=refs.classes, separable=refs.separable,
-            params=refs.params, version=refs.version,
+            segments=refs.segments[:-1],
+            classes=refs.classes,
+            separable=refs.separable,
+            params=refs.params,
+            version=refs.version,
         )
 
 

@@ -300,8 +300,9 @@ def test_explicit_fs_contradicting_file_is_an_error() -> None:
     expect_error(
         npz_bytes(acc_g=signal(), fs_hz=FS), "fs_conflict", "fs_hz", "1000 Hz", fs_hz=1000.0
     )
-    expect_error(csv_bytes(signal(), fs_hz=None, time="t_s"), "fs_conflict", "time column",
-                 fs_hz=3000.0)
+    expect_error(
+        csv_bytes(signal(), fs_hz=None, time="t_s"), "fs_conflict", "time column", fs_hz=3000.0
+    )
 
 
 def test_metadata_contradicting_time_column() -> None:
@@ -325,8 +326,9 @@ def test_irregular_time_column() -> None:
 
 
 def test_unknown_unit() -> None:
-    expect_error(csv_bytes(signal(), meta={"unit": "mg"}, column="acc"), "unknown_unit",
-                 "'mg'", "m/s")
+    expect_error(
+        csv_bytes(signal(), meta={"unit": "mg"}, column="acc"), "unknown_unit", "'mg'", "m/s"
+    )
     expect_error(csv_bytes(signal(), column="acc_ms2"), "unknown_unit", "acc_ms2", "acc_g")
 
 
@@ -345,8 +347,12 @@ def test_bad_header() -> None:
 
 def test_bad_metadata() -> None:
     expect_error(csv_bytes(signal(), meta={"speed_mps": "fast"}), "bad_metadata", "speed_mps")
-    expect_error(csv_bytes(signal(), meta={"recorded_at": "yesterday"}), "bad_metadata",
-                 "recorded_at", "ISO 8601")
+    expect_error(
+        csv_bytes(signal(), meta={"recorded_at": "yesterday"}),
+        "bad_metadata",
+        "recorded_at",
+        "ISO 8601",
+    )
     data = b"# crossing: A\n# crossing: B\n" + csv_bytes(signal())
     expect_error(data, "bad_metadata", "line 2", "crossing")
     expect_error(b"# x: " + b"y" * 5000 + b"\nacc_g\n1\n", "bad_metadata", "line 1", "characters")
@@ -369,8 +375,14 @@ def test_longer_than_maximum() -> None:
 
 
 def test_too_many_samples() -> None:
-    expect_error(npy_bytes(np.zeros(N)), "too_many_samples", "3000 samples", "2500",
-                 fs_hz=FS, max_samples=2500)
+    expect_error(
+        npy_bytes(np.zeros(N)),
+        "too_many_samples",
+        "3000 samples",
+        "2500",
+        fs_hz=FS,
+        max_samples=2500,
+    )
     expect_error(csv_bytes(signal()), "too_many_samples", "2500", max_samples=2500)
 
 

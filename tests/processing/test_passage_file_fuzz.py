@@ -121,8 +121,22 @@ def mutated(draw: st.DrawFn) -> bytes:
         elif op == "flip":
             data[i] ^= 1 << draw(st.integers(0, 7))
         elif op == "set":
-            data[i] = draw(st.sampled_from([0, 0xFF, 0x7F, ord(","), ord("\n"), ord("#"),
-                                            ord("e"), ord("-"), ord("."), ord("9")]))
+            data[i] = draw(
+                st.sampled_from(
+                    [
+                        0,
+                        0xFF,
+                        0x7F,
+                        ord(","),
+                        ord("\n"),
+                        ord("#"),
+                        ord("e"),
+                        ord("-"),
+                        ord("."),
+                        ord("9"),
+                    ]
+                )
+            )
         elif op == "insert":
             data[i:i] = draw(st.binary(min_size=1, max_size=32))
         elif op == "delete":
@@ -137,12 +151,43 @@ def mutated(draw: st.DrawFn) -> bytes:
 
 
 _TOKENS = [
-    "# fs_hz: 2000", "# fs_hz: 0", "# fs_hz: -1", "# fs_hz: nan", "# fs_hz: 1e9",
-    "# unit: g", "# unit: m/s^2", "# unit: furlong", "# speed_mps: x",
-    "# recorded_at: 2017-10-02T08:14:00Z", "# recorded_at: never", "# : :", "#",
-    "t_s,acc_g", "acc_g", "acc_mps2", "t_s\tacc_g", "time_ms,acc", "acc_g,acc_g", "a;b",
-    "0.0005,1.5", "1.5", "-2e-3", "nan", "inf", "", ",", "\t", "1,2,3", "1e999", '"1.0"',
-    "0.001,1", "0.0005,", "\ufeff", "\r", "１", "1_000",
+    "# fs_hz: 2000",
+    "# fs_hz: 0",
+    "# fs_hz: -1",
+    "# fs_hz: nan",
+    "# fs_hz: 1e9",
+    "# unit: g",
+    "# unit: m/s^2",
+    "# unit: furlong",
+    "# speed_mps: x",
+    "# recorded_at: 2017-10-02T08:14:00Z",
+    "# recorded_at: never",
+    "# : :",
+    "#",
+    "t_s,acc_g",
+    "acc_g",
+    "acc_mps2",
+    "t_s\tacc_g",
+    "time_ms,acc",
+    "acc_g,acc_g",
+    "a;b",
+    "0.0005,1.5",
+    "1.5",
+    "-2e-3",
+    "nan",
+    "inf",
+    "",
+    ",",
+    "\t",
+    "1,2,3",
+    "1e999",
+    '"1.0"',
+    "0.001,1",
+    "0.0005,",
+    "\ufeff",
+    "\r",
+    "１",
+    "1_000",
 ]
 
 
@@ -161,26 +206,68 @@ def text_grammar(draw: st.DrawFn) -> bytes:
 @st.composite
 def npy_header(draw: st.DrawFn) -> bytes:
     """Hand-made .npy headers: odd shapes, dtypes, versions, lengths; data short or long."""
-    descr = draw(st.sampled_from(["'<f8'", "'>f4'", "'|O'", "'<U3'", "'<c16'", "'<i2'",
-                                  "[('a', '<f8')]", "'<f8x'", "None", "'V0'", "('<f8', (2,))"]))
-    shape = draw(st.sampled_from(["(2500,)", "()", "(0,)", "(-1,)", "(10**12,)", "(2, 1250)",
-                                  "(99999999999999999999,)", "(2500, 0)", "'x'", "(1.5,)"]))
+    descr = draw(
+        st.sampled_from(
+            [
+                "'<f8'",
+                "'>f4'",
+                "'|O'",
+                "'<U3'",
+                "'<c16'",
+                "'<i2'",
+                "[('a', '<f8')]",
+                "'<f8x'",
+                "None",
+                "'V0'",
+                "('<f8', (2,))",
+            ]
+        )
+    )
+    shape = draw(
+        st.sampled_from(
+            [
+                "(2500,)",
+                "()",
+                "(0,)",
+                "(-1,)",
+                "(10**12,)",
+                "(2, 1250)",
+                "(99999999999999999999,)",
+                "(2500, 0)",
+                "'x'",
+                "(1.5,)",
+            ]
+        )
+    )
     fortran = draw(st.sampled_from(["False", "True", "0"]))
     header = f"{{'descr': {descr}, 'fortran_order': {fortran}, 'shape': {shape}, }}"
     header += draw(st.sampled_from(["", " " * 20, "\n", "(" * 300]))
     raw = header.encode("latin-1")
     version = draw(st.sampled_from([b"\x01\x00", b"\x02\x00", b"\x03\x00", b"\x09\x09"]))
     length = len(raw) if draw(st.booleans()) else draw(st.integers(0, 70000))
-    size_field = length.to_bytes(2 if version == b"\x01\x00" else 4, "little", signed=False) \
-        if length < 65536 or version != b"\x01\x00" else b"\xff\xff"
+    size_field = (
+        length.to_bytes(2 if version == b"\x01\x00" else 4, "little", signed=False)
+        if length < 65536 or version != b"\x01\x00"
+        else b"\xff\xff"
+    )
     body = draw(st.sampled_from([b"", b"\x00" * 8 * 2500, b"\x00" * 20001, b"\x01" * 7]))
     return b"\x93NUMPY" + version + size_field + raw + body
 
 
 magic_prefixed = st.builds(
     lambda magic, tail: magic + tail,
-    st.sampled_from([b"", b"\x1f\x8b", b"\x1f\x8b\x08\x00", b"\x93NUMPY", b"\x93NUMPY\x01\x00",
-                     b"PK\x03\x04", b"PK\x05\x06", b"\xef\xbb\xbf"]),
+    st.sampled_from(
+        [
+            b"",
+            b"\x1f\x8b",
+            b"\x1f\x8b\x08\x00",
+            b"\x93NUMPY",
+            b"\x93NUMPY\x01\x00",
+            b"PK\x03\x04",
+            b"PK\x05\x06",
+            b"\xef\xbb\xbf",
+        ]
+    ),
     st.binary(max_size=2048),
 )
 
@@ -244,8 +331,12 @@ def test_seed_files_are_accepted() -> None:
 @pytest.mark.slow
 @pytest.mark.timeout(1800)
 @LONG
-@given(data=st.one_of(mutated(), text_grammar(), npy_header(), magic_prefixed,
-                      st.binary(max_size=65536)), kwargs=call_kwargs)
+@given(
+    data=st.one_of(
+        mutated(), text_grammar(), npy_header(), magic_prefixed, st.binary(max_size=65536)
+    ),
+    kwargs=call_kwargs,
+)
 def test_long_campaign(data: bytes, kwargs: dict) -> None:
     check(data, **kwargs)
 

@@ -34,8 +34,9 @@ def login_form_token(client: TestClient) -> str:
 
 def post_login(client: TestClient, **form: str):
     """Submit the login form as a browser does: with the form's CSRF token."""
-    return client.post("/login", data={**form, "csrf_token": login_form_token(client)},
-                       follow_redirects=False)
+    return client.post(
+        "/login", data={**form, "csrf_token": login_form_token(client)}, follow_redirects=False
+    )
 
 
 @dataclass
@@ -66,7 +67,9 @@ class World:
 
 def security_settings(database_url: str, tmp_path, **overrides) -> Settings:
     return Settings(
-        data_dir=tmp_path / "data", database_url=database_url, admin_token=ADMIN_TOKEN,
+        data_dir=tmp_path / "data",
+        database_url=database_url,
+        admin_token=ADMIN_TOKEN,
         cookie_secure=False,  # the test client talks plain http
         **overrides,
     )
@@ -81,7 +84,8 @@ def build_world(client: TestClient, settings: Settings) -> World:
     ids = []
     for i, code in enumerate((SCOPED, UNSCOPED)):
         r = c.post(
-            f"/api/v1/crossings/{code}/passages", content=passage_csv(seed=i),
+            f"/api/v1/crossings/{code}/passages",
+            content=passage_csv(seed=i),
             headers={**ADMIN, "Content-Type": "text/csv"},
         )
         assert r.status_code == 202, r.text
@@ -90,8 +94,15 @@ def build_world(client: TestClient, settings: Settings) -> World:
     tokens = {}
     with factory() as s:
         crossing_id = s.scalar(select(Crossing.id).where(Crossing.code == SCOPED))
-        alert = Alert(crossing_id=crossing_id, kind="displacement", level="warning",
-                      state="open", value=2.9, threshold=3.0, message="test alert")
+        alert = Alert(
+            crossing_id=crossing_id,
+            kind="displacement",
+            level="warning",
+            state="open",
+            value=2.9,
+            threshold=3.0,
+            message="test alert",
+        )
         s.add(alert)
         for role in ("viewer", "engineer", "admin"):
             user = users_repo.create_user(s, role, PASSWORD, role)
@@ -100,8 +111,9 @@ def build_world(client: TestClient, settings: Settings) -> World:
             )
         s.commit()
         alert_id = alert.id
-    return World(c, settings, key.json()["key"], spare.json()["id"], ids[0], ids[1], alert_id,
-                 tokens)
+    return World(
+        c, settings, key.json()["key"], spare.json()["id"], ids[0], ids[1], alert_id, tokens
+    )
 
 
 @pytest.fixture

@@ -43,9 +43,16 @@ def _passages(w: World) -> int:
 
 def test_gateway_key_reads_nothing(world: World) -> None:
     gw = world.auth("gateway")
-    for path in (f"{API}/crossings", f"{API}/crossings/{SCOPED}", f"{API}/crossings/{SCOPED}"
-                 "/passages", f"{API}/auth/me", "/", "/alerts", "/export/passages.csv",
-                 f"/data/crossings/{SCOPED}/summary"):
+    for path in (
+        f"{API}/crossings",
+        f"{API}/crossings/{SCOPED}",
+        f"{API}/crossings/{SCOPED}/passages",
+        f"{API}/auth/me",
+        "/",
+        "/alerts",
+        "/export/passages.csv",
+        f"/data/crossings/{SCOPED}/summary",
+    ):
         r = world.client.get(path, headers=gw)
         assert r.status_code == 403 and r.json()["code"] == "gateway_key_forbidden", path
 
@@ -53,14 +60,19 @@ def test_gateway_key_reads_nothing(world: World) -> None:
 def test_viewer_cannot_acknowledge_engineer_can(world: World) -> None:
     w = world
     url = f"/alerts/{w.alert_id}/acknowledge"
-    r = w.client.post(url, data={"comment": "mine"}, headers=w.auth("viewer"),
-                      follow_redirects=False)
+    r = w.client.post(
+        url, data={"comment": "mine"}, headers=w.auth("viewer"), follow_redirects=False
+    )
     assert r.status_code == 403 and r.json()["code"] == "insufficient_role"
     assert _alert(w).state == "open"
     r = w.client.post(f"/alerts/{w.alert_id}/resolve", data={}, headers=w.auth("viewer"))
     assert r.status_code == 403 and _alert(w).state == "open"
-    r = w.client.post(url, data={"comment": "booked", "who": "someone else"},
-                      headers=w.auth("engineer"), follow_redirects=False)
+    r = w.client.post(
+        url,
+        data={"comment": "booked", "who": "someone else"},
+        headers=w.auth("engineer"),
+        follow_redirects=False,
+    )
     assert r.status_code == 303
     alert = _alert(w)
     # Who acknowledged is the authenticated user; a free-text "who" field is ignored.
@@ -91,11 +103,17 @@ def test_csrf_is_enforced_for_cookie_sessions(world: World) -> None:
     r = w.client.post(ack, data={"csrf_token": csrf}, follow_redirects=False)
     assert r.status_code == 303 and _alert(w).acknowledged_by == "admin"
     # An upload from the browser: cookie + header (the upload page's XHR).
-    r = w.client.post(f"{API}/crossings/{SCOPED}/passages", content=passage_csv(seed=9),
-                      headers={"Content-Type": "text/csv"})
+    r = w.client.post(
+        f"{API}/crossings/{SCOPED}/passages",
+        content=passage_csv(seed=9),
+        headers={"Content-Type": "text/csv"},
+    )
     assert r.status_code == 403 and r.json()["code"] == "csrf_failed"
-    r = w.client.post(f"{API}/crossings/{SCOPED}/passages", content=passage_csv(seed=9),
-                      headers={"Content-Type": "text/csv", "X-CSRF-Token": csrf})
+    r = w.client.post(
+        f"{API}/crossings/{SCOPED}/passages",
+        content=passage_csv(seed=9),
+        headers={"Content-Type": "text/csv", "X-CSRF-Token": csrf},
+    )
     assert r.status_code == 202, r.text
 
 
@@ -120,15 +138,14 @@ def test_session_expiry_and_logout(world: World) -> None:
     assert "crossmon_session" not in c.cookies
     c.cookies.set("crossmon_session", cookie)  # the old cookie replayed: revoked
     assert c.get(f"{API}/auth/me").status_code == 401
-    assert [e.action for e in _audit(w) if e.actor == "user:viewer"] == [
-        "login", "login", "logout"
-    ]
+    assert [e.action for e in _audit(w) if e.actor == "user:viewer"] == ["login", "login", "logout"]
 
 
 def test_login_redirect_and_cookie_flags(world: World) -> None:
     c = world.client
-    r = c.get("/crossings/HOR-22A?types=X2", headers={"Accept": "text/html"},
-              follow_redirects=False)
+    r = c.get(
+        "/crossings/HOR-22A?types=X2", headers={"Accept": "text/html"}, follow_redirects=False
+    )
     assert r.status_code == 303
     assert r.headers["location"] == "/login?next=%2Fcrossings%2FHOR-22A%3Ftypes%3DX2"
     # API clients get problem JSON, never a redirect.
@@ -139,17 +156,16 @@ def test_login_redirect_and_cookie_flags(world: World) -> None:
     assert r.status_code == 401 and "crossmon_session" not in c.cookies
     r = post_login(c, username="viewer", password=PASSWORD, next="//evil.example/")
     assert r.status_code == 303 and r.headers["location"] == "/"  # no open redirect
-    flags = next(v for v in r.headers.get_list("set-cookie")
-                 if v.startswith("crossmon_session=")).lower()
+    flags = next(
+        v for v in r.headers.get_list("set-cookie") if v.startswith("crossmon_session=")
+    ).lower()
     assert "httponly" in flags and "samesite=lax" in flags and "secure" not in flags
     failed = [e for e in _audit(world) if e.outcome == "failed"]
     assert [(e.actor, e.action) for e in failed] == [("user:viewer", "login")]
 
 
 def test_secure_cookie_by_default(sqlite_url: str, tmp_path) -> None:
-    settings = security_settings(sqlite_url, tmp_path).model_copy(
-        update={"cookie_secure": True}
-    )
+    settings = security_settings(sqlite_url, tmp_path).model_copy(update={"cookie_secure": True})
     # https: the client sends the Secure login-CSRF cookie back, as a browser would.
     with TestClient(create_app(settings), base_url="https://testserver") as c:
         w = build_world(c, settings)
@@ -171,11 +187,15 @@ def test_upload_rate_limit_429_and_nothing_stored(database_url: str, tmp_path) -
         assert r.status_code == 429 and r.json()["code"] == "rate_limited"
         assert 1 <= int(r.headers["retry-after"]) <= 60
         # Another client from the same IP is limited too (per IP), and so are batches.
-        r = c.post(url, content=passage_csv(seed=22),
-                   headers={**w.auth("engineer"), "Content-Type": "text/csv"})
+        r = c.post(
+            url,
+            content=passage_csv(seed=22),
+            headers={**w.auth("engineer"), "Content-Type": "text/csv"},
+        )
         assert r.status_code == 429
-        r = c.post(f"{url}:batch", content=b"PK", headers={**headers,
-                                                           "Content-Type": "application/zip"})
+        r = c.post(
+            f"{url}:batch", content=b"PK", headers={**headers, "Content-Type": "application/zip"}
+        )
         assert r.status_code == 429
         assert _passages(w) == before + 1
         assert sorted(p.name for p in (settings.effective_store_dir).rglob("*") if p.is_file())
@@ -203,16 +223,25 @@ def test_audit_log_records_actions_without_secrets(world: World) -> None:
     r = c.post(f"{API}/keys", json={"name": "gw-audit", "crossings": [SCOPED]}, headers=admin)
     key, key_id = r.json()["key"], r.json()["id"]
     assert c.post(f"{API}/keys/{key_id}:revoke", headers=admin).status_code == 200
-    assert c.post(f"{API}/users", json={"username": "neo", "password": "neo-password-1",
-                                          "role": "viewer"}, headers=admin).status_code == 201
-    assert c.patch(f"{API}/users/neo", json={"password": "neo-password-2"},
-                   headers=admin).status_code == 200
+    assert (
+        c.post(
+            f"{API}/users",
+            json={"username": "neo", "password": "neo-password-1", "role": "viewer"},
+            headers=admin,
+        ).status_code
+        == 201
+    )
+    assert (
+        c.patch(f"{API}/users/neo", json={"password": "neo-password-2"}, headers=admin).status_code
+        == 200
+    )
     token = c.post(f"{API}/auth/token", json={"username": "neo", "password": "neo-password-2"})
     assert token.status_code == 201
     r = c.get("/export/passages.csv?crossing=HOR-22A", headers=w.auth("viewer"))
     assert r.status_code == 200
-    assert c.post(f"{API}/crossings/{SCOPED}:reprocess", headers=w.auth("engineer")
-                  ).status_code == 202
+    assert (
+        c.post(f"{API}/crossings/{SCOPED}:reprocess", headers=w.auth("engineer")).status_code == 202
+    )
     events = {(e.actor, e.action, e.target) for e in _audit(w)}
     assert ("user:admin", "key.create", f"key:{key_id}") in events
     assert ("user:admin", "key.revoke", f"key:{key_id}") in events
@@ -228,8 +257,15 @@ def test_audit_log_records_actions_without_secrets(world: World) -> None:
     csv = c.get(f"{API}/audit.csv", headers=admin).text
     assert csv.splitlines()[0] == "at,actor,action,target,ip,outcome,details,comment"
     everything = csv + str(listed)
-    for secret in (key, key.split("_", 2)[2], "neo-password-1", "neo-password-2", PASSWORD,
-                   token.json()["token"], *w.tokens.values()):
+    for secret in (
+        key,
+        key.split("_", 2)[2],
+        "neo-password-1",
+        "neo-password-2",
+        PASSWORD,
+        token.json()["token"],
+        *w.tokens.values(),
+    ):
         assert secret not in everything
 
 
@@ -243,8 +279,9 @@ def test_headers_cors_docs(sqlite_url: str, tmp_path) -> None:
             assert r.headers["x-content-type-options"] == "nosniff"
             assert "access-control-allow-origin" not in r.headers  # CORS closed by default
         assert c.get("/docs").status_code == 200
-    closed = settings.model_copy(update={"docs_enabled": False,
-                                         "cors_origins": ["https://ops.example"]})
+    closed = settings.model_copy(
+        update={"docs_enabled": False, "cors_origins": ["https://ops.example"]}
+    )
     with TestClient(create_app(closed)) as c:
         assert c.get("/docs").status_code == 404 and c.get("/openapi.json").status_code == 404
         r = c.get("/healthz", headers={"Origin": "https://ops.example"})

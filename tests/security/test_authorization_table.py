@@ -87,9 +87,7 @@ POLICY: dict[tuple[str, str], str] = {
 
 def routes(app) -> set[tuple[str, str]]:
     """(method, path template) of every route: the OpenAPI document, then app.routes."""
-    found = {
-        (m.upper(), p) for p, ops in app.openapi()["paths"].items() for m in ops
-    }
+    found = {(m.upper(), p) for p, ops in app.openapi()["paths"].items() for m in ops}
     try:  # FastAPI >= 0.16x keeps included routers nested
         from fastapi.routing import iter_route_contexts
 
@@ -109,8 +107,12 @@ def policy(method: str, path: str) -> str:
 
 def concrete(path: str, w: World) -> str:
     values = {
-        "code": SCOPED, "passage_id": str(w.passage_scoped), "key_id": str(w.spare_key_id),
-        "username": "viewer", "alert_id": str(w.alert_id), "path": "css/dashboard.css",
+        "code": SCOPED,
+        "passage_id": str(w.passage_scoped),
+        "key_id": str(w.spare_key_id),
+        "username": "viewer",
+        "alert_id": str(w.alert_id),
+        "path": "css/dashboard.css",
     }
     # A parameter of a route added later (e.g. {reference_id}): any id; a 404 still shows
     # that the request got past access control.
@@ -121,8 +123,7 @@ def call(w: World, method: str, path: str, who: str):
     headers = w.auth(who)
     if method in ("POST", "PATCH", "PUT"):
         # An empty JSON object: enough to get past access control (then 4xx or a no-op).
-        return w.client.request(method, path, json={}, headers=headers,
-                                follow_redirects=False)
+        return w.client.request(method, path, json={}, headers=headers, follow_redirects=False)
     return w.client.request(method, path, headers=headers, follow_redirects=False)
 
 
@@ -151,7 +152,9 @@ def test_every_route_for_every_role(world: World) -> None:
     assert not server_errors, "\n".join(map(str, server_errors))
     # Every route of the table exists (a renamed route must be renamed here too).
     missing = {k for k in POLICY if k not in set(table)} - {
-        ("GET", "/docs"), ("GET", "/docs/oauth2-redirect"), ("GET", "/openapi.json")
+        ("GET", "/docs"),
+        ("GET", "/docs/oauth2-redirect"),
+        ("GET", "/openapi.json"),
     }
     assert not missing, missing
 
@@ -161,8 +164,11 @@ def test_gateway_refused_passage_ids_scoped_or_not(world: World) -> None:
     to (and, reading nothing, nothing for its own crossing's either); it cannot upload to an
     unscoped crossing."""
     templates = [
-        f"{API}/passages/{{id}}", f"{API}/passages/{{id}}/raw",
-        f"{API}/passages/{{id}}/displacement", "/passages/{id}", "/data/passages/{id}/figure",
+        f"{API}/passages/{{id}}",
+        f"{API}/passages/{{id}}/raw",
+        f"{API}/passages/{{id}}/displacement",
+        "/passages/{id}",
+        "/data/passages/{id}/figure",
         "/export/passages/{id}/displacement.csv",
     ]
     for template in templates:
@@ -171,7 +177,8 @@ def test_gateway_refused_passage_ids_scoped_or_not(world: World) -> None:
             assert r.status_code == 403, (template, r.text)
             assert r.json()["code"] == "gateway_key_forbidden"
     r = world.client.post(
-        f"{API}/crossings/{UNSCOPED}/passages", content=b"acc_g\n0.1\n",
+        f"{API}/crossings/{UNSCOPED}/passages",
+        content=b"acc_g\n0.1\n",
         headers={**world.auth("gateway"), "Content-Type": "text/csv"},
     )
     assert r.status_code == 403 and r.json()["code"] == "key_not_scoped"

@@ -59,7 +59,8 @@ def test_client_ip(peer: str | None, proxies: list[str], xff: list[str], expecte
 
 def test_trusted_proxies_setting_is_validated() -> None:
     assert Settings(trusted_proxies=["10.0.0.1", "fd00::/8"]).trusted_proxies == [
-        "10.0.0.1/32", "fd00::/8",
+        "10.0.0.1/32",
+        "fd00::/8",
     ]
     with pytest.raises(ValidationError):
         Settings(trusted_proxies=["10.0.0.0/33"])
@@ -89,7 +90,9 @@ def test_upload_rate_limit_per_forwarded_client_behind_a_trusted_proxy(sqlite_ur
         assert _statuses(c, ["1.1.1.1", "2.2.2.2", "3.3.3.3", "4.4.4.4"]) == [401] * 4
         # ... and one client is still limited, whatever it puts left of the proxy's entry.
         assert _statuses(c, ["9.9.9.9", "8.8.8.8, 9.9.9.9", "7.7.7.7, 9.9.9.9"]) == [
-            401, 401, 429,
+            401,
+            401,
+            429,
         ]
 
 
@@ -97,12 +100,21 @@ def test_login_audit_records_the_forwarded_client(sqlite_url, tmp_path):
     settings = security_settings(sqlite_url, tmp_path, trusted_proxies=["10.0.0.5"])
     app = create_app(settings)
     with TestClient(app, client=("10.0.0.5", 50000)) as c:
-        c.post("/api/v1/auth/token", json={"username": "nobody", "password": "wrong"},
-               headers={"X-Forwarded-For": "198.51.100.7"})
+        c.post(
+            "/api/v1/auth/token",
+            json={"username": "nobody", "password": "wrong"},
+            headers={"X-Forwarded-For": "198.51.100.7"},
+        )
     with TestClient(app, client=("192.0.2.1", 50000)) as c:
-        c.post("/api/v1/auth/token", json={"username": "nobody", "password": "wrong"},
-               headers={"X-Forwarded-For": "198.51.100.8"})
+        c.post(
+            "/api/v1/auth/token",
+            json={"username": "nobody", "password": "wrong"},
+            headers={"X-Forwarded-For": "198.51.100.8"},
+        )
     with app.state.session_factory() as s:
-        ips = list(s.scalars(select(AuditEvent.ip).where(AuditEvent.action == "login")
-                             .order_by(AuditEvent.id)))
+        ips = list(
+            s.scalars(
+                select(AuditEvent.ip).where(AuditEvent.action == "login").order_by(AuditEvent.id)
+            )
+        )
     assert ips == ["198.51.100.7", "192.0.2.1"]

@@ -32,8 +32,9 @@ def test_login_form_token_matches_its_cookie(sqlite_url, tmp_path) -> None:
     with TestClient(_app(sqlite_url, tmp_path)) as c:
         page = c.get("/login")
         token = login_form_token(c)
-        cookie = next(v for v in page.headers.get_list("set-cookie")
-                      if v.startswith(f"{LOGIN_CSRF_COOKIE}="))
+        cookie = next(
+            v for v in page.headers.get_list("set-cookie") if v.startswith(f"{LOGIN_CSRF_COOKIE}=")
+        )
         assert cookie.startswith(f"{LOGIN_CSRF_COOKIE}={token};")
         flags = cookie.lower()
         assert "httponly" in flags and "samesite=strict" in flags and "path=/login" in flags
@@ -46,8 +47,9 @@ def test_login_without_the_right_token_is_refused(sqlite_url, tmp_path) -> None:
     with TestClient(app) as attacker, TestClient(app) as victim:
         attacker_token = login_form_token(attacker)  # a valid pair, but the attacker's
         # A cross-site form post: the victim's browser has no login cookie (or its own).
-        r = victim.post("/login", data={**form, "csrf_token": attacker_token},
-                        follow_redirects=False)
+        r = victim.post(
+            "/login", data={**form, "csrf_token": attacker_token}, follow_redirects=False
+        )
         assert r.status_code == 403 and "crossmon_session" not in victim.cookies
         assert "expired or was not sent by this site" in r.text
         victim_token = login_form_token(victim)
@@ -64,8 +66,9 @@ def test_login_without_the_right_token_is_refused(sqlite_url, tmp_path) -> None:
         r = victim.post("/login", data={**form, "csrf_token": token}, follow_redirects=False)
         assert r.status_code == 303 and "crossmon_session" in r.headers["set-cookie"]
         assert _logins(app) == ["ok"]
-        cleared = [v for v in r.headers.get_list("set-cookie")
-                   if v.startswith(f"{LOGIN_CSRF_COOKIE}=")]
+        cleared = [
+            v for v in r.headers.get_list("set-cookie") if v.startswith(f"{LOGIN_CSRF_COOKIE}=")
+        ]
         assert cleared and "max-age=0" in cleared[0].lower()
 
 

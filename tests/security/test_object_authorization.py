@@ -92,6 +92,8 @@ def _tar(seeds: list[int]) -> str:
 schemathesis.openapi.format(
     "crossmon-passage-csv", st.integers(0, 2**31).map(lambda s: passage_csv(seed=s).decode())
 )
+
+
 @schemathesis.serializer("application/x-tar")
 def _raw_body(_ctx, value):  # type: ignore[no-untyped-def]
     """Send the generated archive as it is (coverage values of other types as their JSON).
@@ -109,8 +111,8 @@ def _raw_body(_ctx, value):  # type: ignore[no-untyped-def]
 
 
 schemathesis.openapi.format(
-    "crossmon-passage-tar", st.lists(st.integers(0, 2**31), min_size=1, max_size=2,
-                                     unique=True).map(_tar)
+    "crossmon-passage-tar",
+    st.lists(st.integers(0, 2**31), min_size=1, max_size=2, unique=True).map(_tar),
 )
 
 
@@ -163,27 +165,47 @@ class Run:
     errors: list[str] = field(default_factory=list)
 
 
-def run_schemathesis(app, tmp_path, monkeypatch, *, max_examples: int, include: str | None = None,
-                     phases: tuple[str, ...] = ("examples", "coverage", "fuzzing", "stateful"),
-                     seed: int = 6) -> Run:
+def run_schemathesis(
+    app,
+    tmp_path,
+    monkeypatch,
+    *,
+    max_examples: int,
+    include: str | None = None,
+    phases: tuple[str, ...] = ("examples", "coverage", "fuzzing", "stateful"),
+    seed: int = 6,
+) -> Run:
     tokens = _identities(app)
     wfc = tmp_path / "identities.json"
-    wfc.write_text(json.dumps({"auth": [
-        {"name": n, "fixedHeaders": [{"name": "Authorization", "value": f"Bearer {tokens[n]}"}]}
-        for n in IDENTITIES
-    ]}))
-    config = SchemathesisConfig.from_dict({
-        "seed": seed,  # reproducible; seeds 1-3 probe passages the same way
-        "cache": {"enabled": False},  # no .schemathesis/ directory in the working tree
-        # Every operation is sent as the engineer (pinned, so that the probes of
-        # ignored_auth never move an operation to another identity); the other identities
-        # are loaded for the peer probes of object_level_authorization.
-        "auth": {"wfc": {"path": str(wfc), "user": "engineer", "peers": list(PEERS)}},
-        "generation": {"max-examples": max_examples},
-        "phases": {name: {"enabled": name in phases}
-                   for name in ("examples", "coverage", "fuzzing", "stateful")},
-        "checks": {"enabled": False, **{name: {"enabled": True} for name in CHECKS}},
-    })
+    wfc.write_text(
+        json.dumps(
+            {
+                "auth": [
+                    {
+                        "name": n,
+                        "fixedHeaders": [{"name": "Authorization", "value": f"Bearer {tokens[n]}"}],
+                    }
+                    for n in IDENTITIES
+                ]
+            }
+        )
+    )
+    config = SchemathesisConfig.from_dict(
+        {
+            "seed": seed,  # reproducible; seeds 1-3 probe passages the same way
+            "cache": {"enabled": False},  # no .schemathesis/ directory in the working tree
+            # Every operation is sent as the engineer (pinned, so that the probes of
+            # ignored_auth never move an operation to another identity); the other identities
+            # are loaded for the peer probes of object_level_authorization.
+            "auth": {"wfc": {"path": str(wfc), "user": "engineer", "peers": list(PEERS)}},
+            "generation": {"max-examples": max_examples},
+            "phases": {
+                name: {"enabled": name in phases}
+                for name in ("examples", "coverage", "fuzzing", "stateful")
+            },
+            "checks": {"enabled": False, **{name: {"enabled": True} for name in CHECKS}},
+        }
+    )
     schema = schemathesis.openapi.from_dict(_spec_with_example_files(app), config=config)
     schema.app = app  # requests go to the ASGI app in process
     schema.location = "/openapi.json"
@@ -208,8 +230,9 @@ def run_schemathesis(app, tmp_path, monkeypatch, *, max_examples: int, include: 
             for case_id, interaction in recorder.interactions.items():
                 node = recorder.cases.get(case_id)
                 if node is not None and interaction.response is not None:
-                    run.statuses[(node.value.operation.label,
-                                  interaction.response.status_code)] += 1
+                    run.statuses[
+                        (node.value.operation.label, interaction.response.status_code)
+                    ] += 1
             for checks in recorder.checks.values():
                 for check in checks:
                     if check.status != "success" and check.failure_info is not None:
@@ -235,18 +258,24 @@ def test_schemathesis_object_level_authorisation(tmp_path, monkeypatch) -> None:
     assert not any(status >= 500 for (_op, status) in run.statuses)
     # The example files worked: single and batch uploads created passages.
     uploads = {op for (op, status) in run.statuses if status in (200, 202)}
-    assert {"POST /api/v1/crossings/{code}/passages",
-            "POST /api/v1/crossings/{code}/passages:batch"} <= uploads, run.statuses
+    assert {
+        "POST /api/v1/crossings/{code}/passages",
+        "POST /api/v1/crossings/{code}/passages:batch",
+    } <= uploads, run.statuses
     # The check did probe: an engineer's passage, read back by the engineer (status, raw file
     # or displacement), was requested as both gateway keys and refused (403).
-    passage_probes = {(peer, status) for (op, peer, status) in run.probes
-                      if op.startswith(PASSAGE)}
+    passage_probes = {(peer, status) for (op, peer, status) in run.probes if op.startswith(PASSAGE)}
     assert {("gateway_a", 403), ("gateway_b", 403)} <= passage_probes, run.probes
-    assert all(status in (401, 403) for (_op, peer, status) in run.probes
-               if peer in ("gateway_a", "gateway_b")), run.probes
+    assert all(
+        status in (401, 403)
+        for (_op, peer, status) in run.probes
+        if peer in ("gateway_a", "gateway_b")
+    ), run.probes
     if known:
-        pytest.xfail(f"known server error, not access control: {known[0].splitlines()[0]} on "
-                     "POST /api/v1/crossings/{code}/references with speed_mps=5e-324")
+        pytest.xfail(
+            f"known server error, not access control: {known[0].splitlines()[0]} on "
+            "POST /api/v1/crossings/{code}/references with speed_mps=5e-324"
+        )
 
 
 def test_the_check_reports_a_gateway_key_that_may_read(tmp_path, monkeypatch) -> None:
@@ -259,15 +288,24 @@ def test_the_check_reports_a_gateway_key_that_may_read(tmp_path, monkeypatch) ->
 
     app.dependency_overrides[require_viewer_for_reads] = reads_for_any_credentials
     # Passages and the crossing list (where the uploads take their crossing codes from).
-    run = run_schemathesis(app, tmp_path, monkeypatch, max_examples=5,
-                           include=r"passages|/api/v1/crossings$", phases=("fuzzing", "stateful"))
-    violations = {op for (check, op, _title) in run.failures
-                  if check == "object_level_authorization"}
+    run = run_schemathesis(
+        app,
+        tmp_path,
+        monkeypatch,
+        max_examples=5,
+        include=r"passages|/api/v1/crossings$",
+        phases=("fuzzing", "stateful"),
+    )
+    violations = {
+        op for (check, op, _title) in run.failures if check == "object_level_authorization"
+    }
     assert any(op.startswith(PASSAGE) for op in violations), run.failures
     # ... and by the gateway keys: they got the engineer's passage.
-    assert any(peer in ("gateway_a", "gateway_b") and status == 200
-               for (op, peer, status) in run.probes if op.startswith(PASSAGE)), run.probes
-
+    assert any(
+        peer in ("gateway_a", "gateway_b") and status == 200
+        for (op, peer, status) in run.probes
+        if op.startswith(PASSAGE)
+    ), run.probes
 
 
 def test_upload_links_name_existing_operations(tmp_path) -> None:

@@ -53,6 +53,10 @@ def test_declared_auth_is_enforced(case, auth_app):
     # explicit, valid credentials; it then probes the same request without and with bad ones.
     case.call_and_validate(
         headers={"Authorization": f"Bearer {token}"},
-        checks=[ignored_auth, not_a_server_error, response_schema_conformance,
-                status_code_conformance],
+        checks=[
+            ignored_auth,
+            not_a_server_error,
+            response_schema_conformance,
+            status_code_conformance,
+        ],
     )

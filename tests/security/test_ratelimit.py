@@ -48,8 +48,11 @@ def test_upload_rate_is_per_ip_and_per_client() -> None:
     from app.api.problems import ProblemError
     from app.api.ratelimit import check_upload_rate
 
-    request = SimpleNamespace(app=SimpleNamespace(state=SimpleNamespace(
-        settings=SimpleNamespace(upload_rate_per_minute=2))))
+    request = SimpleNamespace(
+        app=SimpleNamespace(
+            state=SimpleNamespace(settings=SimpleNamespace(upload_rate_per_minute=2))
+        )
+    )
     check_upload_rate(request, ip="10.0.0.1", client="key:1")
     check_upload_rate(request, ip="10.0.0.2", client="key:1")
     with pytest.raises(ProblemError) as exc:  # the same key from a third IP

@@ -19,7 +19,8 @@ API = "/api/v1"
 
 def _upload(w: World, who: str, data: bytes, **headers: str):
     return w.client.post(
-        f"{API}/crossings/{SCOPED}/passages", content=data,
+        f"{API}/crossings/{SCOPED}/passages",
+        content=data,
         headers={**w.auth(who), "Content-Type": "text/csv", **headers},
     )
 
@@ -31,9 +32,9 @@ def _row(w: World, passage_id: int) -> Passage:
 
 def _audit(w: World, action: str) -> list[AuditEvent]:
     with w.client.app.state.session_factory() as s:
-        return list(s.scalars(
-            select(AuditEvent).where(AuditEvent.action == action).order_by(AuditEvent.id)
-        ))
+        return list(
+            s.scalars(select(AuditEvent).where(AuditEvent.action == action).order_by(AuditEvent.id))
+        )
 
 
 def _key_id(w: World, name: str) -> int:
@@ -82,7 +83,8 @@ def test_browser_upload_records_the_signed_in_user(world: World) -> None:
     w = world
     csrf = w.login("engineer")
     r = w.client.post(
-        f"{API}/crossings/{SCOPED}/passages", content=passage_csv(seed=13),
+        f"{API}/crossings/{SCOPED}/passages",
+        content=passage_csv(seed=13),
         headers={"Content-Type": "text/csv", "X-CSRF-Token": csrf},
     )
     assert r.status_code == 202, r.text
@@ -94,8 +96,7 @@ def test_admin_token_upload_has_no_uploader_row_but_is_audited(world: World) -> 
     w = world  # the world's two passages were uploaded with the admin token
     out = w.client.get(f"{API}/passages/{w.passage_scoped}", headers=w.auth("viewer")).json()
     assert out["uploaded_by"] is None
-    events = [e for e in _audit(w, "passage.upload")
-              if e.target == f"passage:{w.passage_scoped}"]
+    events = [e for e in _audit(w, "passage.upload") if e.target == f"passage:{w.passage_scoped}"]
     assert [e.actor for e in events] == ["admin-token"]
 
 
@@ -107,7 +108,8 @@ def test_batch_upload_by_a_user_is_one_audit_event(world: World) -> None:
         zf.writestr("b.csv", passage_csv(seed=22))
         zf.writestr("bad.csv", b"acc_g\nnot a number\n")
     r = w.client.post(
-        f"{API}/crossings/{SCOPED}/passages:batch", content=buf.getvalue(),
+        f"{API}/crossings/{SCOPED}/passages:batch",
+        content=buf.getvalue(),
         headers={**w.auth("engineer"), "Content-Type": "application/zip"},
     )
     assert r.status_code == 200, r.text
@@ -119,7 +121,8 @@ def test_batch_upload_by_a_user_is_one_audit_event(world: World) -> None:
     assert (event.details["accepted"], event.details["rejected"]) == (2, 1)
     # The same archive through a gateway key: stored per passage, not audited.
     r = w.client.post(
-        f"{API}/crossings/{SCOPED}/passages:batch", content=buf.getvalue(),
+        f"{API}/crossings/{SCOPED}/passages:batch",
+        content=buf.getvalue(),
         headers={**w.auth("gateway"), "Content-Type": "application/zip"},
     )
     assert r.status_code == 200 and len(_audit(w, "passage.upload_batch")) == 1

@@ -77,9 +77,15 @@ def client(web_db: str, tmp_path) -> Iterator[TestClient]:
     settings = Settings(data_dir=tmp_path / "data", database_url=web_db, cookie_secure=False)
     with TestClient(create_app(settings)) as c:
         c.get("/login")  # sets the login-CSRF cookie; the form carries the same token
-        r = c.post("/login", data={"username": WEB_USER, "password": WEB_PASSWORD,
-                                   "csrf_token": c.cookies["crossmon_login_csrf"]},
-                   follow_redirects=False)
+        r = c.post(
+            "/login",
+            data={
+                "username": WEB_USER,
+                "password": WEB_PASSWORD,
+                "csrf_token": c.cookies["crossmon_login_csrf"],
+            },
+            follow_redirects=False,
+        )
         assert r.status_code == 303, r.text
         c.csrf = c.get("/session/csrf").json()["csrf_token"]  # type: ignore[attr-defined]
         yield c

@@ -45,8 +45,11 @@ class Site:
         c.cookies.clear()
         page = c.get("/login")
         token = re.search(r'name="csrf_token" value="([^"]+)"', page.text).group(1)
-        r = c.post("/login", data={"username": username, "password": PASSWORD,
-                                   "csrf_token": token}, follow_redirects=False)
+        r = c.post(
+            "/login",
+            data={"username": username, "password": PASSWORD, "csrf_token": token},
+            follow_redirects=False,
+        )
         assert r.status_code == 303, r.text
         return c.get("/session/csrf").json()["csrf_token"]
 
@@ -57,8 +60,7 @@ class Site:
             s.commit()
 
     def references(self, **params: str) -> list[dict]:
-        r = self.client.get(f"/api/v1/crossings/{CODE}/references", params=params,
-                            headers=ADMIN)
+        r = self.client.get(f"/api/v1/crossings/{CODE}/references", params=params, headers=ADMIN)
         assert r.status_code == 200, r.text
         return r.json()
 
@@ -72,35 +74,56 @@ def _store_result(client: TestClient, pid: int, speed: float, source: str) -> No
     with client.app.state.session_factory() as s:  # type: ignore[attr-defined]
         p = s.get(Passage, pid)
         p.status = "done"
-        s.add(PassageResult(
-            passage_id=pid, algorithm_version="test", is_current=True, status="ok",
-            fs_hz=20000.0, duration_s=4.0, peak_acc_g=12.0, speed_mps=speed,
-            speed_source=source, train_type="X2/X31", similarity=0.9, max_disp_mm=1.2,
-            band_rms_mm=0.03, cutoff_hz=0.8, axle_count=8, bogie_count=4,
-        ))
+        s.add(
+            PassageResult(
+                passage_id=pid,
+                algorithm_version="test",
+                is_current=True,
+                status="ok",
+                fs_hz=20000.0,
+                duration_s=4.0,
+                peak_acc_g=12.0,
+                speed_mps=speed,
+                speed_source=source,
+                train_type="X2/X31",
+                similarity=0.9,
+                max_disp_mm=1.2,
+                band_rms_mm=0.03,
+                cutoff_hz=0.8,
+                axle_count=8,
+                bogie_count=4,
+            )
+        )
         s.commit()
 
 
 @pytest.fixture(scope="module")
 def files() -> dict[str, bytes]:
-    return {"x2": synthetic_npz("X2", X2_SPEED, 1), "x2_b": synthetic_npz("X2", 47.0, 4),
-            "one_bogie": one_bogie_csv(),
-            "x31_meta": synthetic_npz("X31", 38.0, 5, {"speed_mps": "38.0"})}
+    return {
+        "x2": synthetic_npz("X2", X2_SPEED, 1),
+        "x2_b": synthetic_npz("X2", 47.0, 4),
+        "one_bogie": one_bogie_csv(),
+        "x31_meta": synthetic_npz("X31", 38.0, 5, {"speed_mps": "38.0"}),
+    }
 
 
 @pytest.fixture
 def site(tmp_path, files) -> Iterator[Site]:
     url = f"sqlite:///{tmp_path / 'crossmon.db'}"
     upgrade_to_head(url)
-    settings = Settings(data_dir=tmp_path / "data", database_url=url, admin_token=ADMIN_TOKEN,
-                        cookie_secure=False)  # the test client talks plain http
+    settings = Settings(
+        data_dir=tmp_path / "data", database_url=url, admin_token=ADMIN_TOKEN, cookie_secure=False
+    )  # the test client talks plain http
     with TestClient(create_app(settings)) as c:
         assert c.post("/api/v1/crossings", json={"code": CODE}, headers=ADMIN).status_code == 201
         ids = {}
         for minute, (name, data) in enumerate(files.items()):
-            r = c.post(f"/api/v1/crossings/{CODE}/passages", content=data,
-                       params={"recorded_at": f"2024-05-01T12:{minute:02d}:00Z"},
-                       headers={**ADMIN, "Content-Type": "application/octet-stream"})
+            r = c.post(
+                f"/api/v1/crossings/{CODE}/passages",
+                content=data,
+                params={"recorded_at": f"2024-05-01T12:{minute:02d}:00Z"},
+                headers={**ADMIN, "Content-Type": "application/octet-stream"},
+            )
             assert r.status_code == 202, r.text
             ids[name] = r.json()["passage_id"]
             _store_result(c, ids[name], 40.3, "estimated")
@@ -134,8 +157,9 @@ def _follow(site: Site, r) -> str:
 def test_engineer_labels_on_passage_page_and_sees_it_on_crossing_page(site: Site) -> None:
     csrf = site.login("engineer1")
     page = site.client.get(f"/passages/{site.x2}").text
-    form = re.search(rf'<form method="post" action="/passages/{site.x2}/reference".*?</form>',
-                     page, re.S)
+    form = re.search(
+        rf'<form method="post" action="/passages/{site.x2}/reference".*?</form>', page, re.S
+    )
     assert form, "no labelling form for an engineer"
     assert f'name="csrf_token" value="{csrf}"' in form.group(0)
     # The stored speed is only estimated: no prefill, the field is required.
@@ -172,9 +196,11 @@ def test_engineer_labels_on_passage_page_and_sees_it_on_crossing_page(site: Site
     assert 'action="/crossings/HOR-22A/reprocess"' in section.group(0)
 
     # Remove it again from the passage page: deactivated, audited, gone from the section.
-    r = site.client.post(f"/passages/{site.x2}/reference/remove",
-                         data={"csrf_token": csrf, "reference_id": str(ref["id"])},
-                         follow_redirects=False)
+    r = site.client.post(
+        f"/passages/{site.x2}/reference/remove",
+        data={"csrf_token": csrf, "reference_id": str(ref["id"])},
+        follow_redirects=False,
+    )
     assert _flash(_follow(site, r)).startswith(f"ok: Reference {ref['id']} removed")
     assert site.references() == []
     (gone,) = site.references(include_inactive="true")
@@ -182,12 +208,12 @@ def test_engineer_labels_on_passage_page_and_sees_it_on_crossing_page(site: Site
     assert [e.target for e in site.audit("reference.deactivate")] == [f"reference:{ref['id']}"]
     assert "No labelled references yet" in site.client.get(f"/crossings/{CODE}").text
     # The form is back.
-    assert f'action="/passages/{site.x2}/reference"' in site.client.get(
-        f"/passages/{site.x2}").text
+    assert f'action="/passages/{site.x2}/reference"' in site.client.get(f"/passages/{site.x2}").text
 
 
-@pytest.mark.parametrize(("source", "prefilled"),
-                         [("given", True), ("identified", True), ("estimated", False)])
+@pytest.mark.parametrize(
+    ("source", "prefilled"), [("given", True), ("identified", True), ("estimated", False)]
+)
 def test_speed_prefilled_only_from_a_known_speed(site: Site, source: str, prefilled: bool) -> None:
     site.set_result_speed(site.x2, 43.217, source)
     site.login("admin1")  # admins label too
@@ -216,9 +242,11 @@ def test_viewer_sees_the_label_read_only_and_is_refused(site: Site) -> None:
     assert "Reference for train identification" not in page  # nothing to show yet
     r = _label(site, site.x2, viewer_csrf)
     assert r.status_code == 403 and r.json()["code"] == "insufficient_role"
-    r = site.client.post(f"/crossings/{CODE}/reprocess",
-                         data={"csrf_token": viewer_csrf, "confirm": "yes"},
-                         follow_redirects=False)
+    r = site.client.post(
+        f"/crossings/{CODE}/reprocess",
+        data={"csrf_token": viewer_csrf, "confirm": "yes"},
+        follow_redirects=False,
+    )
     assert r.status_code == 403
     assert site.references() == [] and site.audit("reference.label") == []
 
@@ -230,9 +258,11 @@ def test_viewer_sees_the_label_read_only_and_is_refused(site: Site) -> None:
     assert "Reference for train identification" in page and "<strong>X2</strong>" in page
     assert "Remove reference" not in page
     assert '<form method="post" action="/passages/' not in page
-    r = site.client.post(f"/passages/{site.x2}/reference/remove",
-                         data={"csrf_token": viewer_csrf, "reference_id": str(ref["id"])},
-                         follow_redirects=False)
+    r = site.client.post(
+        f"/passages/{site.x2}/reference/remove",
+        data={"csrf_token": viewer_csrf, "reference_id": str(ref["id"])},
+        follow_redirects=False,
+    )
     assert r.status_code == 403
     crossing = site.client.get(f"/crossings/{CODE}").text
     assert f'href="/passages/{site.x2}#reference"' in crossing
@@ -244,10 +274,15 @@ def test_anonymous_and_gateway_refused(site: Site) -> None:
     site.client.cookies.clear()
     r = _label(site, site.x2, None)
     assert r.status_code == 401  # like the alert forms: no redirect for a POST
-    key = site.client.post("/api/v1/keys", json={"name": "gw", "crossings": [CODE]},
-                           headers=ADMIN).json()["key"]
-    r = site.client.post(f"/passages/{site.x2}/reference", data={"train_type": "X2"},
-                         headers={"Authorization": f"Bearer {key}"}, follow_redirects=False)
+    key = site.client.post(
+        "/api/v1/keys", json={"name": "gw", "crossings": [CODE]}, headers=ADMIN
+    ).json()["key"]
+    r = site.client.post(
+        f"/passages/{site.x2}/reference",
+        data={"train_type": "X2"},
+        headers={"Authorization": f"Bearer {key}"},
+        follow_redirects=False,
+    )
     assert r.status_code == 403 and r.json()["code"] == "gateway_key_forbidden"
     assert site.references() == []
 
@@ -258,8 +293,9 @@ def test_missing_or_wrong_csrf_refused(site: Site) -> None:
         r = _label(site, site.x2, token)
         assert r.status_code == 403, (token, r.text)
         assert r.json()["code"] == "csrf_failed"
-    r = site.client.post(f"/crossings/{CODE}/reprocess", data={"confirm": "yes"},
-                         follow_redirects=False)
+    r = site.client.post(
+        f"/crossings/{CODE}/reprocess", data={"confirm": "yes"}, follow_redirects=False
+    )
     assert r.status_code == 403 and r.json()["code"] == "csrf_failed"
     assert site.references() == [] and site.audit("reference.label") == []
     assert site.audit("reprocess") == []
@@ -273,8 +309,10 @@ def test_wrong_input_shows_the_problem_detail(site: Site) -> None:
         ({"speed_mps": "fast"}, "Speed: not a number of m/s: 'fast'"),
         ({"speed_mps": "1000"}, "Speed: Input should be less than or equal to"),  # the API's
         ({"train_type": "", "train_type_other": " "}, "Train type: choose one"),
-        ({"train_type": "other", "train_type_other": "<b>X9</b>"},
-         "Train type: use letters, digits, space"),
+        (
+            {"train_type": "other", "train_type_other": "<b>X9</b>"},
+            "Train type: use letters, digits, space",
+        ),
     ]
     for form, expected in cases:
         page = _follow(site, _label(site, site.x2, csrf, **form))
@@ -284,15 +322,27 @@ def test_wrong_input_shows_the_problem_detail(site: Site) -> None:
         # The form is still there to correct the input.
         assert f'action="/passages/{site.x2}/reference"' in page
     # What was typed is shown again, to be corrected (escaped).
-    page = _follow(site, _label(site, site.x2, csrf, train_type="other", speed_mps="41.5",
-                                train_type_other="<b>X9</b>", train_subtype="long"))
+    page = _follow(
+        site,
+        _label(
+            site,
+            site.x2,
+            csrf,
+            train_type="other",
+            speed_mps="41.5",
+            train_type_other="<b>X9</b>",
+            train_subtype="long",
+        ),
+    )
     assert '<option value="other" selected>' in page
-    assert 'name="train_type_other" maxlength="64" placeholder="e.g. X2/X31" class="mid" ' \
+    assert (
+        'name="train_type_other" maxlength="64" placeholder="e.g. X2/X31" class="mid" '
         'value="&lt;b&gt;X9&lt;/b&gt;"' in page
+    )
     assert 'value="long"' in page and 'value="41.5"' in page
     # ... once: the next visit shows the empty form.
     page = site.client.get(f"/passages/{site.x2}").text
-    assert 'value="41.5"' not in page and "<option value=\"other\" selected>" not in page
+    assert 'value="41.5"' not in page and '<option value="other" selected>' not in page
     page = _follow(site, _label(site, site.one_bogie, csrf))
     assert f"passage {site.one_bogie} cannot serve as a reference" in _flash(page)
     assert site.references() == [] and site.audit("reference.label") == []
@@ -303,17 +353,20 @@ def test_wrong_input_shows_the_problem_detail(site: Site) -> None:
     assert [x["train_type"] for x in site.references()] == ["X2"]
     page = _follow(site, _label(site, site.x2, csrf))
     assert "is already reference" in _flash(page)
-    page = _follow(site, _label(site, site.x2_b, csrf, train_type="freight",
-                                train_subtype="X2", speed_mps="47"))
+    page = _follow(
+        site,
+        _label(site, site.x2_b, csrf, train_type="freight", train_subtype="X2", speed_mps="47"),
+    )
     assert "'X2' is already a reference of class 'X2/X31'" in _flash(page)
     assert len(site.references()) == 1 and len(site.audit("reference.label")) == 1
     # A label of another passage cannot be removed from this page.
     ref_id = site.references()[0]["id"]
-    r = site.client.post(f"/passages/{site.x2_b}/reference/remove",
-                         data={"csrf_token": csrf, "reference_id": str(ref_id)},
-                         follow_redirects=False)
-    assert f"Reference {ref_id} is not a label of passage {site.x2_b}" in _flash(
-        _follow(site, r))
+    r = site.client.post(
+        f"/passages/{site.x2_b}/reference/remove",
+        data={"csrf_token": csrf, "reference_id": str(ref_id)},
+        follow_redirects=False,
+    )
+    assert f"Reference {ref_id} is not a label of passage {site.x2_b}" in _flash(_follow(site, r))
     assert [x["active"] for x in site.references()] == [True]
 
 
@@ -333,16 +386,24 @@ def test_reprocess_button_needs_the_confirmation(site: Site) -> None:
 
     finish_jobs()
     before = jobs()
-    r = site.client.post(f"/crossings/{CODE}/reprocess", data={"csrf_token": csrf},
-                         follow_redirects=False)
+    r = site.client.post(
+        f"/crossings/{CODE}/reprocess", data={"csrf_token": csrf}, follow_redirects=False
+    )
     assert r.headers["location"] == f"/crossings/{CODE}#references"
     assert _flash(_follow(site, r)).startswith("error: Not done: Nothing queued")
     assert jobs() == before and site.audit("reprocess") == []
-    r = site.client.post(f"/crossings/{CODE}/reprocess",
-                         data={"csrf_token": csrf, "confirm": "yes"}, follow_redirects=False)
+    r = site.client.post(
+        f"/crossings/{CODE}/reprocess",
+        data={"csrf_token": csrf, "confirm": "yes"},
+        follow_redirects=False,
+    )
     assert _flash(_follow(site, r)).startswith(f"ok: 4 passages of {CODE} queued")
     assert jobs() == before + 4
     (event,) = site.audit("reprocess")
     assert (event.actor, event.target) == ("user:engineer1", CODE)
-    assert site.client.post("/crossings/NOPE-1/reprocess",
-                            data={"csrf_token": csrf, "confirm": "yes"}).status_code == 404
+    assert (
+        site.client.post(
+            "/crossings/NOPE-1/reprocess", data={"csrf_token": csrf, "confirm": "yes"}
+        ).status_code
+        == 404
+    )
