@@ -105,6 +105,18 @@ _SPIKE_FACTOR = 4.0  # an impact inside the transient: sample peak / local trend
 _EXTEND_FACTOR = 1.5  # the residual tail: cut 1.5x as long, but never into the next event
 _NEXT_EVENT_OVER_FLOOR = 5.0  # where the next event (an axle) starts
 _MIN_KEPT_S = 1.0  # as read_passage's minimum duration
+# A recording that starts on the ringing tail of an impact just before its first sample (the
+# sensor woken by that impact) looks like a short burst at rest. It is compared with this
+# train's own impact tails (seeds 11+5: such starts 0.5-2.1x the energy of the median tail from
+# their level on and 1.6-6 % of the excess energy above 1 kHz; wake-up bursts >= 2.5x, or
+# 19-34 % above 1 kHz, the model's hiss):
+_TAIL_S = 0.15  # an impact tail is looked at this long after its peak block (P2 dies away)
+_MIN_TAIL_ROWS = 2  # impacts needed for a template (a bogie's pair)
+_TAIL_START_BLOCKS = 2  # the onset's level: its loudest of the first blocks
+_TAIL_ENERGY_MAX = 2.6  # onset energy / tail energy, between 2.1 (tails) and 2.5-3.2 (bursts)
+_TAIL_HIGHPASS_HZ = 1000.0  # above the P2 ringing and the train's low-frequency response
+_TAIL_HF_FACTOR = 2.0  # the onset's high-band share at most this x that of the tails ...
+_TAIL_HF_MIN_SHARE = 0.1  # ... or this (tails whose own share is small; bursts >= 0.19)
 # --- clipping ---
 _RANGE_TOL = 1e-3  # |a| >= (1 - tol) x range counts as reaching it (ADC top code, rounding)
 _FLAT_REL_TOL = 1e-6  # samples this close to the extreme are "on the ceiling"
@@ -416,6 +428,8 @@ def detect_wakeup_transient(acc_g: np.ndarray, fs_hz: float) -> WakeupTransient 
     sustain_blocks = int(half[0]) if half.size else h
     if sustain_blocks * _BLOCK_S < _MIN_SUSTAIN_S or end_block * _BLOCK_S < _MIN_DURATION_S:
         return None  # too short to be a wake-up (and too short to matter)
+    if _looks_like_impact_tail(acc_g, fs_hz, env[:n_ex], floor, wheels, events, end_block):
+        return None  # the tail of an impact just before the first sample, not a wake-up
     loud_level = max(_ONSET_OVER_FLOOR * floor, _ONSET_OVER_BODY * body_level)
     if not starts_at_rest and not _non_physical_onset(
         acc_g, fs_hz, env, near_impact, end_block, h, loud_level, train_level_known
@@ -452,6 +466,93 @@ def detect_wakeup_transient(acc_g: np.ndarray, fs_hz: float) -> WakeupTransient 
         # (at rest, before the first wheel's approach, a rise or a peak is that approach)
         overlaps = overlaps or sustained_rise or bool(np.any(spikes))
     return WakeupTransient(end_index=min(acc_g.size, end_block * block), overlaps_axles=overlaps)
+
+
+def _impact_tail_spans(
+    env: np.ndarray, wheels_s: np.ndarray, events_s: np.ndarray, n_tail: int
+) -> list[tuple[int, int]]:
+    """Block spans ``[k + 1, stop)`` of this recording's wheel impact tails: from after the
+    loudest block within +-_MASK_BEFORE_S of each wheel (the edge impact at 0 s left out) for at
+    most ``n_tail`` blocks, cut before the next event's mask (the bogie partner's impact would
+    lengthen the tail)."""
+    spans = []
+    for w in wheels_s[wheels_s >= _MASK_BEFORE_S]:
+        lo = max(0, int((w - _MASK_BEFORE_S) / _BLOCK_S))
+        hi = min(env.size, int(np.ceil((w + _MASK_BEFORE_S) / _BLOCK_S)))
+        if hi <= lo:
+            continue
+        k = lo + int(np.argmax(env[lo:hi]))
+        nxt = events_s[events_s > w + _MASK_BEFORE_S]
+        stop = int((nxt[0] - _MASK_BEFORE_S) / _BLOCK_S) if nxt.size else env.size
+        stop = min(stop, k + 1 + n_tail, env.size)
+        if stop > k + 1:
+            spans.append((k + 1, stop))
+    return spans
+
+
+def _excess_energy(env: np.ndarray, floor: float) -> float:
+    """Energy of a 5 ms envelope above its floor, g^2 x blocks."""
+    return float(np.sum(np.maximum(env * env - floor * floor, 0.0)))
+
+
+def _tail_energy_ratio(
+    env: np.ndarray, floor: float, spans: list[tuple[int, int]], end_block: int
+) -> float:
+    """Excess energy of the onset ``[0, end_block)`` / that of the median impact tail from the
+    lag where it has decayed to the onset's level (inf: louder than any tail, or too few)."""
+    n_tail = int(_TAIL_S / _BLOCK_S)
+    if len(spans) < _MIN_TAIL_ROWS:
+        return np.inf
+    rows = np.full((len(spans), n_tail), np.nan)
+    for i, (a, b) in enumerate(spans):
+        rows[i, : b - a] = env[a:b]
+    reached = np.isfinite(rows).any(axis=0)  # lag 0 always; later lags by fewer impacts
+    tail = np.full(n_tail, floor)
+    tail[reached] = np.nanmedian(rows[:, reached], axis=0)
+    decayed = np.minimum.accumulate(tail) <= float(np.max(env[:_TAIL_START_BLOCKS]))
+    if not decayed.any():
+        return np.inf  # the onset is louder than this train's impact tails
+    lag = int(np.argmax(decayed))
+    return _excess_energy(env[:end_block], floor) / max(_excess_energy(tail[lag:], floor), 1e-300)
+
+
+def _high_band_share(
+    env: np.ndarray, hf_env: np.ndarray, floor: float, hf_floor: float, a: int, b: int
+) -> float:
+    """Share of the excess energy of blocks ``[a, b)`` above _TAIL_HIGHPASS_HZ."""
+    total = _excess_energy(env[a:b], floor)
+    return _excess_energy(hf_env[a:b], hf_floor) / total if total > 0 else 0.0
+
+
+def _looks_like_impact_tail(
+    acc_g: np.ndarray,
+    fs_hz: float,
+    env: np.ndarray,
+    floor: float,
+    wheels_s: np.ndarray,
+    events_s: np.ndarray,
+    end_block: int,
+) -> bool:
+    """Is the onset ``[0, end_block)`` the decaying tail of an impact just before sample 0?
+
+    Compared with this recording's own wheel impacts (after their peak block): no more excess
+    energy than their median tail holds from the onset's level on (_TAIL_ENERGY_MAX), and no more
+    of it at high frequency than their tails have (_TAIL_HF_FACTOR, _TAIL_HF_MIN_SHARE).
+    """
+    spans = _impact_tail_spans(env, wheels_s, events_s, int(_TAIL_S / _BLOCK_S))
+    if _tail_energy_ratio(env, floor, spans, end_block) > _TAIL_ENERGY_MAX:
+        return False
+    block = max(1, round(_BLOCK_S * fs_hz))
+    n = env.size * block
+    hf = impact_envelope(acc_g[:n], fs_hz, highpass_hz=_TAIL_HIGHPASS_HZ, window_s=_BLOCK_S / 5)
+    hf_env = np.sqrt(np.mean(hf.reshape(env.size, block) ** 2, axis=1))
+    hf_floor = float(np.percentile(hf_env, _FLOOR_PERCENTILE))
+    onset_share = _high_band_share(env, hf_env, floor, hf_floor, 0, end_block)
+    tail_share = float(np.median(
+        [_high_band_share(env, hf_env, floor, hf_floor, a, min(b, a + end_block))
+         for a, b in spans]
+    ))
+    return onset_share <= max(_TAIL_HF_FACTOR * tail_share, _TAIL_HF_MIN_SHARE)
 
 
 def _past_impacts(end_block: int, events_s: np.ndarray) -> int:

@@ -235,3 +235,24 @@ def test_mid_train_burst_without_velocity_swing_is_cut_and_flagged(
     # the same recording without the burst is not cut
     twin = screen(late, FS)
     assert twin.accepted and twin.start_index == 0 and twin.flags == []
+
+
+@pytest.mark.parametrize("seed", range(3))
+@pytest.mark.parametrize("k", [1, 5])
+@pytest.mark.parametrize("after_s", [0.006, 0.008])
+def test_recording_starting_on_an_impact_tail_is_not_cut(
+    seed: int, k: int, after_s: float
+) -> None:
+    # The sensor woken by an impact: the recording starts on its ringing tail, a few ms after
+    # the second axle of a bogie, with the next bogie >= 0.35 s away (so the start looks "at
+    # rest"). That tail rings and decays like this train's other impacts: no wake-up, no cut.
+    acc, t_axle = passage(seed)
+    late = acc[int((t_axle[k] + after_s) * FS):]
+    res = screen(late, FS)
+    assert res.accepted
+    assert res.start_index == 0 and res.flags == [], res
+    # a real burst at the same start is still cut, and no axle with it
+    dur_s = 0.2
+    res = screen(late + wakeup(late.size, seed, dur_s=dur_s, amp_g=6.0, ring_hz=40.0), FS)
+    assert res.flags == ["wakeup_transient"]
+    assert 0.3 * dur_s <= res.transient_end_s < t_axle[k + 1] - t_axle[k] - after_s - 0.02
