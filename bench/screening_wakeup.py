@@ -53,6 +53,15 @@ Tuned on seeds 11+5, seed 77 held out:
      recordings. Of the 9 of seeds 11+5, 8 start on the tail of an impact that came just before
      the first sample (so not in the record): "at rest" until the next bogie, step 2 cuts the
      tail (50-85 ms); 1 (X31, 60 m/s) passes the velocity test (swing 0.37 m/s).
+
+Impact tail at the first sample (before = 6a8f600, after = step 4 of the detector: an onset
+that holds no more energy than this train's median impact tail from its level on and no more
+of it above 1 kHz is not a wake-up). Tuned on seeds 11+5, seed 77 held out:
+  X 11+5: false cuts 9/398 -> 1/398 (axles cut 6 -> 2; cuts without the overlap flag 8 -> 0,
+     with an axle inside 4 -> 0; the one left is X31 at 60 m/s, flagged, rejected as too short)
+  X 77:   false cuts 3/204 -> 0/204 (axles cut 2 -> 0; without the flag 3 -> 0)
+  V, M, D (seeds 11, 5, 77): no cut position or flag changed (burst, no-burst twin and clean
+     passage of every recording compared).
 """
 
 from __future__ import annotations

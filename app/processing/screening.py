@@ -37,6 +37,15 @@ the energy *between* impacts, and asks:
    passes none of these. (Short bursts of ringing and hiss move the velocity by only
    0.1-0.25 m/s: the energy test finds those.)
 
+4. Not the tail of an impact just before the first sample: a sensor woken by an impact starts
+   on that impact's decaying ringing, which looks like a short burst at rest (until the next
+   bogie). Against this train's own impacts (the envelope after each one's loudest block, cut
+   before the next event; the median over them from the lag where it has decayed to the
+   onset's level): an onset with no more excess energy over the floor than that tail (2.6x;
+   such starts 0.5-2.1x, bursts >= 2.5x on the synthetic seeds 11+5) and no larger share of it
+   above 1 kHz (at most 2x the tails' share or 10 %; such starts 2-6 %, the bursts' hiss
+   19-34 %) is that tail, not a wake-up, and is kept whole.
+
 The cut is stretched by up to 1.5x for the residual tail, never into the approach of the next
 wheel, and (a burst running into the train) never ends inside an impact's masked block, but
 after it. If a wheel impact lies inside the cut, or (train on the sensor) the envelope rises
@@ -111,6 +120,7 @@ _MIN_KEPT_S = 1.0  # as read_passage's minimum duration
 # their level on and 1.6-6 % of the excess energy above 1 kHz; wake-up bursts >= 2.5x, or
 # 19-34 % above 1 kHz, the model's hiss):
 _TAIL_S = 0.15  # an impact tail is looked at this long after its peak block (P2 dies away)
+_TAIL_EXCERPT_S = 3.0  # ... for the impacts in this first part (a few bogies even at 20 m/s)
 _MIN_TAIL_ROWS = 2  # impacts needed for a template (a bogie's pair)
 _TAIL_START_BLOCKS = 2  # the onset's level: its loudest of the first blocks
 _TAIL_ENERGY_MAX = 2.6  # onset energy / tail energy, between 2.1 (tails) and 2.5-3.2 (bursts)
@@ -535,10 +545,12 @@ def _looks_like_impact_tail(
 ) -> bool:
     """Is the onset ``[0, end_block)`` the decaying tail of an impact just before sample 0?
 
-    Compared with this recording's own wheel impacts (after their peak block): no more excess
-    energy than their median tail holds from the onset's level on (_TAIL_ENERGY_MAX), and no more
-    of it at high frequency than their tails have (_TAIL_HF_FACTOR, _TAIL_HF_MIN_SHARE).
+    Compared with this recording's own wheel impacts in its first _TAIL_EXCERPT_S (after their
+    peak block): no more excess energy than their median tail holds from the onset's level on
+    (_TAIL_ENERGY_MAX), and no more of it at high frequency than their tails have
+    (_TAIL_HF_FACTOR, _TAIL_HF_MIN_SHARE). Bursts mostly fail the cheap energy test first.
     """
+    env = env[: int(_TAIL_EXCERPT_S / _BLOCK_S)]
     spans = _impact_tail_spans(env, wheels_s, events_s, int(_TAIL_S / _BLOCK_S))
     if _tail_energy_ratio(env, floor, spans, end_block) > _TAIL_ENERGY_MAX:
         return False
