@@ -43,7 +43,7 @@ the energy *between* impacts, and asks:
    before the next event; the median over them from the lag where it has decayed to the
    onset's level): an onset with no more excess energy over the floor than that tail (2.6x;
    such starts 0.5-2.1x, bursts >= 2.5x on the synthetic seeds 11+5) and no larger share of it
-   above 1 kHz (at most 2x the tails' share or 10 %; such starts 2-6 %, the bursts' hiss
+   above 1 kHz (at most the tails' share or 10 %; such starts 2-6 %, the bursts' hiss
    19-34 %) is that tail, not a wake-up, and is kept whole.
 
 The cut is stretched by up to 1.5x for the residual tail, never into the approach of the next
@@ -125,8 +125,9 @@ _MIN_TAIL_ROWS = 2  # impacts needed for a template (a bogie's pair)
 _TAIL_START_BLOCKS = 2  # the onset's level: its loudest of the first blocks
 _TAIL_ENERGY_MAX = 2.6  # onset energy / tail energy, between 2.1 (tails) and 2.5-3.2 (bursts)
 _TAIL_HIGHPASS_HZ = 1000.0  # above the P2 ringing and the train's low-frequency response
-_TAIL_HF_FACTOR = 2.0  # the onset's high-band share at most this x that of the tails ...
-_TAIL_HF_MIN_SHARE = 0.1  # ... or this (tails whose own share is small; bursts >= 0.19)
+# The onset's high-band share at most that of the tails (a tail caught later in its decay has
+# less: P1 rings out first) or this (tails with hardly any high band; bursts >= 0.19):
+_TAIL_HF_MIN_SHARE = 0.1
 # --- clipping ---
 _RANGE_TOL = 1e-3  # |a| >= (1 - tol) x range counts as reaching it (ADC top code, rounding)
 _FLAT_REL_TOL = 1e-6  # samples this close to the extreme are "on the ceiling"
@@ -547,8 +548,8 @@ def _looks_like_impact_tail(
 
     Compared with this recording's own wheel impacts in its first _TAIL_EXCERPT_S (after their
     peak block): no more excess energy than their median tail holds from the onset's level on
-    (_TAIL_ENERGY_MAX), and no more of it at high frequency than their tails have
-    (_TAIL_HF_FACTOR, _TAIL_HF_MIN_SHARE). Bursts mostly fail the cheap energy test first.
+    (_TAIL_ENERGY_MAX), and no larger share of it at high frequency than their tails have
+    (_TAIL_HF_MIN_SHARE). Bursts mostly fail the cheap energy test first.
     """
     env = env[: int(_TAIL_EXCERPT_S / _BLOCK_S)]
     spans = _impact_tail_spans(env, wheels_s, events_s, int(_TAIL_S / _BLOCK_S))
@@ -564,7 +565,7 @@ def _looks_like_impact_tail(
         [_high_band_share(env, hf_env, floor, hf_floor, a, min(b, a + end_block))
          for a, b in spans]
     ))
-    return onset_share <= max(_TAIL_HF_FACTOR * tail_share, _TAIL_HF_MIN_SHARE)
+    return onset_share <= max(tail_share, _TAIL_HF_MIN_SHARE)
 
 
 def _past_impacts(end_block: int, events_s: np.ndarray) -> int:
