@@ -3,6 +3,8 @@
     python bench/screening_wakeup.py [--n 40] [--seed 11]
     python bench/screening_wakeup.py --sets V,M,D [--seeds 11,5,77]   (the larger check, ~4 min)
     python bench/screening_wakeup.py --sets X [--seeds 11,5,77]       (mid-train, no burst, ~1 min)
+    python bench/screening_wakeup.py --sets Xc,W [--seeds 11,5,77]    (the same noise-free; weak
+                                                                       short bursts at rest)
 
 Four situations per simulated passage (validation_specs: all trains, 20-60 m/s, all pads):
 
@@ -59,9 +61,17 @@ that holds no more energy than this train's median impact tail from its level on
 of it above 1 kHz is not a wake-up). Tuned on seeds 11+5, seed 77 held out:
   X 11+5: false cuts 9/398 -> 1/398 (axles cut 6 -> 2; cuts without the overlap flag 8 -> 0,
      with an axle inside 4 -> 0; the one left is X31 at 60 m/s, flagged, rejected as too short)
-  X 77:   false cuts 3/204 -> 0/204 (axles cut 2 -> 0; without the flag 3 -> 0)
+  X 77:   false cuts 3/204 -> 0/204 (axles cut 2 -> 0; without the flag 3 -> 0, with an axle
+     inside 2 -> 0)
+  Xc (X noise-free) 11+5: false cuts 45 -> 21/398; 77: 24 -> 14/204; all three seeds: without
+     the flag 41 -> 7, with an axle inside 8 -> 1 (seed 5 #31, soft pad: the axle's own basin
+     stands out of a noise-free floor for 155 ms, no impact tail)
+  W (weak short bursts at rest) 11+5 and 77: every cut count unchanged (1 g/0.1 s 23/80 and
+     9/40, 1 g/0.2 s 31/80, 10/40, 2 g/0.1 s 53/80, 23/40, 2 g/0.2 s 66/80, 28/40), axles cut 0;
+     with 2x the tails' high-band share allowed two of them (11+5) passed for tails
   V, M, D (seeds 11, 5, 77): no cut position or flag changed (burst, no-burst twin and clean
-     passage of every recording compared).
+     passage of every recording compared); single seed 11: C 1/200 -> 0/200 (axles cut 1 -> 0),
+     A, B, D unchanged.
 """
 
 from __future__ import annotations
@@ -164,18 +174,18 @@ def large_check(kind: str, seeds: list[int]) -> None:
           + (f"; clean: false cuts {clean_fp}/{n}" if kind == "V" else ""))
 
 
-def mid_train_check(seeds: list[int]) -> None:
+def mid_train_check(seeds: list[int], noise_free: bool = False) -> None:
     """X: no burst, the recording starts anywhere inside the train (sensor noise): false cuts.
 
-    validation_specs with ``sensor_noise()`` less the burst, 4 starts drawn uniformly over the
-    train and 2 from 12 ms before to 4 ms after an axle passes the sensor (the impact on the
-    crossing comes up to ~15 ms before or after that, so these often start on an impact's tail),
-    slices shorter than 1.2 s skipped.
+    validation_specs with ``sensor_noise()`` less the burst (``noise_free``: no noise at all,
+    set Xc), 4 starts drawn uniformly over the train and 2 from 12 ms before to 4 ms after an
+    axle passes the sensor (the impact on the crossing comes up to ~15 ms before or after that,
+    so these often start on an impact's tail), slices shorter than 1.2 s skipped.
     """
-    n = fp = fp_axles = fp_rest = 0
+    n = fp = fp_axles = fp_rest = fp_silent = 0
     for seed in seeds:
         for i, spec in enumerate(syn.validation_specs(40, seed)):
-            noise = dataclasses.replace(syn.sensor_noise(), wakeup=False)
+            noise = None if noise_free else dataclasses.replace(syn.sensor_noise(), wakeup=False)
             p = syn.simulate_passage(noise=noise, **spec)
             fs, acc, ax = p.fs_hz, p.acc_g, p.axle_times_s
             rng = np.random.default_rng([seed, i, 7])
@@ -192,10 +202,34 @@ def mid_train_check(seeds: list[int]) -> None:
                 if "wakeup_transient" in r.flags:
                     fp += 1
                     rel = ax - int(max(t0, 0.0) * fs) / fs
-                    fp_axles += int(np.sum((rel >= 0) & (rel < r.start_index / fs)))
-                    fp_rest += "transient_overlaps_axles" not in r.flags
-    print(f"[X] {n} mid-train starts without a burst: false cuts {fp} (axles cut {fp_axles}; "
-          f"{fp_rest} without the overlap flag)")
+                    cut_axles = int(np.sum((rel >= 0) & (rel < r.start_index / fs)))
+                    fp_axles += cut_axles
+                    unflagged = "transient_overlaps_axles" not in r.flags
+                    fp_rest += unflagged
+                    fp_silent += unflagged and cut_axles > 0
+    print(f"[X{'c' if noise_free else ''}] {n} mid-train starts without a burst: false cuts "
+          f"{fp} (axles cut {fp_axles}; {fp_rest} without the overlap flag, {fp_silent} of them "
+          f"with an axle inside)")
+
+
+def weak_burst_check(seeds: list[int]) -> None:
+    """W: starts at rest with a weak short burst (1 or 2 g, 0.1 or 0.2 s; sensor noise): cuts.
+
+    The bursts closest to an impact's tail in energy; none of them may cut an axle.
+    """
+    for amp_g in (1.0, 2.0):
+        for dur_s in (0.1, 0.2):
+            noise = dataclasses.replace(syn.sensor_noise(), wakeup_amplitude_g=amp_g,
+                                        wakeup_duration_s=dur_s)
+            n = cut = axles = 0
+            for seed in seeds:
+                for spec in syn.validation_specs(40, seed):
+                    p = syn.simulate_passage(noise=noise, **spec)
+                    r = screen(p.acc_g, p.fs_hz)
+                    n += 1
+                    cut += "wakeup_transient" in r.flags
+                    axles += int(np.sum(p.axle_times_s < r.start_index / p.fs_hz))
+            print(f"[W] burst {amp_g:g} g, {dur_s:g} s: cut {cut}/{n} (axles cut {axles})")
 
 
 syn_g = 9.80665
@@ -205,14 +239,16 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=40)
     ap.add_argument("--seed", type=int, default=11)
-    ap.add_argument("--sets", default="", help="V,M,D,X: the larger sensor-noise check instead")
+    ap.add_argument("--sets", default="", help="V,M,D,X,Xc,W: the larger checks instead")
     ap.add_argument("--seeds", default="11,5,77")
     args = ap.parse_args()
     if args.sets:
         seeds = [int(x) for x in args.seeds.split(",")]
         for kind in args.sets.split(","):
-            if kind == "X":
-                mid_train_check(seeds)
+            if kind in ("X", "Xc"):
+                mid_train_check(seeds, noise_free=kind == "Xc")
+            elif kind == "W":
+                weak_burst_check(seeds)
             else:
                 large_check(kind, seeds)
         return
