@@ -90,8 +90,12 @@ def burst(n: int, fs: float, rng: np.random.Generator) -> tuple[np.ndarray, floa
     """Same burst as synthetic.NoiseParams(wakeup=True), added to any slice."""
     clean = np.zeros(n)
     noisy = syn._corrupt(  # private, but it is the model's own burst
-        clean, np.zeros(0), 40.0, fs,
-        syn.NoiseParams(noise_rms_ratio=0.0, wakeup=True), rng,
+        clean,
+        np.zeros(0),
+        40.0,
+        fs,
+        syn.NoiseParams(noise_rms_ratio=0.0, wakeup=True),
+        rng,
     )
     return noisy[0], float(noisy[1])
 
@@ -105,9 +109,17 @@ def _set_specs(kind: str, seed: int) -> list[dict]:
 
     c = next(x for x in demo.CROSSINGS if x.get("scenario") == "ballast")
     return [
-        dict(train="freight", speed_mps=v, track=demo.track_for(c, day, 110),
-             noise=syn.sensor_noise(), seed=k, cars=demo.FREIGHT_WAGONS)
-        for day in (10.0, 60.0, 100.0) for k in range(1, 8) for v in (21.4, 22.6, 23.3, 24.0)
+        dict(
+            train="freight",
+            speed_mps=v,
+            track=demo.track_for(c, day, 110),
+            noise=syn.sensor_noise(),
+            seed=k,
+            cars=demo.FREIGHT_WAGONS,
+        )
+        for day in (10.0, 60.0, 100.0)
+        for k in range(1, 8)
+        for v in (21.4, 22.6, 23.3, 24.0)
     ]
 
 
@@ -126,8 +138,9 @@ def large_check(kind: str, seeds: list[int]) -> None:
     for seed in seeds if kind != "D" else [0]:
         for spec in _set_specs(kind, seed):
             p = syn.simulate_passage(**spec)
-            q = syn.simulate_passage(**{**spec, "noise": dataclasses.replace(spec["noise"],
-                                                                             wakeup=False)})
+            q = syn.simulate_passage(
+                **{**spec, "noise": dataclasses.replace(spec["noise"], wakeup=False)}
+            )
             fs, acc, ax = p.fs_hz, p.acc_g, p.axle_times_s
             block = round(0.005 * fs)
             rq = screen(q.acc_g, fs)  # the no-burst twin: a cut is a false cut
@@ -164,14 +177,22 @@ def large_check(kind: str, seeds: list[int]) -> None:
     qw = np.percentile(d_wake, [10, 50, 90])
     qe = np.percentile(d_eff, [10, 50, 90])
     print(f"[{kind}] {n} passages with a burst, {acc_n} accepted: cut {det}/{acc_n}")
-    print(f"   cut - wakeup_end_s p10/50/90 {qw[0]:+.3f} / {qw[1]:+.3f} / {qw[2]:+.3f} s; cut - "
-          f"effective end {qe[0]:+.3f} / {qe[1]:+.3f} / {qe[2]:+.3f} s")
-    print(f"   too early (cut before the effective end, missed counted): {early}; burst left "
-          f"> 10x floor: {junk10}; left velocity swing > 0.05 m/s: {vres05}")
-    print(f"   too late: axles cut after the burst's end {late} (axles cut {axc}); overlap flag "
-          f"== 'an axle was cut': {flag_ok}/{acc_n}")
-    print(f"   no-burst twins: false cuts {fp}/{fp_n} accepted (axles cut {fp_axles})"
-          + (f"; clean: false cuts {clean_fp}/{n}" if kind == "V" else ""))
+    print(
+        f"   cut - wakeup_end_s p10/50/90 {qw[0]:+.3f} / {qw[1]:+.3f} / {qw[2]:+.3f} s; cut - "
+        f"effective end {qe[0]:+.3f} / {qe[1]:+.3f} / {qe[2]:+.3f} s"
+    )
+    print(
+        f"   too early (cut before the effective end, missed counted): {early}; burst left "
+        f"> 10x floor: {junk10}; left velocity swing > 0.05 m/s: {vres05}"
+    )
+    print(
+        f"   too late: axles cut after the burst's end {late} (axles cut {axc}); overlap flag "
+        f"== 'an axle was cut': {flag_ok}/{acc_n}"
+    )
+    print(
+        f"   no-burst twins: false cuts {fp}/{fp_n} accepted (axles cut {fp_axles})"
+        + (f"; clean: false cuts {clean_fp}/{n}" if kind == "V" else "")
+    )
 
 
 def mid_train_check(seeds: list[int], noise_free: bool = False) -> None:
@@ -194,7 +215,7 @@ def mid_train_check(seeds: list[int], noise_free: bool = False) -> None:
                     t0 = rng.uniform(ax[0] - 0.02, ax[-1] - 0.3)
                 else:
                     t0 = ax[int(rng.integers(len(ax) - 1))] + rng.uniform(-0.012, 0.004)
-                sl = acc[int(max(t0, 0.0) * fs):]
+                sl = acc[int(max(t0, 0.0) * fs) :]
                 if sl.size < 1.2 * fs:
                     continue
                 r = screen(sl, fs)
@@ -207,9 +228,11 @@ def mid_train_check(seeds: list[int], noise_free: bool = False) -> None:
                     unflagged = "transient_overlaps_axles" not in r.flags
                     fp_rest += unflagged
                     fp_silent += unflagged and cut_axles > 0
-    print(f"[X{'c' if noise_free else ''}] {n} mid-train starts without a burst: false cuts "
-          f"{fp} (axles cut {fp_axles}; {fp_rest} without the overlap flag, {fp_silent} of them "
-          f"with an axle inside)")
+    print(
+        f"[X{'c' if noise_free else ''}] {n} mid-train starts without a burst: false cuts "
+        f"{fp} (axles cut {fp_axles}; {fp_rest} without the overlap flag, {fp_silent} of them "
+        f"with an axle inside)"
+    )
 
 
 def weak_burst_check(seeds: list[int]) -> None:
@@ -219,8 +242,9 @@ def weak_burst_check(seeds: list[int]) -> None:
     """
     for amp_g in (1.0, 2.0):
         for dur_s in (0.1, 0.2):
-            noise = dataclasses.replace(syn.sensor_noise(), wakeup_amplitude_g=amp_g,
-                                        wakeup_duration_s=dur_s)
+            noise = dataclasses.replace(
+                syn.sensor_noise(), wakeup_amplitude_g=amp_g, wakeup_duration_s=dur_s
+            )
             n = cut = axles = 0
             for seed in seeds:
                 for spec in syn.validation_specs(40, seed):
@@ -298,12 +322,16 @@ def main() -> None:
                     d_fp += flag and not truth
                     d_fn += truth and not flag
     q = np.percentile(ratios, [10, 50, 90]) if ratios else [np.nan] * 3
-    print(f"A at rest + burst:   detected {a_det}/{a_n}; cut end / burst end p10 {q[0]:.2f} "
-          f"median {q[1]:.2f} p90 {q[2]:.2f}; axles cut {a_axles_cut}; overlap flags {a_flag}")
+    print(
+        f"A at rest + burst:   detected {a_det}/{a_n}; cut end / burst end p10 {q[0]:.2f} "
+        f"median {q[1]:.2f} p90 {q[2]:.2f}; axles cut {a_axles_cut}; overlap flags {a_flag}"
+    )
     print(f"B at rest, no burst: false detections {b_fp}/{b_n}")
     print(f"C train on sensor:   false detections {c_fp}/{c_n}; real axles cut {c_axles}")
-    print(f"D late wake-up:      detected {d_det}/{d_n}; overlap flag vs truth: "
-          f"{d_tp} right, {d_fp} false, {d_fn} missed")
+    print(
+        f"D late wake-up:      detected {d_det}/{d_n}; overlap flag vs truth: "
+        f"{d_tp} right, {d_fp} false, {d_fn} missed"
+    )
     # speed on the longest accepted recording: 120 s at 20 kHz (passages end to end)
     p = syn.simulate_passage("X2", 40.0, noise=syn.sensor_noise(), seed=1)
     long = np.tile(p.acc_g, int(np.ceil(120 * p.fs_hz / p.acc_g.size)))[: int(120 * p.fs_hz)]

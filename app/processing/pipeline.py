@@ -24,7 +24,8 @@ from app.processing.passage_file import Recording
 from app.processing.result import Axle, Bogie, PassageResult, SpeedSource
 
 # Bump the suffix on ANY change that alters results (stored results are keyed by it).
-# robust-11: mid-train wake-up bursts found by their sustained energy, a cut into the train
+# robust-11: mid-train wake-up bursts found by their sustained energy, a start on the ringing
+# tail of an impact is not taken for a wake-up (screening.py), a cut into the train
 # never ends inside an impact; faster search (same results to 2e-12 mm); the worker's beta
 # prior pools only the 6 newest fits when the crossing's betas scatter (voided sleepers).
 # robust-10: wake-up detector between wheel impacts (screening.py); robust-9: at-rest noise

@@ -385,7 +385,9 @@ def detect_wakeup_transient(acc_g: np.ndarray, fs_hz: float) -> WakeupTransient 
     # The sustained-energy test (step 3) masks only these wheels and the voids: the peaks of a
     # burst's hiss that passed for a wheel are part of the burst.
     near_impact = _near_events(
-        t_block, np.sort(np.concatenate([wheels, bursts.void_times_s])), _MASK_BEFORE_S,
+        t_block,
+        np.sort(np.concatenate([wheels, bursts.void_times_s])),
+        _MASK_BEFORE_S,
         _MASK_AFTER_S,
     )
     envm = env[:n_ex].copy()
@@ -561,10 +563,14 @@ def _looks_like_impact_tail(
     hf_env = np.sqrt(np.mean(hf.reshape(env.size, block) ** 2, axis=1))
     hf_floor = float(np.percentile(hf_env, _FLOOR_PERCENTILE))
     onset_share = _high_band_share(env, hf_env, floor, hf_floor, 0, end_block)
-    tail_share = float(np.median(
-        [_high_band_share(env, hf_env, floor, hf_floor, a, min(b, a + end_block))
-         for a, b in spans]
-    ))
+    tail_share = float(
+        np.median(
+            [
+                _high_band_share(env, hf_env, floor, hf_floor, a, min(b, a + end_block))
+                for a, b in spans
+            ]
+        )
+    )
     return onset_share <= max(tail_share, _TAIL_HF_MIN_SHARE)
 
 

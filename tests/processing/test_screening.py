@@ -43,7 +43,12 @@ def passage(
 
 
 def wakeup(
-    n: int, seed: int, *, dur_s: float = 0.3, amp_g: float = 8.0, ring_hz: float = 60.0,
+    n: int,
+    seed: int,
+    *,
+    dur_s: float = 0.3,
+    amp_g: float = 8.0,
+    ring_hz: float = 60.0,
     offset: float = 0.3,
 ) -> np.ndarray:
     """A non-physical burst at the start: ringing + hiss + a decaying offset, peak amp_g."""
@@ -51,8 +56,11 @@ def wakeup(
     m = min(n, int(dur_s * FS))
     t = np.arange(m) / FS
     env = np.exp(-4.0 * t / dur_s) * 0.5 * (1 + np.cos(np.pi * t / dur_s))
-    burst = env * (0.6 * np.sin(2 * np.pi * ring_hz * t + rng.uniform(0, 6.28))
-                   + 0.3 * rng.standard_normal(m) + offset)
+    burst = env * (
+        0.6 * np.sin(2 * np.pi * ring_hz * t + rng.uniform(0, 6.28))
+        + 0.3 * rng.standard_normal(m)
+        + offset
+    )
     out = np.zeros(n)
     out[:m] = burst * amp_g / np.max(np.abs(burst))
     return out
@@ -113,15 +121,21 @@ def test_too_weak_is_rejected() -> None:
 
 @pytest.mark.parametrize(
     "seed,dur_s,amp_g,ring_hz,offset",
-    [(0, 0.3, 8.0, 60.0, 0.3), (1, 0.2, 12.0, 150.0, -0.2), (2, 0.5, 4.0, 25.0, 0.4),
-     (3, 0.4, 15.0, 100.0, 0.15), (4, 0.2, 6.0, 40.0, 0.35)],
+    [
+        (0, 0.3, 8.0, 60.0, 0.3),
+        (1, 0.2, 12.0, 150.0, -0.2),
+        (2, 0.5, 4.0, 25.0, 0.4),
+        (3, 0.4, 15.0, 100.0, 0.15),
+        (4, 0.2, 6.0, 40.0, 0.35),
+    ],
 )
 def test_wakeup_transient_at_rest_is_cut(
     seed: int, dur_s: float, amp_g: float, ring_hz: float, offset: float
 ) -> None:
     acc, t_axle = passage(seed)
-    res = screen(acc + wakeup(acc.size, seed, dur_s=dur_s, amp_g=amp_g, ring_hz=ring_hz,
-                              offset=offset), FS)
+    res = screen(
+        acc + wakeup(acc.size, seed, dur_s=dur_s, amp_g=amp_g, ring_hz=ring_hz, offset=offset), FS
+    )
     assert res.accepted
     assert res.flags == ["wakeup_transient"]
     assert res.transient_end_s == pytest.approx(res.start_index / FS)
@@ -149,7 +163,7 @@ def test_recording_starting_with_train_on_sensor_is_not_cut(seed: int, where: st
         "mid_bogie": 0.5 * (t_axle[k] + t_axle[k + 1]),
         "just_before_axle": t_axle[k] - 0.01,
     }[where]
-    res = screen(acc[int(start_s * FS):], FS)
+    res = screen(acc[int(start_s * FS) :], FS)
     assert res.accepted
     assert res.start_index == 0 and res.flags == [], res
 
@@ -157,9 +171,8 @@ def test_recording_starting_with_train_on_sensor_is_not_cut(seed: int, where: st
 def test_transient_overlapping_axles_is_cut_and_flagged() -> None:
     acc, t_axle = passage(6)
     start_s = t_axle[2] - 0.05  # late wake-up: the train is already there
-    late = acc[int(start_s * FS):]
-    res = screen(late + wakeup(late.size, 6, dur_s=0.4, amp_g=15.0, ring_hz=30.0, offset=0.4),
-                 FS)
+    late = acc[int(start_s * FS) :]
+    res = screen(late + wakeup(late.size, 6, dur_s=0.4, amp_g=15.0, ring_hz=30.0, offset=0.4), FS)
     assert res.flags == ["wakeup_transient", "transient_overlaps_axles"]
     assert res.start_index > 0 and res.accepted
 
@@ -205,8 +218,7 @@ def test_wakeup_without_offset_before_the_first_wheel_is_cut(seed: int) -> None:
     # Ringing and hiss only (little velocity swing): still energy before the first wheel impact
     # that no wheel made, so it is cut, and no axle with it.
     acc, t_axle = passage(seed)
-    res = screen(acc + wakeup(acc.size, seed, dur_s=0.3, amp_g=4.0, ring_hz=150.0, offset=0.0),
-                 FS)
+    res = screen(acc + wakeup(acc.size, seed, dur_s=0.3, amp_g=4.0, ring_hz=150.0, offset=0.0), FS)
     assert res.flags == ["wakeup_transient"]
     assert 0.1 <= res.transient_end_s < t_axle[0] - 0.02
 
@@ -222,10 +234,11 @@ def test_mid_train_burst_without_velocity_swing_is_cut_and_flagged(
     # burst, far above this train's own level between its impacts.
     acc, t_axle = passage(seed)
     start_s = t_axle[2] - 0.03  # the recording starts 30 ms before an axle, mid-train
-    late = acc[int(start_s * FS):]
+    late = acc[int(start_s * FS) :]
     dur_s = 0.25
-    res = screen(late + wakeup(late.size, seed, dur_s=dur_s, amp_g=10.0, ring_hz=ring_hz,
-                               offset=0.0), FS)
+    res = screen(
+        late + wakeup(late.size, seed, dur_s=dur_s, amp_g=10.0, ring_hz=ring_hz, offset=0.0), FS
+    )
     assert res.flags == ["wakeup_transient", "transient_overlaps_axles"]
     assert res.accepted
     axles_s = t_axle - start_s
@@ -240,14 +253,12 @@ def test_mid_train_burst_without_velocity_swing_is_cut_and_flagged(
 @pytest.mark.parametrize("seed", range(3))
 @pytest.mark.parametrize("k", [1, 5])
 @pytest.mark.parametrize("after_s", [0.006, 0.008])
-def test_recording_starting_on_an_impact_tail_is_not_cut(
-    seed: int, k: int, after_s: float
-) -> None:
+def test_recording_starting_on_an_impact_tail_is_not_cut(seed: int, k: int, after_s: float) -> None:
     # The sensor woken by an impact: the recording starts on its ringing tail, a few ms after
     # the second axle of a bogie, with the next bogie >= 0.35 s away (so the start looks "at
     # rest"). That tail rings and decays like this train's other impacts: no wake-up, no cut.
     acc, t_axle = passage(seed)
-    late = acc[int((t_axle[k] + after_s) * FS):]
+    late = acc[int((t_axle[k] + after_s) * FS) :]
     res = screen(late, FS)
     assert res.accepted
     assert res.start_index == 0 and res.flags == [], res
