@@ -49,6 +49,17 @@ def _bumps(t: np.ndarray, spec: list[tuple[float, float, float]]):
     return d, a / (G0_MPS2 * 1000.0)  # mm, g
 
 
+SIX_AXLES_S = np.array([1.0, 1.07, 1.5, 1.57, 2.6, 2.67])
+
+
+def _six_axle_record(seed: int, noise_g: float) -> tuple[np.ndarray, np.ndarray]:
+    """4 s at FS: three bogies of Gaussian 1 mm bumps plus white noise; (t_s, acc_g)."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(int(4.0 * FS)) / FS
+    _d, a_g = _bumps(t, [(1.0, ta, 0.03) for ta in SIX_AXLES_S])
+    return t, a_g + rng.normal(0, noise_g, t.size)
+
+
 def test_fft_length_resolution() -> None:
     assert fft_length(100_000, 20_000.0) == 2**19
     assert fft_length(2_400_000, 20_000.0) == 2**22  # 120 s: next power of two
@@ -102,11 +113,9 @@ def test_positive_down_sign() -> None:
 
 @pytest.mark.parametrize("method", ["robust", "paper"])
 def test_exhaustive_equals_brute_force(method: str) -> None:
-    rng = np.random.default_rng(3)
-    t = np.arange(int(4.0 * FS)) / FS
-    axles = np.array([1.0, 1.07, 1.5, 1.57, 2.6, 2.67])
-    _d, a_g = _bumps(t, [(1.0, ta, 0.03) for ta in axles])
-    a_g = a_g + rng.normal(0, 0.02, t.size) + 0.01 * np.sin(np.pi * t / t[-1])
+    t, a_g = _six_axle_record(3, 0.02)
+    a_g = a_g + 0.01 * np.sin(np.pi * t / t[-1])
+    axles = SIX_AXLES_S
     n_fft = fft_length(t.size, FS)
     spec = displacement_spectrum(a_g, FS, n_fft)
     q = 4
@@ -151,11 +160,8 @@ def test_exhaustive_with_lower_bound_finds_the_same_optimum(offset: float) -> No
     # With a valid lower bound (the score minus a term >= 0) the search solves only the bins
     # that can still win: the same minimum, bin and coarse samples, bit for bit, as scoring
     # every bin, and the bins it scored have exactly the full search's scores.
-    rng = np.random.default_rng(4)
-    t = np.arange(int(4.0 * FS)) / FS
-    axles = np.array([1.0, 1.07, 1.5, 1.57, 2.6, 2.67])
-    _d, a_g = _bumps(t, [(1.0, ta, 0.03) for ta in axles])
-    a_g = a_g + rng.normal(0, 0.02, t.size)
+    t, a_g = _six_axle_record(4, 0.02)
+    axles = SIX_AXLES_S
     n_fft = fft_length(t.size, FS)
     spec = displacement_spectrum(a_g, FS, n_fft)
     q, p_max = 4, int(np.floor(4.0 * n_fft / FS))
@@ -282,11 +288,8 @@ def test_low_bins_from_conv_spectrum_declines_many_phases() -> None:
 
 @pytest.mark.parametrize("method", ["robust", "paper"])
 def test_convolution_path_equals_padded(method: str) -> None:
-    rng = np.random.default_rng(8)
-    t = np.arange(int(4.0 * FS)) / FS
-    axles = np.array([1.0, 1.07, 1.5, 1.57, 2.6, 2.67])
-    _d, a_g = _bumps(t, [(1.0, ta, 0.03) for ta in axles])
-    a_g = a_g + rng.normal(0, 0.05, t.size)
+    _t, a_g = _six_axle_record(8, 0.05)
+    axles = SIX_AXLES_S
     kw = dict(method=method, axle_times_s=axles if method == "robust" else None)
     pad = reconstruct_displacement(a_g, FS, 40.0, fft_path="padded", **kw)
     conv = reconstruct_displacement(a_g, FS, 40.0, fft_path="convolution", **kw)
