@@ -322,64 +322,108 @@ def detect_wakeup_transient(acc_g: np.ndarray, fs_hz: float) -> WakeupTransient 
     """
     block = max(1, round(_BLOCK_S * fs_hz))
     nb = acc_g.size // block
-    horizon = min(nb, int(_MAX_TRANSIENT_S / _BLOCK_S))
     n_onset = max(1, round(_ONSET_S / _BLOCK_S))
     width = max(1, round(_SMOOTH_S / _BLOCK_S))
     if nb < 4 * n_onset:
         return None
+    blocks, env, floor = _block_envelope(acc_g, block, nb)
+    # cheap exit: nothing at the onset stands out of the at-rest floor
+    if float(np.median(env[:n_onset])) < _ONSET_OVER_FLOOR * floor:
+        return None
+    m = _masked_envelope(acc_g, fs_hz, env, min(nb, int(_EXCERPT_S / _BLOCK_S)))
+    if m is None:
+        return None
+    ref = _onset_reference(m, floor, min(nb, int(_MAX_TRANSIENT_S / _BLOCK_S)), n_onset)
+    if ref is None:
+        return None
+    h = ref.h
+
+    # 2. it must die away. At rest it ends after the last block of the lead-in that is still
+    # above the floor band; a burst still loud when the train arrives, or one that starts with
+    # the train there, ends where its trend (the running minimum of the smoothed masked
+    # envelope) reaches the train's between-impact level.
+    smooth = _sliding_rms(m.envm[: h + width], width)[:h]
+    trend_width = max(1, round(_TREND_S / _BLOCK_S))
+    slow = _sliding_rms(m.envm[: h + trend_width], trend_width)[:h]
+    trend = np.minimum.accumulate(np.minimum(slow, ref.onset))
+    train_end_level = max(_END_OVER_FLOOR * floor, _END_OVER_BODY * ref.body_level)
+    if ref.starts_at_rest:
+        end_block, from_trend = _end_at_rest(
+            smooth, slow, trend, floor, train_end_level, ref, n_onset
+        )
+    else:
+        from_trend = True
+        below = np.flatnonzero(trend <= train_end_level)
+        if below.size == 0:
+            return None  # does not die away: a train already on the sensor, not a wake-up
+        end_block = int(below[0])
+    if not _is_wakeup(acc_g, fs_hz, m, floor, ref, smooth, end_block):
+        return None
+
+    unmasked = _sliding_rms(m.env[: h + width], width)[:h]
+    end_block = _stretch_cut(end_block, from_trend, unmasked, floor, width, m, h)
+    overlaps = _overlaps_axles(blocks, unmasked, trend, floor, m, ref, end_block, n_onset)
+    return WakeupTransient(end_index=min(acc_g.size, end_block * block), overlaps_axles=overlaps)
+
+
+@dataclass(frozen=True)
+class _MaskedEnvelope:
+    """The 5 ms RMS envelope with its wheel impacts and void bursts masked (module doc)."""
+
+    env: np.ndarray  # 5 ms RMS envelope of the whole recording, g
+    envm: np.ndarray  # its first _EXCERPT_S, masked blocks interpolated across, g
+    t_block: np.ndarray  # centre of each block of ``envm``, s
+    events_s: np.ndarray  # wheel impacts and void bursts, s, sorted
+    wheels_s: np.ndarray  # credible wheels from _MASK_BEFORE_S on (+ 0.0: an edge impact), s
+    flag_wheels_s: np.ndarray  # wheels that flag an overlap inside the cut, s
+    near: np.ndarray  # blocks masked around every event
+    near_impact: np.ndarray  # blocks masked around ``wheels_s`` and the voids only
+
+
+@dataclass(frozen=True)
+class _OnsetReference:
+    """Step 1: the onset and what it was judged against."""
+
+    onset: float  # median masked envelope over the first _ONSET_S, g
+    body_level: float  # the train's between-impact level after the horizon, g (0: none)
+    train_level_known: bool  # ... taken inside the span of the train's wheels
+    h: int  # search horizon, blocks
+    rest_blocks: int  # blocks at rest before the approach of the first wheel
+    starts_at_rest: bool
+
+
+def _block_envelope(acc_g: np.ndarray, block: int, nb: int) -> tuple[np.ndarray, np.ndarray, float]:
+    """Bias-free samples as ``(nb, block)`` blocks, g; their RMS envelope, g; its floor, g."""
     # Bias is not a transient: remove the recording's median (robust to the burst itself).
     bias = _median_bias(acc_g)
     x = acc_g[: nb * block] - bias
     blocks = x.reshape(nb, block)
     env = np.sqrt(np.einsum("ij,ij->i", blocks, blocks) / block)  # 5 ms RMS envelope, g
     floor = max(float(np.percentile(env, _FLOOR_PERCENTILE)), 1e-12)
-    # cheap exit: nothing at the onset stands out of the at-rest floor
-    if float(np.median(env[:n_onset])) < _ONSET_OVER_FLOOR * floor:
-        return None
+    return blocks, env, floor
 
-    # Wheel impacts and void-contact bursts (impacts.find_bursts) in an excerpt long enough for
-    # the horizon and a stretch of the train after it; their blocks are masked out, so what is
-    # left is the energy *between* the impacts: at rest the noise floor, during the train the
-    # sleeper's low-frequency response and the noise. A wake-up burst lifts exactly that.
-    n_ex = min(nb, int(_EXCERPT_S / _BLOCK_S))
+
+def _masked_envelope(
+    acc_g: np.ndarray, fs_hz: float, env: np.ndarray, n_ex: int
+) -> _MaskedEnvelope | None:
+    """Mask the impacts in the first ``n_ex`` blocks of ``env`` (g); None if nothing is left.
+
+    Wheel impacts and void-contact bursts (impacts.find_bursts) in an excerpt long enough for
+    the horizon and a stretch of the train after it; their blocks are masked out, so what is
+    left is the energy *between* the impacts: at rest the noise floor, during the train the
+    sleeper's low-frequency response and the noise. A wake-up burst lifts exactly that.
+    """
+    block = max(1, round(_BLOCK_S * fs_hz))
     bursts = find_bursts(acc_g[: n_ex * block], fs_hz)
     events = np.sort(np.concatenate([bursts.wheel_times_s, bursts.void_times_s]))
-    # Inside a loud burst its hiss can pass for an impact: a wheel counts (for where the train
-    # begins and for the overlap flag) only if it is about as strong as this train's wheels and,
-    # within the horizon, stands out of its own surroundings as an impact does (its high-passed
-    # envelope / the median of that envelope over +-50 ms: wheels 4.6-100, peaks of a burst's
-    # hiss <= 2.6 on the synthetic sets, at 2 and 20 kHz).
-    strength = bursts.wheel_strength_g
-    wheels = flag_wheels = bursts.wheel_times_s
     hp_env = impact_envelope(acc_g[: round((_MAX_TRANSIENT_S + 0.1) * fs_hz)], fs_hz)
-    if wheels.size:
-        credible = strength >= _WHEEL_STRENGTH_FRACTION * float(np.median(strength))
-        # (a real wheel inside a loud burst may not stand out: it still flags the overlap)
-        flag_wheels = wheels[credible & (wheels >= _MASK_BEFORE_S)]
-        half = max(1, round(_LOCAL_S * fs_hz))
-        for j in np.flatnonzero(credible & (wheels < _MAX_TRANSIENT_S)):
-            k = min(hp_env.size - 1, round(wheels[j] * fs_hz))
-            local = float(np.median(hp_env[max(0, k - half) : k + half]))
-            credible[j] = hp_env[k] >= _WHEEL_PROMINENCE * local
-        wheels = wheels[credible]
+    wheels, flag_wheels = _credible_wheels(
+        bursts.wheel_times_s, bursts.wheel_strength_g, hp_env, fs_hz
+    )
     t_block = (np.arange(n_ex) + 0.5) * _BLOCK_S
     near = _near_events(t_block, events, _MASK_BEFORE_S, _MASK_AFTER_S)
-    # An impact in the first few ms (the recording starts at a wheel) may have no rising edge
-    # for find_bursts to see, and the abrupt start of a burst may pass for one: it is an impact
-    # if its high-passed envelope is as strong as this train's wheels and dies away within
-    # ~25 ms (P1 ringing lasts a few ms; a burst's hiss is sustained).
-    edge_impact = False
-    if strength.size:
-        n_edge = max(1, round(_MASK_BEFORE_S * fs_hz))
-        n_late = round(_EDGE_LATE_S[1] * fs_hz)
-        edge_peak = float(np.max(hp_env[:n_edge]))
-        late_peak = float(np.max(hp_env[round(_EDGE_LATE_S[0] * fs_hz) : n_late]))
-        edge_impact = (
-            edge_peak >= _EDGE_STRENGTH_FRACTION * float(np.median(strength))
-            and late_peak < _EDGE_DECAY * edge_peak
-        )
     wheels = wheels[wheels >= _MASK_BEFORE_S]
-    if edge_impact:
+    if _edge_impact(hp_env, bursts.wheel_strength_g, fs_hz):
         near |= t_block < _MASK_AFTER_S
         wheels = np.concatenate([[0.0], wheels])
     # The sustained-energy test (step 3) masks only these wheels and the voids: the peaks of a
@@ -395,14 +439,68 @@ def detect_wakeup_transient(acc_g: np.ndarray, fs_hz: float) -> WakeupTransient 
     if free.size == 0:  # impacts everywhere in the excerpt: no lead-in to judge
         return None
     envm[near] = np.interp(np.flatnonzero(near), free, envm[free])
+    return _MaskedEnvelope(env, envm, t_block, events, wheels, flag_wheels, near, near_impact)
 
-    # 1. sustained onset well above the floor. Before the approach of the first wheel the
-    # sleeper is at rest, so there the floor is the reference; a recording that starts with the
-    # train on the sensor must also stand out of the train's own level between its impacts.
-    onset = float(np.median(envm[:n_onset]))
-    body_level, train_level_known = _between_impact_level(envm, near, t_block, wheels, horizon)
-    h = min(horizon, n_ex)
-    first_wheel_s = float(wheels[0]) if wheels.size else np.inf
+
+def _credible_wheels(
+    wheels_s: np.ndarray, strength_g: np.ndarray, hp_env: np.ndarray, fs_hz: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """The wheels that are wheels, s, and those that flag an overlap, s.
+
+    Inside a loud burst its hiss can pass for an impact: a wheel counts (for where the train
+    begins and for the overlap flag) only if it is about as strong as this train's wheels and,
+    within the horizon, stands out of its own surroundings as an impact does (its high-passed
+    envelope ``hp_env``, g / the median of that envelope over +-50 ms: wheels 4.6-100, peaks of
+    a burst's hiss <= 2.6 on the synthetic sets, at 2 and 20 kHz).
+    """
+    if not wheels_s.size:
+        return wheels_s, wheels_s
+    credible = strength_g >= _WHEEL_STRENGTH_FRACTION * float(np.median(strength_g))
+    # (a real wheel inside a loud burst may not stand out: it still flags the overlap)
+    flag_wheels = wheels_s[credible & (wheels_s >= _MASK_BEFORE_S)]
+    half = max(1, round(_LOCAL_S * fs_hz))
+    for j in np.flatnonzero(credible & (wheels_s < _MAX_TRANSIENT_S)):
+        k = min(hp_env.size - 1, round(wheels_s[j] * fs_hz))
+        local = float(np.median(hp_env[max(0, k - half) : k + half]))
+        credible[j] = hp_env[k] >= _WHEEL_PROMINENCE * local
+    return wheels_s[credible], flag_wheels
+
+
+def _edge_impact(hp_env: np.ndarray, strength_g: np.ndarray, fs_hz: float) -> bool:
+    """Does the recording start at a wheel impact (``hp_env``, ``strength_g`` in g)?
+
+    An impact in the first few ms may have no rising edge for find_bursts to see, and the
+    abrupt start of a burst may pass for one: it is an impact if its high-passed envelope is as
+    strong as this train's wheels and dies away within ~25 ms (P1 ringing lasts a few ms; a
+    burst's hiss is sustained).
+    """
+    if not strength_g.size:
+        return False
+    n_edge = max(1, round(_MASK_BEFORE_S * fs_hz))
+    n_late = round(_EDGE_LATE_S[1] * fs_hz)
+    edge_peak = float(np.max(hp_env[:n_edge]))
+    late_peak = float(np.max(hp_env[round(_EDGE_LATE_S[0] * fs_hz) : n_late]))
+    return (
+        edge_peak >= _EDGE_STRENGTH_FRACTION * float(np.median(strength_g))
+        and late_peak < _EDGE_DECAY * edge_peak
+    )
+
+
+def _onset_reference(
+    m: _MaskedEnvelope, floor: float, horizon: int, n_onset: int
+) -> _OnsetReference | None:
+    """Step 1: a sustained onset well above the floor (g), or None.
+
+    Before the approach of the first wheel the sleeper is at rest, so there the floor is the
+    reference; a recording that starts with the train on the sensor must also stand out of the
+    train's own level between its impacts (``horizon``, ``n_onset`` in blocks).
+    """
+    onset = float(np.median(m.envm[:n_onset]))
+    body_level, train_level_known = _between_impact_level(
+        m.envm, m.near, m.t_block, m.wheels_s, horizon
+    )
+    h = min(horizon, m.envm.size)
+    first_wheel_s = float(m.wheels_s[0]) if m.wheels_s.size else np.inf
     rest_blocks = int(min(h, max(0.0, (first_wheel_s - _APPROACH_S) / _BLOCK_S)))
     starts_at_rest = rest_blocks * _BLOCK_S >= _MIN_REST_S
     if starts_at_rest:
@@ -410,63 +508,107 @@ def detect_wakeup_transient(acc_g: np.ndarray, fs_hz: float) -> WakeupTransient 
             return None
     elif onset < _ONSET_OVER_FLOOR * floor or onset < _ONSET_OVER_BODY * body_level:
         return None
+    return _OnsetReference(onset, body_level, train_level_known, h, rest_blocks, starts_at_rest)
 
-    # 2. it must die away. At rest it ends after the last block of the lead-in that is still
-    # above the floor band; a burst still loud when the train arrives, or one that starts with
-    # the train there, ends where its trend (the running minimum of the smoothed masked
-    # envelope) reaches the train's between-impact level.
-    smooth = _sliding_rms(envm[: h + width], width)[:h]
-    trend_width = max(1, round(_TREND_S / _BLOCK_S))
-    slow = _sliding_rms(envm[: h + trend_width], trend_width)[:h]
-    trend = np.minimum.accumulate(np.minimum(slow, onset))
-    train_end_level = max(_END_OVER_FLOOR * floor, _END_OVER_BODY * body_level)
-    if starts_at_rest:
-        # The approach of the first wheel lifts the envelope again before its impact (slow
-        # trains on soft ballast: from ~0.1 s before it), so the lead-in ends at its quietest
-        # point; a burst that is still above the floor band there reaches the train.
-        quiet = n_onset + int(np.argmin(slow[n_onset:rest_blocks]))
-        loud = np.flatnonzero(smooth[: quiet + 1] > _REST_END_OVER_FLOOR * floor)
-        end_block = min(quiet, int(loud[-1]) + 1 + _REST_MARGIN_BLOCKS) if loud.size else 0
-        from_trend = bool(slow[quiet] > _REST_END_OVER_FLOOR * floor)
-        if from_trend:
-            below = np.flatnonzero(trend[quiet:] <= train_end_level)
-            end_block = quiet + int(below[0]) if below.size else h
-    else:
-        from_trend = True
-        below = np.flatnonzero(trend <= train_end_level)
-        if below.size == 0:
-            return None  # does not die away: a train already on the sensor, not a wake-up
-        end_block = int(below[0])
-    half = np.flatnonzero(np.minimum.accumulate(smooth) < 0.5 * onset)
-    sustain_blocks = int(half[0]) if half.size else h
+
+def _end_at_rest(
+    smooth: np.ndarray,
+    slow: np.ndarray,
+    trend: np.ndarray,
+    floor: float,
+    train_end_level: float,
+    ref: _OnsetReference,
+    n_onset: int,
+) -> tuple[int, bool]:
+    """Step 2 at rest: the end block of the transient, and whether its trend (g) gave it.
+
+    The approach of the first wheel lifts the envelope again before its impact (slow trains on
+    soft ballast: from ~0.1 s before it), so the lead-in ends at its quietest point; a burst
+    that is still above the floor band there reaches the train.
+    """
+    quiet = n_onset + int(np.argmin(slow[n_onset : ref.rest_blocks]))
+    loud = np.flatnonzero(smooth[: quiet + 1] > _REST_END_OVER_FLOOR * floor)
+    end_block = min(quiet, int(loud[-1]) + 1 + _REST_MARGIN_BLOCKS) if loud.size else 0
+    from_trend = bool(slow[quiet] > _REST_END_OVER_FLOOR * floor)
+    if from_trend:
+        below = np.flatnonzero(trend[quiet:] <= train_end_level)
+        end_block = quiet + int(below[0]) if below.size else ref.h
+    return end_block, from_trend
+
+
+def _is_wakeup(
+    acc_g: np.ndarray,
+    fs_hz: float,
+    m: _MaskedEnvelope,
+    floor: float,
+    ref: _OnsetReference,
+    smooth: np.ndarray,
+    end_block: int,
+) -> bool:
+    """Steps 3-4: is the onset ``[0, end_block)`` (blocks) a wake-up, and not too short?
+
+    Not if it is too short to be one (and to matter), if it is the tail of an impact just
+    before the first sample, or (train on the sensor) if a wheel could have made it.
+    """
+    half = np.flatnonzero(np.minimum.accumulate(smooth) < 0.5 * ref.onset)
+    sustain_blocks = int(half[0]) if half.size else ref.h
     if sustain_blocks * _BLOCK_S < _MIN_SUSTAIN_S or end_block * _BLOCK_S < _MIN_DURATION_S:
-        return None  # too short to be a wake-up (and too short to matter)
-    if _looks_like_impact_tail(acc_g, fs_hz, env[:n_ex], floor, wheels, events, end_block):
-        return None  # the tail of an impact just before the first sample, not a wake-up
-    loud_level = max(_ONSET_OVER_FLOOR * floor, _ONSET_OVER_BODY * body_level)
-    if not starts_at_rest and not _non_physical_onset(
-        acc_g, fs_hz, env, near_impact, end_block, h, loud_level, train_level_known
+        return False
+    n_ex = m.envm.size
+    if _looks_like_impact_tail(
+        acc_g, fs_hz, m.env[:n_ex], floor, m.wheels_s, m.events_s, end_block
     ):
-        return None
+        return False
+    loud_level = max(_ONSET_OVER_FLOOR * floor, _ONSET_OVER_BODY * ref.body_level)
+    return ref.starts_at_rest or _non_physical_onset(
+        acc_g, fs_hz, m.env, m.near_impact, end_block, ref.h, loud_level, ref.train_level_known
+    )
 
-    # The trend reaches the end band before the burst has quite died away: cut a little
-    # longer, but stop before the next wheel (its approach) or any louder event. (At rest the
-    # end is already the last loud block: the lead-in after it is kept for the reconstruction.)
-    unmasked = _sliding_rms(env[: h + width], width)[:h]
+
+def _stretch_cut(
+    end_block: int,
+    from_trend: bool,
+    unmasked: np.ndarray,
+    floor: float,
+    width: int,
+    m: _MaskedEnvelope,
+    h: int,
+) -> int:
+    """The cut's end block, stretched for the residual tail (``unmasked``, ``floor`` in g).
+
+    The trend reaches the end band before the burst has quite died away: cut a little longer,
+    but stop before the next wheel (its approach) or any louder event. (At rest the end is
+    already the last loud block: the lead-in after it is kept for the reconstruction.)
+    """
     extended = round(_EXTEND_FACTOR * end_block) if from_trend else end_block
     louder = np.flatnonzero(unmasked[end_block:] > _NEXT_EVENT_OVER_FLOOR * floor)
     if louder.size:
         extended = min(extended, end_block + int(louder[0]) - width)
-    later = wheels[wheels >= end_block * _BLOCK_S]
+    later = m.wheels_s[m.wheels_s >= end_block * _BLOCK_S]
     if later.size:
         extended = min(extended, int((later[0] - _APPROACH_S) / _BLOCK_S))
     end_block = max(end_block, min(extended, h))
     if from_trend:
-        end_block = min(h, _past_impacts(end_block, events))
+        end_block = min(h, _past_impacts(end_block, m.events_s))
+    return end_block
 
-    # 3. overlap with axles: a wheel impact inside the cut, or inside the transient the 25 ms
-    # envelope rises well above the decaying trend (a new event, sustained over two blocks, not
-    # hiss), or a sample spikes far above the local trend RMS (an impact the burst hid).
+
+def _overlaps_axles(
+    blocks: np.ndarray,
+    unmasked: np.ndarray,
+    trend: np.ndarray,
+    floor: float,
+    m: _MaskedEnvelope,
+    ref: _OnsetReference,
+    end_block: int,
+    n_onset: int,
+) -> bool:
+    """Does the cut ``[0, end_block)`` (blocks) overlap axles? (``blocks``, levels in g)
+
+    A wheel impact inside the cut, or inside the transient the 25 ms envelope rises well above
+    the decaying trend (a new event, sustained over two blocks, not hiss), or a sample spikes
+    far above the local trend RMS (an impact the burst hid).
+    """
     e = min(end_block, trend.size)
     seg = slice(n_onset, e)
     peaks = np.max(np.abs(blocks[:e]), axis=1)
@@ -474,11 +616,11 @@ def detect_wakeup_transient(acc_g: np.ndarray, fs_hz: float) -> WakeupTransient 
     spikes = peaks[seg] > _SPIKE_FACTOR * (trend[seg] + floor)
     sustained_rise = bool(np.any(rises[1:] & rises[:-1])) if rises.size > 1 else False
     # (a wheel in the first few ms may be the abrupt start of a burst: not counted here)
-    overlaps = bool(np.any(flag_wheels < end_block * _BLOCK_S))
-    if not (starts_at_rest and end_block <= rest_blocks):
+    overlaps = bool(np.any(m.flag_wheels_s < end_block * _BLOCK_S))
+    if not (ref.starts_at_rest and end_block <= ref.rest_blocks):
         # (at rest, before the first wheel's approach, a rise or a peak is that approach)
         overlaps = overlaps or sustained_rise or bool(np.any(spikes))
-    return WakeupTransient(end_index=min(acc_g.size, end_block * block), overlaps_axles=overlaps)
+    return overlaps
 
 
 def _impact_tail_spans(
