@@ -330,6 +330,7 @@ def detect_wakeup_transient(acc_g: np.ndarray, fs_hz: float) -> WakeupTransient 
     # cheap exit: nothing at the onset stands out of the at-rest floor
     if float(np.median(env[:n_onset])) < _ONSET_OVER_FLOOR * floor:
         return None
+    # The energy between the impacts, and (step 1) an onset that stands out of it.
     m = _masked_envelope(acc_g, fs_hz, env, min(nb, int(_EXCERPT_S / _BLOCK_S)))
     if m is None:
         return None
@@ -338,28 +339,23 @@ def detect_wakeup_transient(acc_g: np.ndarray, fs_hz: float) -> WakeupTransient 
         return None
     h = ref.h
 
-    # 2. it must die away. At rest it ends after the last block of the lead-in that is still
-    # above the floor band; a burst still loud when the train arrives, or one that starts with
-    # the train there, ends where its trend (the running minimum of the smoothed masked
-    # envelope) reaches the train's between-impact level.
-    smooth = _sliding_rms(m.envm[: h + width], width)[:h]
-    trend_width = max(1, round(_TREND_S / _BLOCK_S))
-    slow = _sliding_rms(m.envm[: h + trend_width], trend_width)[:h]
-    trend = np.minimum.accumulate(np.minimum(slow, ref.onset))
+    # It must die away (module doc, steps 2 and 3): at rest after the last loud block of the
+    # lead-in, else where its decaying trend reaches the train's between-impact level.
+    smooth, slow, trend = _envelope_trends(m.envm, h, width, ref.onset)
     train_end_level = max(_END_OVER_FLOOR * floor, _END_OVER_BODY * ref.body_level)
     if ref.starts_at_rest:
         end_block, from_trend = _end_at_rest(
             smooth, slow, trend, floor, train_end_level, ref, n_onset
         )
     else:
-        from_trend = True
-        below = np.flatnonzero(trend <= train_end_level)
-        if below.size == 0:
+        train_end = _end_on_train(trend, train_end_level)
+        if train_end is None:
             return None  # does not die away: a train already on the sensor, not a wake-up
-        end_block = int(below[0])
+        end_block, from_trend = train_end, True
     if not _is_wakeup(acc_g, fs_hz, m, floor, ref, smooth, end_block):
         return None
 
+    # The cut: stretched for the residual tail, then flagged if it overlaps axles.
     unmasked = _sliding_rms(m.env[: h + width], width)[:h]
     end_block = _stretch_cut(end_block, from_trend, unmasked, floor, width, m, h)
     overlaps = _overlaps_axles(blocks, unmasked, trend, floor, m, ref, end_block, n_onset)
@@ -509,6 +505,29 @@ def _onset_reference(
     elif onset < _ONSET_OVER_FLOOR * floor or onset < _ONSET_OVER_BODY * body_level:
         return None
     return _OnsetReference(onset, body_level, train_level_known, h, rest_blocks, starts_at_rest)
+
+
+def _envelope_trends(
+    envm: np.ndarray, h: int, width: int, onset: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The masked envelope's 25 ms and 50 ms sliding RMS over the first ``h`` blocks, g, and
+    its decaying trend (the running minimum of the 50 ms RMS, capped at ``onset``), g.
+
+    A burst still loud when the train arrives, or one that starts with the train there, ends
+    where that trend reaches the train's between-impact level.
+    """
+    smooth = _sliding_rms(envm[: h + width], width)[:h]
+    trend_width = max(1, round(_TREND_S / _BLOCK_S))
+    slow = _sliding_rms(envm[: h + trend_width], trend_width)[:h]
+    trend = np.minimum.accumulate(np.minimum(slow, onset))
+    return smooth, slow, trend
+
+
+def _end_on_train(trend: np.ndarray, train_end_level: float) -> int | None:
+    """Train on the sensor: the first block where the ``trend`` (g) reaches the train's level
+    (g), or None if it never does within the horizon."""
+    below = np.flatnonzero(trend <= train_end_level)
+    return int(below[0]) if below.size else None
 
 
 def _end_at_rest(
