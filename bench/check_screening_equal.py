@@ -4,8 +4,9 @@
     PYTHONPATH=. python bench/check_screening_equal.py [--old /tmp/screening_old.py] [--seeds 11,5]
 
 Builds the recordings of bench/screening_wakeup.py (sets V, M, D, X for the given seeds and the
-default single-seed mode A-D, n 40 seed 11) and compares ``detect_wakeup_transient`` and
-``screen`` of both modules exactly (dataclass ==: every field, None-ness, flags, floats).
+default single-seed mode A-D, n 40 seed 11; plus F: set V at 2 and 10 kHz) and compares
+``detect_wakeup_transient`` and ``screen`` of both modules exactly (dataclass fields with ==:
+every field, None-ness, flags, floats). Exit status 1 on any difference.
 """
 
 from __future__ import annotations
@@ -49,6 +50,17 @@ def large_recordings(kind: str, seeds: list[int]) -> Iterator[tuple[str, np.ndar
                 yield f"{kind}{seed}#{i} clean", c.acc_g, c.fs_hz
 
 
+def other_rate_recordings(seeds: list[int]) -> Iterator[tuple[str, np.ndarray, float]]:
+    """F: set V (burst and no-burst twin) simulated at 2 and 10 kHz (other block sizes)."""
+    for fs in (2000.0, 10000.0):
+        for seed in seeds:
+            for i, spec in enumerate(syn.validation_specs(40, seed)):
+                for wakeup in (True, False):
+                    noise = dataclasses.replace(syn.sensor_noise(), wakeup=wakeup)
+                    p = syn.simulate_passage(noise=noise, fs_hz=fs, **spec)
+                    yield f"F{fs:g}/{seed}#{i}{'' if wakeup else ' twin'}", p.acc_g, p.fs_hz
+
+
 def mid_train_recordings(seeds: list[int]) -> Iterator[tuple[str, np.ndarray, float]]:
     for seed in seeds:
         for i, spec in enumerate(syn.validation_specs(40, seed)):
@@ -89,7 +101,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--old", default="/tmp/screening_old.py")
     ap.add_argument("--seeds", default="11,5")
-    ap.add_argument("--sets", default="default,V,M,D,X")
+    ap.add_argument("--sets", default="default,V,M,D,X,F")
     args = ap.parse_args()
     old = _load(args.old)
     seeds = [int(s) for s in args.seeds.split(",")]
@@ -98,6 +110,8 @@ def main() -> None:
     for kind in args.sets.split(","):
         if kind == "default":
             recs = default_recordings(40, 11)
+        elif kind == "F":
+            recs = other_rate_recordings(seeds)
         elif kind == "X":
             recs = mid_train_recordings(seeds)
         else:
