@@ -826,7 +826,7 @@ def _sustained_between_impacts(
 def _velocity_swing_unique(
     acc_g: np.ndarray, fs_hz: float, block: int, end_block: int, horizon: int
 ) -> bool:
-    """True if the onset's velocity swing is non-physical (see step 4 of the detector).
+    """True if the onset's velocity swing is non-physical (see step 3 of the detector).
 
     Swing = max |v(t) - v(0)| over the transient, v the integrated acceleration in m/s. It must
     exceed _PHYS_SWING_MPS and _VELOCITY_FACTOR x the swing of every later window of the same
