@@ -61,40 +61,9 @@ def other_rate_recordings(seeds: list[int]) -> Iterator[tuple[str, np.ndarray, f
                     yield f"F{fs:g}/{seed}#{i}{'' if wakeup else ' twin'}", p.acc_g, p.fs_hz
 
 
-def mid_train_recordings(seeds: list[int]) -> Iterator[tuple[str, np.ndarray, float]]:
-    for seed in seeds:
-        for i, spec in enumerate(syn.validation_specs(40, seed)):
-            noise = dataclasses.replace(syn.sensor_noise(), wakeup=False)
-            p = syn.simulate_passage(noise=noise, **spec)
-            fs, acc, ax = p.fs_hz, p.acc_g, p.axle_times_s
-            rng = np.random.default_rng([seed, i, 7])
-            for k in range(6):
-                if k < 4:
-                    t0 = rng.uniform(ax[0] - 0.02, ax[-1] - 0.3)
-                else:
-                    t0 = ax[int(rng.integers(len(ax) - 1))] + rng.uniform(-0.012, 0.004)
-                sl = acc[int(max(t0, 0.0) * fs) :]
-                if sl.size < 1.2 * fs:
-                    continue
-                yield f"X{seed}#{i}.{k}", sl, fs
-
-
 def default_recordings(n: int, seed: int) -> Iterator[tuple[str, np.ndarray, float]]:
-    for i, spec in enumerate(syn.validation_specs(n, seed)):
-        rng = np.random.default_rng(10_000 + i)
-        p = syn.simulate_passage(noise=syn.NoiseParams(), **spec)
-        fs, acc, ax = p.fs_hz, p.acc_g, p.axle_times_s
-        b, _ = bench.burst(acc.size, fs, rng)
-        yield f"A#{i}", acc + b, fs
-        yield f"B#{i}", acc, fs
-        starts = [rng.uniform(ax[0] - 0.05, max(ax[0], ax[-1] - 1.5)) for _ in range(3)]
-        starts += [ax[int(rng.integers(len(ax) - 2))] - 0.004 for _ in range(2)]
-        for k, t0 in enumerate(starts):
-            sl = acc[int(max(t0, 0.0) * fs) :]
-            yield f"C#{i}.{k}", sl, fs
-            if k < 2:
-                b, _ = bench.burst(sl.size, fs, rng)
-                yield f"D#{i}.{k}", sl + b, fs
+    for i, (case, acc, fs, _rel, _end) in enumerate(bench.default_cases(n, seed)):
+        yield f"{case}#{i}", acc, fs
 
 
 def main() -> None:
@@ -113,7 +82,7 @@ def main() -> None:
         elif kind == "F":
             recs = other_rate_recordings(seeds)
         elif kind == "X":
-            recs = mid_train_recordings(seeds)
+            recs = ((n, a, f) for n, a, f, _ in bench.mid_train_starts(seeds))
         else:
             recs = large_recordings(kind, seeds)
         k_n = k_diff = 0

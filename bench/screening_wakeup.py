@@ -79,11 +79,12 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import time
+from collections.abc import Iterator
 
 import numpy as np
 
 from app.processing import synthetic as syn
-from app.processing.screening import screen
+from app.processing.screening import G_MPS2, screen
 
 
 def burst(n: int, fs: float, rng: np.random.Generator) -> tuple[np.ndarray, float]:
@@ -169,7 +170,8 @@ def large_check(kind: str, seeds: list[int]) -> None:
             early += cut < eff - 0.005
             left = burst[r.start_index : int(p.wakeup_end_s * fs)]
             junk10 += bool(left.size) and float(np.max(np.abs(left))) > 10 * floor
-            vres05 += bool(left.size) and float(np.max(np.abs(np.cumsum(left)))) * syn_g / fs > 0.05
+            swing_mps = float(np.max(np.abs(np.cumsum(left)))) * G_MPS2 / fs if left.size else 0.0
+            vres05 += swing_mps > 0.05
             cut_axles = int(np.sum(ax < cut))
             axc += cut_axles
             late += int(np.sum((ax < cut) & (ax > max(p.wakeup_end_s, eff))))
@@ -195,15 +197,15 @@ def large_check(kind: str, seeds: list[int]) -> None:
     )
 
 
-def mid_train_check(seeds: list[int], noise_free: bool = False) -> None:
-    """X: no burst, the recording starts anywhere inside the train (sensor noise): false cuts.
+def mid_train_starts(
+    seeds: list[int], noise_free: bool = False
+) -> Iterator[tuple[str, np.ndarray, float, np.ndarray]]:
+    """The X (Xc) recordings: (name, slice acc_g, fs_hz, axle times relative to the slice, s).
 
-    validation_specs with ``sensor_noise()`` less the burst (``noise_free``: no noise at all,
-    set Xc), 4 starts drawn uniformly over the train and 2 from 12 ms before to 4 ms after an
-    axle passes the sensor (the impact on the crossing comes up to ~15 ms before or after that,
-    so these often start on an impact's tail), slices shorter than 1.2 s skipped.
+    validation_specs with ``sensor_noise()`` less the burst (``noise_free``: no noise at all),
+    4 starts drawn uniformly over the train and 2 from 12 ms before to 4 ms after an axle
+    passes the sensor; slices shorter than 1.2 s skipped.
     """
-    n = fp = fp_axles = fp_rest = fp_silent = 0
     for seed in seeds:
         for i, spec in enumerate(syn.validation_specs(40, seed)):
             noise = None if noise_free else dataclasses.replace(syn.sensor_noise(), wakeup=False)
@@ -215,19 +217,57 @@ def mid_train_check(seeds: list[int], noise_free: bool = False) -> None:
                     t0 = rng.uniform(ax[0] - 0.02, ax[-1] - 0.3)
                 else:
                     t0 = ax[int(rng.integers(len(ax) - 1))] + rng.uniform(-0.012, 0.004)
-                sl = acc[int(max(t0, 0.0) * fs) :]
-                if sl.size < 1.2 * fs:
+                i0 = int(max(t0, 0.0) * fs)
+                if acc.size - i0 < 1.2 * fs:
                     continue
-                r = screen(sl, fs)
-                n += 1
-                if "wakeup_transient" in r.flags:
-                    fp += 1
-                    rel = ax - int(max(t0, 0.0) * fs) / fs
-                    cut_axles = int(np.sum((rel >= 0) & (rel < r.start_index / fs)))
-                    fp_axles += cut_axles
-                    unflagged = "transient_overlaps_axles" not in r.flags
-                    fp_rest += unflagged
-                    fp_silent += unflagged and cut_axles > 0
+                yield f"X{'c' if noise_free else ''}{seed}#{i}.{k}", acc[i0:], fs, ax - i0 / fs
+
+
+def default_cases(n: int, seed: int) -> Iterator[tuple[str, np.ndarray, float, np.ndarray, float]]:
+    """The single-seed mode's recordings, in its random-draw order.
+
+    Yields (case "A"/"B"/"C"/"D", acc_g, fs_hz, axle times relative to the recording (s),
+    true burst end (s; A only, else nan)) for every passage of ``validation_specs(n, seed)``
+    with the paper noise: A with a burst, B without, then 5 starts inside the train (C), the
+    first 2 of them again with a burst (D).
+    """
+    for i, spec in enumerate(syn.validation_specs(n, seed)):
+        rng = np.random.default_rng(10_000 + i)
+        p = syn.simulate_passage(noise=syn.NoiseParams(), **spec)
+        fs, acc, ax = p.fs_hz, p.acc_g, p.axle_times_s
+        b, end_true = burst(acc.size, fs, rng)
+        yield "A", acc + b, fs, ax, end_true
+        yield "B", acc, fs, ax, float("nan")
+        starts = [rng.uniform(ax[0] - 0.05, max(ax[0], ax[-1] - 1.5)) for _ in range(3)]
+        starts += [ax[int(rng.integers(len(ax) - 2))] - 0.004 for _ in range(2)]
+        for k, t0 in enumerate(starts):
+            i0 = int(max(t0, 0.0) * fs)
+            sl, rel = acc[i0:], ax - i0 / fs
+            yield "C", sl, fs, rel, float("nan")
+            if k < 2:
+                b, _ = burst(sl.size, fs, rng)
+                yield "D", sl + b, fs, rel, float("nan")
+
+
+def mid_train_check(seeds: list[int], noise_free: bool = False) -> None:
+    """X: no burst, the recording starts anywhere inside the train (sensor noise): false cuts.
+
+    validation_specs with ``sensor_noise()`` less the burst (``noise_free``: no noise at all,
+    set Xc), 4 starts drawn uniformly over the train and 2 from 12 ms before to 4 ms after an
+    axle passes the sensor (the impact on the crossing comes up to ~15 ms before or after that,
+    so these often start on an impact's tail), slices shorter than 1.2 s skipped.
+    """
+    n = fp = fp_axles = fp_rest = fp_silent = 0
+    for _name, sl, fs, rel in mid_train_starts(seeds, noise_free):
+        r = screen(sl, fs)
+        n += 1
+        if "wakeup_transient" in r.flags:
+            fp += 1
+            cut_axles = int(np.sum((rel >= 0) & (rel < r.start_index / fs)))
+            fp_axles += cut_axles
+            unflagged = "transient_overlaps_axles" not in r.flags
+            fp_rest += unflagged
+            fp_silent += unflagged and cut_axles > 0
     print(
         f"[X{'c' if noise_free else ''}] {n} mid-train starts without a burst: false cuts "
         f"{fp} (axles cut {fp_axles}; {fp_rest} without the overlap flag, {fp_silent} of them "
@@ -256,9 +296,6 @@ def weak_burst_check(seeds: list[int]) -> None:
             print(f"[W] burst {amp_g:g} g, {dur_s:g} s: cut {cut}/{n} (axles cut {axles})")
 
 
-syn_g = 9.80665
-
-
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=40)
@@ -282,45 +319,33 @@ def main() -> None:
     c_n = c_fp = c_axles = 0
     d_n = d_det = 0
     d_tp = d_fp = d_fn = 0
-    for i, spec in enumerate(syn.validation_specs(args.n, args.seed)):
-        rng = np.random.default_rng(10_000 + i)
-        p = syn.simulate_passage(noise=syn.NoiseParams(), **spec)
-        fs, acc, ax = p.fs_hz, p.acc_g, p.axle_times_s
-        # A
-        b, end_true = burst(acc.size, fs, rng)
-        r = screen(acc + b, fs)
-        a_n += 1
-        if "wakeup_transient" in r.flags:
-            a_det += 1
-            ratios.append(r.transient_end_s / end_true)
-            a_axles_cut += int(np.sum(ax < r.transient_end_s))
-            a_flag += "transient_overlaps_axles" in r.flags
-        # B
-        b_n += 1
-        b_fp += bool(screen(acc, fs).flags)
-        # C and D
-        starts = [rng.uniform(ax[0] - 0.05, max(ax[0], ax[-1] - 1.5)) for _ in range(3)]
-        starts += [ax[int(rng.integers(len(ax) - 2))] - 0.004 for _ in range(2)]
-        for k, t0 in enumerate(starts):
-            i0 = int(max(t0, 0.0) * fs)
-            sl = acc[i0:]
-            rel = ax - i0 / fs
-            r = screen(sl, fs)
+    for case, acc, fs, rel, end_true in default_cases(args.n, args.seed):
+        r = screen(acc, fs)
+        cut = "wakeup_transient" in r.flags
+        if case == "A":
+            a_n += 1
+            if cut:
+                a_det += 1
+                ratios.append(r.transient_end_s / end_true)
+                a_axles_cut += int(np.sum(rel < r.transient_end_s))
+                a_flag += "transient_overlaps_axles" in r.flags
+        elif case == "B":
+            b_n += 1
+            b_fp += bool(r.flags)
+        elif case == "C":
             c_n += 1
-            if "wakeup_transient" in r.flags:
+            if cut:
                 c_fp += 1
                 c_axles += int(np.sum((rel >= 0) & (rel < r.transient_end_s)))
-            if k < 2:
-                b, _ = burst(sl.size, fs, rng)
-                r = screen(sl + b, fs)
-                d_n += 1
-                if "wakeup_transient" in r.flags:
-                    d_det += 1
-                    truth = bool(np.any((rel >= 0) & (rel < r.transient_end_s)))
-                    flag = "transient_overlaps_axles" in r.flags
-                    d_tp += truth and flag
-                    d_fp += flag and not truth
-                    d_fn += truth and not flag
+        else:
+            d_n += 1
+            if cut:
+                d_det += 1
+                truth = bool(np.any((rel >= 0) & (rel < r.transient_end_s)))
+                flag = "transient_overlaps_axles" in r.flags
+                d_tp += truth and flag
+                d_fp += flag and not truth
+                d_fn += truth and not flag
     q = np.percentile(ratios, [10, 50, 90]) if ratios else [np.nan] * 3
     print(
         f"A at rest + burst:   detected {a_det}/{a_n}; cut end / burst end p10 {q[0]:.2f} "
