@@ -315,7 +315,7 @@ def fit_basins(
             res, _, dl, p, yy = fine_scan(b_post, dl, wt2, half=0.0)
             b = b_post
             cov = _fit_covariance(b, dl, p, om, z, fs_hz, v, wt2, noise, oversampling)
-        cov = _condition_on_beta(cov, t.size, post_std)
+        cov = _condition_on(cov, t.size, post_std)
     if delta_prior is not None and delta_std > 0:
         # delta given beta (the std of delta at the combined beta), then the amplitudes at
         # the combined delta; sequential, so the beta-prior path above is unchanged
@@ -325,8 +325,8 @@ def fit_basins(
             res, _, dl, p, yy = scan(np.array([b]), np.array([d_post]), wt2)
             cov_b = cov[t.size, t.size]
             cov = _fit_covariance(b, dl, p, om, z, fs_hz, v, wt2, noise, oversampling)
-            cov = _condition_on_beta(cov, t.size, float(np.sqrt(max(cov_b, 0.0))))
-        cov = _condition_on_beta(cov, t.size + 1, d_post_std)
+            cov = _condition_on(cov, t.size, float(np.sqrt(max(cov_b, 0.0))))
+        cov = _condition_on(cov, t.size + 1, d_post_std)
     return BasinFit(b, dl, p, res / yy, _mean_rel_std(cov, p), beta_std, b_own, delta_std, dl_own)
 
 
@@ -393,18 +393,18 @@ def _combine(value: float, std: float, prior: tuple[float, float]) -> tuple[floa
     return float(post), float(1.0 / np.sqrt(w_fit + w_prior))
 
 
-def _condition_on_beta(cov: np.ndarray, i_beta: int, beta_std: float) -> np.ndarray:
-    """The covariance of the other parameters when beta has the (smaller) std ``beta_std``.
+def _condition_on(cov: np.ndarray, i: int, std: float) -> np.ndarray:
+    """The fit covariance when parameter ``i`` (beta or delta) has the (smaller) std ``std``.
 
-    Gaussian conditioning: the part of each parameter explained by beta (slope
-    C[:, b] / C[b, b]) keeps the reduced beta variance, the rest is unchanged.
+    Gaussian conditioning: the part of each parameter explained by parameter i (slope
+    C[:, i] / C[i, i]) keeps the reduced variance, the rest is unchanged.
     """
-    cbb = cov[i_beta, i_beta]
-    if not cbb > 0:
+    cii = cov[i, i]
+    if not cii > 0:
         return cov
-    slope = cov[:, i_beta] / cbb
-    cond = cov - np.outer(cov[:, i_beta], cov[:, i_beta]) / cbb
-    return cond + np.outer(slope, slope) * beta_std**2
+    slope = cov[:, i] / cii
+    cond = cov - np.outer(cov[:, i], cov[:, i]) / cii
+    return cond + np.outer(slope, slope) * std**2
 
 
 def pool_beta(
