@@ -1033,81 +1033,150 @@ def _corrupt(
     acc = acc_clean.copy()
     if noise is None:
         return acc, None
-    n = acc.size
-    t = np.arange(n) / fs_hz
+    t = np.arange(acc.size) / fs_hz
     if noise.noise_rms_ratio > 0:
-        # (1) white noise, band 0 - white_band_hz (brick wall in the frequency domain)
-        white = rng.standard_normal(n)
-        band = min(noise.white_band_hz, fs_hz / 2)
-        if band < fs_hz / 2:
-            spec = sfft.rfft(white)
-            spec[sfft.rfftfreq(n, 1 / fs_hz) > band] = 0.0
-            white = sfft.irfft(spec, n)
-        # (2) sine at 1/(2T), amplitude = sine_ratio x peak magnitude of the white noise
-        T = n / fs_hz
-        ref = (
-            float(np.max(np.abs(white)))
-            if noise.sine_reference == "peak"
-            else float(np.sqrt(np.mean(white**2)))
-        )
-        sine = noise.sine_ratio * ref * np.sin(2 * np.pi * t / (2 * T))
-        # (3) pulsation: smooth bumps up to `pulsation` over +-1 m of travel around each axle
-        pulse = np.ones(n)
-        if noise.pulsation != 1.0 and axle_times_s.size:
-            half = 1.0 / speed_mps
-            bump = np.zeros(n)
-            for tk in axle_times_s:
-                a = max(0, int((tk - half) * fs_hz))
-                b = min(n, int((tk + half) * fs_hz) + 1)
-                if b > a:
-                    u = (t[a:b] - tk) / half
-                    bump[a:b] = np.maximum(bump[a:b], 0.5 * (1 + np.cos(np.pi * np.clip(u, -1, 1))))
-            pulse = 1.0 + (noise.pulsation - 1.0) * bump
-        total = (white + sine) * pulse
-        rms_sig = float(np.sqrt(np.mean(acc_clean**2)))
-        rms_noise = float(np.sqrt(np.mean(total**2)))
-        if rms_noise > 0:
-            acc += total * (noise.noise_rms_ratio * rms_sig / rms_noise)
+        paper = _scaled_paper_noise_g(acc_clean, t, axle_times_s, speed_mps, fs_hz, noise, rng)
+        if paper is not None:
+            acc += paper
     acc += noise.bias_g
     wakeup_end: float | None = None
     if noise.wakeup:
-        dur = (
-            noise.wakeup_duration_s
-            if noise.wakeup_duration_s is not None
-            # relative to the first recorded axle: ~17 % of bursts outlast it, more reach the
-            # basin of the first bogie (the sensor woke up late, paper section 2.1)
-            else float(rng.uniform(0.25, 1.15))
-            # (at least 0.4 s: a recording that starts late, first bogies missing, still has
-            # a burst of normal length, over its first axles)
-            * max(0.4, float(axle_times_s[0]) if axle_times_s.size else 0.5)
-        )
-        amp = (
-            noise.wakeup_amplitude_g
-            if noise.wakeup_amplitude_g is not None
-            else float(rng.uniform(2.0, 15.0))
-        )
-        m = min(n, int(dur * fs_hz))
-        tw = t[:m]
-        # non-physical: a ringing burst plus a decaying offset (what ruins a double integration),
-        # ending smoothly at `dur`
-        f_ring = float(rng.uniform(20.0, 200.0))
-        ring = np.sin(2 * np.pi * f_ring * tw + rng.uniform(0, 2 * np.pi))
-        hiss = rng.standard_normal(m)
-        offset = rng.uniform(-0.4, 0.4)
-        env = np.exp(-4.0 * tw / dur) * 0.5 * (1 + np.cos(np.pi * tw / dur))
-        burst = amp * env * (0.6 * ring + 0.3 * hiss + offset)
-        peak = float(np.max(np.abs(burst))) if m else 0.0
-        if peak > 0:
-            burst *= amp / peak
-        acc[:m] += burst
-        wakeup_end = m / fs_hz
+        burst = _wakeup_burst_g(t, axle_times_s, fs_hz, noise, rng)
+        acc[: burst.size] += burst
+        wakeup_end = burst.size / fs_hz
     if noise.clip_g is not None:
         acc = np.clip(acc, -noise.clip_g, noise.clip_g)
     if noise.quantise_bits is not None:
-        fs_range = noise.quantise_range_g
-        step = 2 * fs_range / 2**noise.quantise_bits
-        acc = np.clip(np.round(acc / step) * step, -fs_range, fs_range - step)
+        acc = _quantised(acc, noise.quantise_bits, noise.quantise_range_g)
     return acc, wakeup_end
+
+
+def _scaled_paper_noise_g(
+    acc_clean: np.ndarray,
+    t_s: np.ndarray,
+    axle_times_s: np.ndarray,
+    speed_mps: float,
+    fs_hz: float,
+    noise: NoiseParams,
+    rng: np.random.Generator,
+) -> np.ndarray | None:
+    """The paper's section 4.3 noise (white + sine, pulsed over the axles), g.
+
+    Scaled to ``noise_rms_ratio`` x the RMS of ``acc_clean``; None when the noise is all zero.
+    """
+    white = _band_limited_white_noise(acc_clean.size, fs_hz, noise.white_band_hz, rng)
+    sine = _low_frequency_sine(white, t_s, fs_hz, noise)
+    pulse = _axle_pulsation(t_s, axle_times_s, speed_mps, fs_hz, noise.pulsation)
+    total = (white + sine) * pulse
+    rms_sig = float(np.sqrt(np.mean(acc_clean**2)))
+    rms_noise = float(np.sqrt(np.mean(total**2)))
+    if rms_noise > 0:
+        return total * (noise.noise_rms_ratio * rms_sig / rms_noise)
+    return None
+
+
+def _band_limited_white_noise(
+    n: int, fs_hz: float, band_hz: float, rng: np.random.Generator
+) -> np.ndarray:
+    """Step (1): unit-variance white noise of ``n`` samples, band 0 - ``band_hz`` Hz (a brick
+    wall in the frequency domain; untouched when the band reaches the Nyquist frequency)."""
+    white = rng.standard_normal(n)
+    band = min(band_hz, fs_hz / 2)
+    if band < fs_hz / 2:
+        spec = sfft.rfft(white)
+        spec[sfft.rfftfreq(n, 1 / fs_hz) > band] = 0.0
+        white = sfft.irfft(spec, n)
+    return white
+
+
+def _low_frequency_sine(
+    white: np.ndarray, t_s: np.ndarray, fs_hz: float, noise: NoiseParams
+) -> np.ndarray:
+    """Step (2): sine at 1/(2T) Hz (T the signal duration, s), amplitude ``sine_ratio`` x the
+    peak (or RMS, see ``sine_reference``) magnitude of the white noise."""
+    T = white.size / fs_hz
+    ref = (
+        float(np.max(np.abs(white)))
+        if noise.sine_reference == "peak"
+        else float(np.sqrt(np.mean(white**2)))
+    )
+    return noise.sine_ratio * ref * np.sin(2 * np.pi * t_s / (2 * T))
+
+
+def _axle_pulsation(
+    t_s: np.ndarray, axle_times_s: np.ndarray, speed_mps: float, fs_hz: float, pulsation: float
+) -> np.ndarray:
+    """Step (3): noise scale per sample, smooth bumps up to ``pulsation`` over +-1 m of travel
+    around each axle time (s); all ones when ``pulsation`` is 1 or there is no axle."""
+    n = t_s.size
+    pulse = np.ones(n)
+    if pulsation != 1.0 and axle_times_s.size:
+        half = 1.0 / speed_mps
+        bump = np.zeros(n)
+        for tk in axle_times_s:
+            a = max(0, int((tk - half) * fs_hz))
+            b = min(n, int((tk + half) * fs_hz) + 1)
+            if b > a:
+                u = (t_s[a:b] - tk) / half
+                bump[a:b] = np.maximum(bump[a:b], 0.5 * (1 + np.cos(np.pi * np.clip(u, -1, 1))))
+        pulse = 1.0 + (pulsation - 1.0) * bump
+    return pulse
+
+
+def _wakeup_burst_g(
+    t_s: np.ndarray,
+    axle_times_s: np.ndarray,
+    fs_hz: float,
+    noise: NoiseParams,
+    rng: np.random.Generator,
+) -> np.ndarray:
+    """The wake-up burst added to the first samples, g; its length (samples) sets the end.
+
+    Draws, in this order: the duration and the amplitude when not given, then the ring
+    frequency and phase, the hiss and the offset.
+    """
+    dur = (
+        noise.wakeup_duration_s
+        if noise.wakeup_duration_s is not None
+        # relative to the first recorded axle: ~17 % of bursts outlast it, more reach the
+        # basin of the first bogie (the sensor woke up late, paper section 2.1)
+        else float(rng.uniform(0.25, 1.15))
+        # (at least 0.4 s: a recording that starts late, first bogies missing, still has
+        # a burst of normal length, over its first axles)
+        * max(0.4, float(axle_times_s[0]) if axle_times_s.size else 0.5)
+    )
+    amp = (
+        noise.wakeup_amplitude_g
+        if noise.wakeup_amplitude_g is not None
+        else float(rng.uniform(2.0, 15.0))
+    )
+    m = min(t_s.size, int(dur * fs_hz))
+    return _wakeup_burst_shape_g(t_s, m, dur, amp, rng)
+
+
+def _wakeup_burst_shape_g(
+    t_s: np.ndarray, m: int, dur_s: float, amp_g: float, rng: np.random.Generator
+) -> np.ndarray:
+    """Burst over the first ``m`` sample times ``t_s`` (s), ending smoothly at ``dur_s`` (s),
+    peak ``amp_g`` (g)."""
+    tw = t_s[:m]
+    # non-physical: a ringing burst plus a decaying offset (what ruins a double integration)
+    f_ring = float(rng.uniform(20.0, 200.0))
+    ring = np.sin(2 * np.pi * f_ring * tw + rng.uniform(0, 2 * np.pi))
+    hiss = rng.standard_normal(m)
+    offset = rng.uniform(-0.4, 0.4)
+    env = np.exp(-4.0 * tw / dur_s) * 0.5 * (1 + np.cos(np.pi * tw / dur_s))
+    burst = amp_g * env * (0.6 * ring + 0.3 * hiss + offset)
+    peak = float(np.max(np.abs(burst))) if m else 0.0
+    if peak > 0:
+        burst *= amp_g / peak
+    return burst
+
+
+def _quantised(acc_g: np.ndarray, bits: int, range_g: float) -> np.ndarray:
+    """ADC quantisation of ``acc_g`` (g) with ``bits`` over +-``range_g`` (g), saturating."""
+    step = 2 * range_g / 2**bits
+    return np.clip(np.round(acc_g / step) * step, -range_g, range_g - step)
 
 
 # ================================================================================================
