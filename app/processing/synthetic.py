@@ -823,176 +823,31 @@ def simulate_passage(
         track = TrackParams()
     if speed_mps <= 0:
         raise ValueError("speed_mps must be positive")
-    layout = train if isinstance(train, TrainLayout) else make_train(train, cars)
-    if not isinstance(train, TrainLayout) and cars is None and train in TRAINS:
-        layout = TRAINS[train]
-    if reverse:
-        layout = reversed_layout(layout)
+    layout = _passage_layout(train, cars, reverse)
     rng = np.random.default_rng(seed)
     v = float(speed_mps)
     axle_x = np.asarray(layout.axle_positions_m, dtype=float)
-    axle_q_n = np.asarray(layout.axle_loads_kn, dtype=float) * 1e3
-    if load_spread > 0:
-        rng_load = np.random.default_rng([seed, 7])
-        if layout.bogie_of_axle is not None:
-            vehicle = np.asarray(layout.bogie_of_axle) // 2  # two bogies per vehicle
-        else:
-            vehicle = np.arange(axle_x.size)
-        factor = np.clip(rng_load.normal(1.0, load_spread, int(vehicle.max()) + 1), 0.5, 1.5)
-        axle_q_n = axle_q_n * factor[vehicle]
-    n_bogies_total = len(layout.bogie_centres_m)
-    if not 0 <= first_bogies_missing < n_bogies_total:
+    axle_q_n = _axle_loads_n(layout, seed, load_spread)
+    if not 0 <= first_bogies_missing < len(layout.bogie_centres_m):
         raise ValueError("first_bogies_missing must leave at least one bogie")
-    lead_in = 0.3 + 12.0 / v if lead_in_s is None else float(lead_in_s)
-    lead_out = 0.3 + 12.0 / v if lead_out_s is None else float(lead_out_s)
-    t_axle = lead_in + axle_x / v  # full-train timeline
-    n_full = math.ceil((lead_in + axle_x[-1] / v + lead_out) * fs_hz)
-
-    # ---- quasi-static sleeper displacement (m) -------------------------------------------------
-    # Superposition over axles is a convolution of the (time-scaled) influence line with a train
-    # of impulses at the exact, off-grid axle times: done in the frequency domain, which is also a
-    # band-limited (alias-free) sampling of the exact influence line.
+    lead_in, t_axle, n_full = _axle_timeline(axle_x, v, fs_hz, lead_in_s, lead_out_s)
     model = _track_model(track)
-    reach = _INFLUENCE_TAPER_M[1]
-    m_half = math.ceil(reach / v * fs_hz) + 1
-    # voided sleepers: the contact sets are resolved on a decimated grid (>= 4 kHz; the
-    # quasi-static response has no content near its Nyquist), n_fft a multiple of the factor
-    dec = max(1, int(fs_hz // 4000.0)) if len(model.sets) > 1 else 1
-    n_need = n_full + 2 * m_half + int(0.2 * fs_hz)
-    n_fft = dec * sfft.next_fast_len(math.ceil(n_need / dec), real=True)
+    n_fft, dec = _fft_length(model, v, fs_hz, n_full)
     f = sfft.rfftfreq(n_fft, 1.0 / fs_hz)
-    offset = _IMPACT_OFFSET_M[track.direction]
-
-    def influence_spectra(rows: np.ndarray, rate_hz: float, n: int) -> np.ndarray:
-        """rfft of the time-scaled influence lines sampled at ``rate_hz`` on a circular
-        buffer of ``n`` samples (negative times wrap around), shape (rows, n // 2 + 1)."""
-        m = math.ceil(reach / v * rate_hz) + 1
-        vals = _influence(model, rows, v * np.arange(-m, m + 1) / rate_hz)  # m/N
-        buf = np.zeros((rows.shape[0], n))
-        buf[:, : m + 1] = vals[:, m:]
-        buf[:, -m:] = vals[:, :m]
-        return sfft.rfft(buf, axis=1)
-
     # dynamic amplitudes are drawn here so that the random stream does not depend on voids
-    p2_wheel = rng.lognormal(0.0, 0.1, axle_x.size)
-    p1_passage = rng.lognormal(0.0, 0.15)  # wheel/rail condition, temperature of the day
-    p1_wheel = rng.lognormal(0.0, 0.3, axle_x.size)  # wheel by wheel
-    # the impacts use the same exponentials: t_imp = t_axle + offset / v (a phase shift)
-    lin_set = model.sets[-1]  # all voided sleepers in contact (or no voids): linear, smooth
-    lin_rows = lin_set[1]
-    receptance = float(_influence(model, lin_rows[:1], np.array([offset]))[0, 0])  # m/N
-    amp2, amp1, (f2, f1), spec2, spec1 = _impact_parameters(
-        track, layout, model, v, f, fs_hz, receptance, p2_wheel, p1_passage, p1_wheel
-    )
-    # 6 kHz: above it the 0.2 ms contact pulse leaves < 1e-12 of the P1 spectrum, and the
-    # quasi-static and irregularity responses end below 1 kHz
-    sums = _impact_sums(
-        f, t_axle, np.vstack([axle_q_n / 2.0, amp2, amp1, p2_wheel]), f_max_hz=6000.0
-    )
-    load_sum = sums[0]  # each rail carries half the axle load
-    shift = np.exp(-2j * np.pi * f * (offset / v))
-    # keep the whole circular buffer: parts of the passage before t = 0 (a short lead-in) wrap
-    # to its end, and the derivative below must see them
-    qs_m = sfft.irfft(influence_spectra(lin_rows[:1], fs_hz, n_fft)[0] * load_sum, n_fft)
-    qs_m += lin_set[2][0]
-    if len(model.sets) > 1:
-        n_low = n_fft // dec
-        nf_low = n_low // 2 + 1
-        rows_all = np.concatenate([rows for _, rows, _ in model.sets], axis=0)  # (R, dofs)
-        spec_all = influence_spectra(rows_all, fs_hz / dec, n_low)
-        per_out = sfft.irfft(spec_all * load_sum[:nf_low], n_low, axis=1)
-        n_out = 1 + len(model.voided_idx)
-        per_set = per_out.reshape(len(model.sets), n_out, n_low)
-        for s_i, (_, _, gap_disp) in enumerate(model.sets):
-            per_set[s_i] += gap_disp[:, None]
-        # active set: each voided sleeper is in contact exactly where its displacement >= gap
-        viol = np.zeros((len(model.sets), n_low))
-        for s_i, (active, _, _) in enumerate(model.sets):
-            for j in range(len(model.voided_idx)):
-                z = per_set[s_i, 1 + j] - model.gap_m
-                viol[s_i] += np.maximum(-z, 0.0) if j in active else np.maximum(z, 0.0)
-        best = np.argmin(viol, axis=0)
-        corr = per_set[best, 0, np.arange(n_low)] - per_set[-1, 0]
-        # A hard bilinear contact puts a slope kink (an acceleration delta, as large as the
-        # sample rate allows) where a gap closes or opens. The sleeper's inertia on the ballast
-        # spreads that over about a millisecond: smooth the nonlinear part of the response with a
-        # 1 ms Gaussian, which leaves a "slap" of ~1-2 g per closing (the multiple impacts of
-        # voided sleepers) and the smooth quasi-static shape untouched. The smoothed correction
-        # has nothing left near the decimated Nyquist, so it is brought to the full rate exactly
-        # by zero-padding its spectrum.
-        corr_spec = sfft.rfft(corr) * np.exp(-0.5 * (2 * np.pi * f[:nf_low] * _VOID_SLAP_S) ** 2)
-        full = np.zeros(f.size, dtype=complex)
-        full[:nf_low] = corr_spec * dec
-        qs_m = qs_m + sfft.irfft(full, n_fft)
-        del per_out, per_set, viol
-
-    # ---- dynamic impact responses ---------------------------------------------------------------
-    # irfft of a sampled continuous spectrum needs the factor fs (df = fs / n_fft)
-    disp_dyn_spec = fs_hz * shift * (spec2 * sums[1] + spec1 * sums[2])
-    # every wheel rolls over the same transition-zone irregularity r(x): the coupled wheel + track
-    # mass is driven by -mu r'' (wheel forced along the trajectory), the same P2 oscillator
-    rms_irr = (
-        (_IRREGULARITY_RMS_MM if track.irregularity_rms_mm is None else track.irregularity_rms_mm)
-        * 1e-3
-        * track.geometry_factor
-    )
-    if rms_irr > 0:
-        x_prof, r_prof = _irregularity_profile(track.crossing_seed)
-        m_r = math.ceil(x_prof[-1] / v * fs_hz)
-        tau = np.arange(-m_r, m_r + 1) / fs_hz
-        r_t = np.interp(v * tau, x_prof, r_prof) * rms_irr  # m, wheel at the impact point at 0
-        rbuf = np.zeros(n_fft)
-        rbuf[: m_r + 1] = r_t[m_r:]
-        rbuf[-m_r:] = r_t[:m_r]
-        w2 = (2 * np.pi * f) ** 2
-        h2 = _oscillator_spectrum(f, f2, _P2_DAMPING, 0.0)  # the profile is band-limited itself
-        gain = (
-            _P2_TRANSMISSION
-            * receptance
-            * model.point_stiffness_n_m
-            * (layout.unsprung_mass_kg / (layout.unsprung_mass_kg + _TRACK_MASS_KG))
-        )
-        r_spec = sfft.rfft(rbuf)
-        # the profile holds no wavelength below 0.1 m; drop what linear interpolation adds there
-        r_spec[f > v / (0.8 * _IRREGULARITY_BAND_M[0])] = 0.0
-        disp_dyn_spec = disp_dyn_spec + gain * w2 * h2 * r_spec * shift * sums[3]
-    disp_dyn_m = sfft.irfft(disp_dyn_spec, n_fft)
-
-    disp_circ = qs_m + disp_dyn_m
-    # the exact second derivative of the displacement (spectral, same periodic grid)
-    acc_full = sfft.irfft(-((2 * np.pi * f) ** 2) * sfft.rfft(disp_circ), n_fft)[:n_full] / G_MPS2
-    disp_m = disp_circ[:n_full]
-    qs_m = qs_m[:n_full]
-
-    # ---- the recorded window -------------------------------------------------------------------
-    bogie_of_axle = (
-        np.asarray(layout.bogie_of_axle)
-        if layout.bogie_of_axle is not None
-        else _assign_bogies(axle_x, np.asarray(layout.bogie_centres_m))
-    )
-    keep = bogie_of_axle >= first_bogies_missing
-    i_start = 0
-    if first_bogies_missing > 0:
-        first_kept = int(np.argmax(keep))
-        t_cut = 0.5 * (t_axle[first_kept - 1] + t_axle[first_kept])
-        i_start = round(t_cut * fs_hz)
+    impacts = _wheel_impacts(track, layout, model, v, f, fs_hz, t_axle, axle_q_n, rng)
+    # the whole circular buffer is kept: parts of the passage before t = 0 (a short lead-in)
+    # wrap to its end, and the derivative below must see them
+    qs_m = _quasi_static_disp_m(model, v, fs_hz, f, n_fft, dec, impacts.sums[0])
+    disp_circ = qs_m + _dynamic_disp_m(track, layout, model, v, fs_hz, f, n_fft, impacts)
+    acc_full = _spectral_acceleration_g(disp_circ, f, n_fft, n_full)
+    keep, i_start = _recorded_axles(layout, axle_x, t_axle, first_bogies_missing, fs_hz)
     t0 = i_start / fs_hz
-    disp_mm = disp_m[i_start:] * 1e3
-    acc_clean = acc_full[i_start:]
-    qs_mm = qs_m[i_start:] * 1e3
+    disp_mm = disp_circ[:n_full][i_start:] * 1e3
     axle_times = t_axle[keep] - t0
     bogie_times = lead_in + np.asarray(layout.bogie_centres_m)[first_bogies_missing:] / v - t0
-
-    # true per-axle maxima: window +- half the distance to the nearest other axle
-    gaps = np.diff(axle_x)
-    near = np.minimum(np.r_[np.inf, gaps], np.r_[gaps, np.inf])
-    half_w = np.minimum(0.5 * near, 1.25) / v
-    axle_max = []
-    for tk, wk in zip(t_axle[keep] - t0, half_w[keep], strict=True):
-        a = max(0, math.ceil((tk - wk) * fs_hz))
-        b = min(disp_mm.size, math.floor((tk + wk) * fs_hz) + 1)
-        axle_max.append(float(np.max(disp_mm[a:b])) if b > a else float("nan"))
-
+    axle_max = _true_axle_max_disp_mm(disp_mm, axle_x, keep, axle_times, v, fs_hz)
+    acc_clean = acc_full[i_start:]
     acc, wakeup_end = _corrupt(acc_clean, axle_times, v, fs_hz, noise, rng)
     return SyntheticPassage(
         acc_g=acc,
@@ -1004,17 +859,361 @@ def simulate_passage(
         layout=layout,
         axle_times_s=axle_times,
         bogie_times_s=bogie_times,
-        true_axle_max_disp_mm=np.asarray(axle_max),
+        true_axle_max_disp_mm=axle_max,
         track=track,
         noise=noise,
         seed=seed,
         first_bogies_missing=first_bogies_missing,
         wakeup_end_s=wakeup_end,
-        disp_quasi_static_mm=qs_mm,
-        p2_frequency_hz=f2,
-        p1_frequency_hz=f1,
+        disp_quasi_static_mm=qs_m[:n_full][i_start:] * 1e3,
+        p2_frequency_hz=impacts.p2_hz,
+        p1_frequency_hz=impacts.p1_hz,
         axle_loads_kn=axle_q_n[keep] / 1e3,
     )
+
+
+def _passage_layout(train: str | TrainLayout, cars: int | None, reverse: bool) -> TrainLayout:
+    """The layout of ``train`` (a layout, a :data:`TRAINS` key or a :func:`make_train` kind
+    with ``cars``), turned round if ``reverse``."""
+    layout = train if isinstance(train, TrainLayout) else make_train(train, cars)
+    if not isinstance(train, TrainLayout) and cars is None and train in TRAINS:
+        layout = TRAINS[train]
+    if reverse:
+        layout = reversed_layout(layout)
+    return layout
+
+
+def _axle_loads_n(layout: TrainLayout, seed: int, load_spread: float) -> np.ndarray:
+    """Static axle loads, N, shape (n_axles,): the layout's, each vehicle's scaled by a factor
+    drawn from its own stream ``[seed, 7]`` (relative standard deviation ``load_spread``,
+    clipped to 0.5-1.5) when ``load_spread`` > 0."""
+    axle_q_n = np.asarray(layout.axle_loads_kn, dtype=float) * 1e3
+    if load_spread > 0:
+        rng_load = np.random.default_rng([seed, 7])
+        if layout.bogie_of_axle is not None:
+            vehicle = np.asarray(layout.bogie_of_axle) // 2  # two bogies per vehicle
+        else:
+            vehicle = np.arange(layout.n_axles)
+        factor = np.clip(rng_load.normal(1.0, load_spread, int(vehicle.max()) + 1), 0.5, 1.5)
+        axle_q_n = axle_q_n * factor[vehicle]
+    return axle_q_n
+
+
+def _axle_timeline(
+    axle_x_m: np.ndarray,
+    v: float,
+    fs_hz: float,
+    lead_in_s: float | None,
+    lead_out_s: float | None,
+) -> tuple[float, np.ndarray, int]:
+    """Full-train timeline: ``(lead_in_s, axle times at the sensor (s), samples)``; the lead-in
+    and lead-out default to 0.3 s + 12 m of travel at ``v`` (m/s)."""
+    lead_in = 0.3 + 12.0 / v if lead_in_s is None else float(lead_in_s)
+    lead_out = 0.3 + 12.0 / v if lead_out_s is None else float(lead_out_s)
+    t_axle = lead_in + axle_x_m / v
+    n_full = math.ceil((lead_in + axle_x_m[-1] / v + lead_out) * fs_hz)
+    return lead_in, t_axle, n_full
+
+
+def _fft_length(model: _TrackModel, v: float, fs_hz: float, n_full: int) -> tuple[int, int]:
+    """Length of the circular FFT buffer (samples) and the decimation factor of the contact-set
+    solution: ``(n_fft, dec)``.
+
+    The buffer holds the passage plus the influence line's reach on both sides and 0.2 s.
+    """
+    m_half = math.ceil(_INFLUENCE_TAPER_M[1] / v * fs_hz) + 1
+    # voided sleepers: the contact sets are resolved on a decimated grid (>= 4 kHz; the
+    # quasi-static response has no content near its Nyquist), n_fft a multiple of the factor
+    dec = max(1, int(fs_hz // 4000.0)) if len(model.sets) > 1 else 1
+    n_need = n_full + 2 * m_half + int(0.2 * fs_hz)
+    return dec * sfft.next_fast_len(math.ceil(n_need / dec), real=True), dec
+
+
+@dataclass(frozen=True)
+class _WheelImpacts:
+    """The impacts of a passage's wheels at the transition (see :func:`_impact_parameters`)."""
+
+    receptance_m_n: float  # sensor sleeper displacement per unit load at the impact point, m/N
+    p2_hz: float  # natural frequencies of the P2 and P1 responses, Hz
+    p1_hz: float
+    spec2: np.ndarray  # P2 and P1 oscillator spectra (unit initial velocity), m s
+    spec1: np.ndarray
+    # impulse-train spectra at the axle times, rows: the load on one rail (N), the P2 and P1
+    # amplitudes (m/s) and the P2 factor per wheel
+    sums: np.ndarray
+
+
+def _wheel_impacts(
+    track: TrackParams,
+    layout: TrainLayout,
+    model: _TrackModel,
+    v: float,
+    f: np.ndarray,
+    fs_hz: float,
+    t_axle_s: np.ndarray,
+    axle_q_n: np.ndarray,
+    rng: np.random.Generator,
+) -> _WheelImpacts:
+    """Draw the impact factors of the wheels (the first draws of ``rng``) and build the
+    oscillator spectra and the impulse-train spectra of loads and impacts on the grid ``f``."""
+    p2_wheel, p1_passage, p1_wheel = _wheel_impact_factors(rng, t_axle_s.size)
+    receptance = _impact_point_receptance_m_n(model, track.direction)
+    amp2, amp1, (f2, f1), spec2, spec1 = _impact_parameters(
+        track, layout, model, v, f, fs_hz, receptance, p2_wheel, p1_passage, p1_wheel
+    )
+    # each rail carries half the axle load. 6 kHz: above it the 0.2 ms contact pulse leaves
+    # < 1e-12 of the P1 spectrum, and the quasi-static and irregularity responses end below 1 kHz
+    sums = _impact_sums(
+        f, t_axle_s, np.vstack([axle_q_n / 2.0, amp2, amp1, p2_wheel]), f_max_hz=6000.0
+    )
+    return _WheelImpacts(receptance, f2, f1, spec2, spec1, sums)
+
+
+def _wheel_impact_factors(
+    rng: np.random.Generator, n_axles: int
+) -> tuple[np.ndarray, float, np.ndarray]:
+    """Random impact factors (lognormal, median 1): ``(P2 per wheel, P1 of the passage, P1 per
+    wheel)``, drawn in this order."""
+    p2_wheel = rng.lognormal(0.0, 0.1, n_axles)
+    p1_passage = rng.lognormal(0.0, 0.15)  # wheel/rail condition, temperature of the day
+    p1_wheel = rng.lognormal(0.0, 0.3, n_axles)  # wheel by wheel
+    return p2_wheel, p1_passage, p1_wheel
+
+
+def _impact_point_receptance_m_n(model: _TrackModel, direction: str) -> float:
+    """Displacement of the sensor sleeper for a unit load at the impact point, m/N, with all
+    voided sleepers in contact (the linear, smooth case)."""
+    lin_rows = model.sets[-1][1]
+    return float(_influence(model, lin_rows[:1], np.array([_IMPACT_OFFSET_M[direction]]))[0, 0])
+
+
+def _circular(values: np.ndarray, n: int) -> np.ndarray:
+    """Place samples at times ``-m..m`` (last axis, 2m + 1 values) on a circular buffer of ``n``
+    samples: time 0 at index 0, negative times wrapped to the end."""
+    m = (values.shape[-1] - 1) // 2
+    buf = np.zeros((*values.shape[:-1], n))
+    buf[..., : m + 1] = values[..., m:]
+    buf[..., -m:] = values[..., :m]
+    return buf
+
+
+def _influence_spectra(
+    model: _TrackModel, rows: np.ndarray, v: float, rate_hz: float, n: int
+) -> np.ndarray:
+    """rfft of the time-scaled influence lines (m/N) at speed ``v`` (m/s), sampled at
+    ``rate_hz`` on a circular buffer of ``n`` samples, shape (rows, n // 2 + 1)."""
+    m = math.ceil(_INFLUENCE_TAPER_M[1] / v * rate_hz) + 1
+    vals = _influence(model, rows, v * np.arange(-m, m + 1) / rate_hz)  # m/N
+    return sfft.rfft(_circular(vals, n), axis=1)
+
+
+def _quasi_static_disp_m(
+    model: _TrackModel,
+    v: float,
+    fs_hz: float,
+    f: np.ndarray,
+    n_fft: int,
+    dec: int,
+    load_spec: np.ndarray,
+) -> np.ndarray:
+    """Quasi-static sensor sleeper displacement, m, on the whole circular buffer (n_fft,).
+
+    Superposition over axles is a convolution of the (time-scaled) influence line with a train
+    of impulses at the exact, off-grid axle times (spectrum ``load_spec``, N): done in the
+    frequency domain, which is also a band-limited (alias-free) sampling of the exact influence
+    line. Voided sleepers add the correction of their contact states.
+    """
+    lin_set = model.sets[-1]  # all voided sleepers in contact (or no voids): linear, smooth
+    qs_m = sfft.irfft(
+        _influence_spectra(model, lin_set[1][:1], v, fs_hz, n_fft)[0] * load_spec, n_fft
+    )
+    qs_m += lin_set[2][0]
+    if len(model.sets) > 1:
+        qs_m = qs_m + _void_contact_correction_m(model, v, fs_hz, f, n_fft, dec, load_spec)
+    return qs_m
+
+
+def _void_contact_correction_m(
+    model: _TrackModel,
+    v: float,
+    fs_hz: float,
+    f: np.ndarray,
+    n_fft: int,
+    dec: int,
+    load_spec: np.ndarray,
+) -> np.ndarray:
+    """Sensor displacement of the actual contact states minus the all-in-contact one, m (n_fft,).
+
+    Solved on the grid decimated by ``dec``, smoothed over the slap time and brought back to the
+    full rate.
+    """
+    n_low = n_fft // dec
+    nf_low = n_low // 2 + 1
+    per_set = _contact_set_disp_m(model, v, fs_hz / dec, n_low, load_spec[:nf_low])
+    best = _active_contact_set(model, per_set)
+    corr = per_set[best, 0, np.arange(n_low)] - per_set[-1, 0]
+    # A hard bilinear contact puts a slope kink (an acceleration delta, as large as the sample
+    # rate allows) where a gap closes or opens. The sleeper's inertia on the ballast spreads that
+    # over about a millisecond: smooth the nonlinear part of the response with a 1 ms Gaussian,
+    # which leaves a "slap" of ~1-2 g per closing (the multiple impacts of voided sleepers) and
+    # the smooth quasi-static shape untouched. The smoothed correction has nothing left near the
+    # decimated Nyquist, so it is brought to the full rate exactly by zero-padding its spectrum.
+    corr_spec = sfft.rfft(corr) * np.exp(-0.5 * (2 * np.pi * f[:nf_low] * _VOID_SLAP_S) ** 2)
+    full = np.zeros(f.size, dtype=complex)
+    full[:nf_low] = corr_spec * dec
+    return sfft.irfft(full, n_fft)
+
+
+def _contact_set_disp_m(
+    model: _TrackModel, v: float, rate_hz: float, n: int, load_spec: np.ndarray
+) -> np.ndarray:
+    """Displacement of every model output (sensor, then voided sleepers) for every contact set,
+    m, gap pre-load included, at ``rate_hz``: shape (sets, outputs, n)."""
+    rows_all = np.concatenate([rows for _, rows, _ in model.sets], axis=0)  # (R, dofs)
+    spec_all = _influence_spectra(model, rows_all, v, rate_hz, n)
+    per_out = sfft.irfft(spec_all * load_spec, n, axis=1)
+    n_out = 1 + len(model.voided_idx)
+    per_set = per_out.reshape(len(model.sets), n_out, n)
+    for s_i, (_, _, gap_disp) in enumerate(model.sets):
+        per_set[s_i] += gap_disp[:, None]
+    return per_set
+
+
+def _active_contact_set(model: _TrackModel, per_set: np.ndarray) -> np.ndarray:
+    """Index of the consistent contact set per sample, shape (n,): each voided sleeper is in
+    contact exactly where its displacement >= gap (the set violating that least)."""
+    viol = np.zeros((len(model.sets), per_set.shape[2]))
+    for s_i, (active, _, _) in enumerate(model.sets):
+        for j in range(len(model.voided_idx)):
+            z = per_set[s_i, 1 + j] - model.gap_m
+            viol[s_i] += np.maximum(-z, 0.0) if j in active else np.maximum(z, 0.0)
+    return np.argmin(viol, axis=0)
+
+
+def _dynamic_disp_m(
+    track: TrackParams,
+    layout: TrainLayout,
+    model: _TrackModel,
+    v: float,
+    fs_hz: float,
+    f: np.ndarray,
+    n_fft: int,
+    impacts: _WheelImpacts,
+) -> np.ndarray:
+    """Dynamic sensor sleeper displacement, m, on the circular buffer (n_fft,): the P2 and P1
+    impact responses plus the P2 response to the transition-zone irregularity, every wheel at
+    its axle time shifted by the impact offset."""
+    sums = impacts.sums
+    # the impacts use the same exponentials: t_imp = t_axle + offset / v (a phase shift)
+    shift = np.exp(-2j * np.pi * f * (_IMPACT_OFFSET_M[track.direction] / v))
+    # irfft of a sampled continuous spectrum needs the factor fs (df = fs / n_fft)
+    disp_dyn_spec = fs_hz * shift * (impacts.spec2 * sums[1] + impacts.spec1 * sums[2])
+    rms_irr = _irregularity_rms_m(track)
+    if rms_irr > 0:
+        r_resp = _irregularity_response_spectrum(
+            track.crossing_seed, rms_irr, layout, model, v, fs_hz, f, n_fft, impacts
+        )
+        disp_dyn_spec = disp_dyn_spec + r_resp * shift * sums[3]
+    return sfft.irfft(disp_dyn_spec, n_fft)
+
+
+def _irregularity_rms_m(track: TrackParams) -> float:
+    """RMS of the transition-zone irregularity, m (after the geometry factor)."""
+    return (
+        (_IRREGULARITY_RMS_MM if track.irregularity_rms_mm is None else track.irregularity_rms_mm)
+        * 1e-3
+        * track.geometry_factor
+    )
+
+
+def _irregularity_response_spectrum(
+    crossing_seed: int,
+    rms_m: float,
+    layout: TrainLayout,
+    model: _TrackModel,
+    v: float,
+    fs_hz: float,
+    f: np.ndarray,
+    n_fft: int,
+    impacts: _WheelImpacts,
+) -> np.ndarray:
+    """Spectrum of the sensor displacement (m, before the factor per wheel and the impact phase)
+    of one wheel rolling over the transition-zone irregularity of RMS ``rms_m`` (m).
+
+    The coupled wheel + track mass is driven by -mu r'' (wheel forced along the trajectory
+    r(x)), the same P2 oscillator as the impact.
+    """
+    x_prof, r_prof = _irregularity_profile(crossing_seed)
+    m_r = math.ceil(x_prof[-1] / v * fs_hz)
+    tau = np.arange(-m_r, m_r + 1) / fs_hz
+    r_t = np.interp(v * tau, x_prof, r_prof) * rms_m  # m, wheel at the impact point at 0
+    rbuf = _circular(r_t, n_fft)
+    w2 = (2 * np.pi * f) ** 2
+    h2 = _oscillator_spectrum(
+        f, impacts.p2_hz, _P2_DAMPING, 0.0
+    )  # the profile is band-limited itself
+    gain = (
+        _P2_TRANSMISSION
+        * impacts.receptance_m_n
+        * model.point_stiffness_n_m
+        * (layout.unsprung_mass_kg / (layout.unsprung_mass_kg + _TRACK_MASS_KG))
+    )
+    r_spec = sfft.rfft(rbuf)
+    # the profile holds no wavelength below 0.1 m; drop what linear interpolation adds there
+    r_spec[f > v / (0.8 * _IRREGULARITY_BAND_M[0])] = 0.0
+    return gain * w2 * h2 * r_spec
+
+
+def _spectral_acceleration_g(
+    disp_m: np.ndarray, f: np.ndarray, n_fft: int, n_out: int
+) -> np.ndarray:
+    """The exact second time-derivative of the circular displacement ``disp_m`` (m), in g, over
+    its first ``n_out`` samples (spectral, same periodic grid)."""
+    return sfft.irfft(-((2 * np.pi * f) ** 2) * sfft.rfft(disp_m), n_fft)[:n_out] / G_MPS2
+
+
+def _recorded_axles(
+    layout: TrainLayout,
+    axle_x_m: np.ndarray,
+    t_axle_s: np.ndarray,
+    first_bogies_missing: int,
+    fs_hz: float,
+) -> tuple[np.ndarray, int]:
+    """Axles in the recording (bool mask) and its first sample of the full timeline: halfway
+    between the last missing and the first recorded axle (0 without missing bogies)."""
+    bogie_of_axle = (
+        np.asarray(layout.bogie_of_axle)
+        if layout.bogie_of_axle is not None
+        else _assign_bogies(axle_x_m, np.asarray(layout.bogie_centres_m))
+    )
+    keep = bogie_of_axle >= first_bogies_missing
+    i_start = 0
+    if first_bogies_missing > 0:
+        first_kept = int(np.argmax(keep))
+        t_cut = 0.5 * (t_axle_s[first_kept - 1] + t_axle_s[first_kept])
+        i_start = round(t_cut * fs_hz)
+    return keep, i_start
+
+
+def _true_axle_max_disp_mm(
+    disp_mm: np.ndarray,
+    axle_x_m: np.ndarray,
+    keep: np.ndarray,
+    axle_times_s: np.ndarray,
+    v: float,
+    fs_hz: float,
+) -> np.ndarray:
+    """Per recorded axle: max of ``disp_mm`` (mm) within +- half the distance to the nearest
+    other axle (at most 1.25 m) of travel at ``v`` (m/s) around its time (s); NaN if empty."""
+    gaps = np.diff(axle_x_m)
+    near = np.minimum(np.r_[np.inf, gaps], np.r_[gaps, np.inf])
+    half_w = np.minimum(0.5 * near, 1.25) / v
+    axle_max = []
+    for tk, wk in zip(axle_times_s, half_w[keep], strict=True):
+        a = max(0, math.ceil((tk - wk) * fs_hz))
+        b = min(disp_mm.size, math.floor((tk + wk) * fs_hz) + 1)
+        axle_max.append(float(np.max(disp_mm[a:b])) if b > a else float("nan"))
+    return np.asarray(axle_max)
 
 
 def _assign_bogies(axle_x: np.ndarray, centres: np.ndarray) -> np.ndarray:
