@@ -359,9 +359,31 @@ def _track_model(track: TrackParams) -> _TrackModel:
     n_nodes = (ns - 1) * per_bay + 1
     node_x = (np.arange(n_nodes) - half * per_bay) * h
     n_rail = 2 * n_nodes
-    ndof = n_rail + ns
-    K = np.zeros((ndof, ndof))
-    ei0 = track.rail_ei_mnm2 * 1e6
+    K = np.zeros((n_rail + ns, n_rail + ns))
+    _add_rail_beam(K, node_x, h, track.rail_ei_mnm2 * 1e6)
+    kb = track.ballast_stiffness_mn_m2 * 1e6 * _SLEEPER_LENGTH_EFF_M / 2.0  # per rail
+    n_void = int(track.voided_sleepers)
+    if n_void < 0 or n_void > 9:
+        raise ValueError("voided_sleepers must be between 0 and 9")
+    # voided sleepers: centred on the sensor; an even count extends in the direction of travel
+    void_sleepers = [half + j - (n_void - 1) // 2 for j in range(n_void)]
+    _add_pads_and_ballast(K, n_rail, per_bay, track.pad_stiffness * 1e6, kb, void_sleepers)
+    gap_m = track.void_gap_mm * 1e-3 if track.void_gap_mm > 0 else math.inf
+    out_dofs = [n_rail + half] + [n_rail + s for s in void_sleepers]
+    sensor_w = 2 * half * per_bay  # rail displacement DOF above the sensor sleeper
+    return _TrackModel(
+        node_x_m=node_x,
+        sets=_contact_set_rows(K, n_rail, out_dofs, kb, gap_m),
+        voided_idx=tuple(range(1, n_void + 1)),
+        gap_m=gap_m,
+        point_stiffness_n_m=_rail_point_stiffness_n_m(K, n_rail, sensor_w, void_sleepers, kb),
+    )
+
+
+def _add_rail_beam(K: np.ndarray, node_x_m: np.ndarray, h: float, ei_nm2: float) -> None:
+    """Add the rail's Euler-Bernoulli Hermite elements of length ``h`` (m) between the nodes
+    ``node_x_m`` (m) to ``K`` in place; bending stiffness ``ei_nm2`` (N m²), raised by the
+    crossing factor over the crossing."""
     ke = np.array(
         [
             [12.0, 6 * h, -12.0, 6 * h],
@@ -370,59 +392,76 @@ def _track_model(track: TrackParams) -> _TrackModel:
             [6 * h, 2 * h * h, -6 * h, 4 * h * h],
         ]
     )
-    for e in range(n_nodes - 1):
-        xm = 0.5 * (node_x[e] + node_x[e + 1])
-        ei = ei0 * (_CROSSING_EI_FACTOR if abs(xm) <= _CROSSING_HALF_LENGTH_M else 1.0)
+    for e in range(node_x_m.size - 1):
+        xm = 0.5 * (node_x_m[e] + node_x_m[e + 1])
+        ei = ei_nm2 * (_CROSSING_EI_FACTOR if abs(xm) <= _CROSSING_HALF_LENGTH_M else 1.0)
         idx = np.arange(2 * e, 2 * e + 4)
         K[np.ix_(idx, idx)] += ei / h**3 * ke
-    kp = track.pad_stiffness * 1e6
-    kb = track.ballast_stiffness_mn_m2 * 1e6 * _SLEEPER_LENGTH_EFF_M / 2.0  # per rail
-    n_void = int(track.voided_sleepers)
-    if n_void < 0 or n_void > 9:
-        raise ValueError("voided_sleepers must be between 0 and 9")
-    # voided sleepers: centred on the sensor; an even count extends in the direction of travel
-    void_sleepers = [half + j - (n_void - 1) // 2 for j in range(n_void)]
-    for s in range(ns):
+
+
+def _add_pads_and_ballast(
+    K: np.ndarray,
+    n_rail: int,
+    per_bay: int,
+    kp_n_m: float,
+    kb_n_m: float,
+    void_sleepers: list[int],
+) -> None:
+    """Add to ``K`` in place, for every sleeper, the pad spring ``kp_n_m`` (N/m) between it and
+    the rail node above it, and its ballast spring ``kb_n_m`` (N/m) unless it is voided."""
+    for s in range(K.shape[0] - n_rail):
         wi = 2 * (s * per_bay)
         zi = n_rail + s
-        K[wi, wi] += kp
-        K[zi, zi] += kp
-        K[wi, zi] -= kp
-        K[zi, wi] -= kp
+        K[wi, wi] += kp_n_m
+        K[zi, zi] += kp_n_m
+        K[wi, zi] -= kp_n_m
+        K[zi, wi] -= kp_n_m
         if s not in void_sleepers:
-            K[zi, zi] += kb
-    gap_m = track.void_gap_mm * 1e-3 if track.void_gap_mm > 0 else math.inf
-    out_dofs = [n_rail + half] + [n_rail + s for s in void_sleepers]
-    sets: list[tuple[tuple[int, ...], np.ndarray, np.ndarray]] = []
+            K[zi, zi] += kb_n_m
+
+
+def _contact_set_rows(
+    K: np.ndarray, n_rail: int, out_dofs: list[int], kb_n_m: float, gap_m: float
+) -> list[tuple[tuple[int, ...], np.ndarray, np.ndarray]]:
+    """Influence rows for every set of voided sleepers in ballast contact.
+
+    ``out_dofs``: the sensor sleeper, then the voided sleepers. Each voided sleeper in contact
+    gets its ballast spring ``kb_n_m`` (N/m) back, pre-loaded by the gap ``gap_m`` (m); a full
+    void (infinite gap) has only the empty set. Returns ``(active, rows (outputs, rail DOFs) of
+    K^-1 in m/N, displacement of the outputs caused by the gap pre-load in m)`` per set, the
+    all-in-contact set last.
+    """
+    n_void = len(out_dofs) - 1
     subsets: list[tuple[int, ...]] = [()]
     if math.isfinite(gap_m):
         subsets = [c for r in range(n_void + 1) for c in combinations(range(n_void), r)]
+    sets: list[tuple[tuple[int, ...], np.ndarray, np.ndarray]] = []
     for active in subsets:
         Ks = K.copy()
-        f_gap = np.zeros(ndof)
+        f_gap = np.zeros(K.shape[0])
         for j in active:
-            zi = n_rail + void_sleepers[j]
-            Ks[zi, zi] += kb
-            f_gap[zi] += kb * gap_m  # contact force kb (z - gap): constant part on the RHS
-        E = np.zeros((ndof, len(out_dofs)))
+            zi = out_dofs[1 + j]
+            Ks[zi, zi] += kb_n_m
+            f_gap[zi] += kb_n_m * gap_m  # contact force kb (z - gap): constant part on the RHS
+        E = np.zeros((K.shape[0], len(out_dofs)))
         E[out_dofs, np.arange(len(out_dofs))] = 1.0
         rows = _solve(Ks, E).T  # (outputs, ndof): symmetric K, so rows of K^-1
         gap_disp = rows @ f_gap if active else np.zeros(len(out_dofs))
         sets.append((active, rows[:, :n_rail].copy(), gap_disp))
-    # rail point stiffness at the sensor (all sleepers in contact) for the P2 frequency
+    return sets
+
+
+def _rail_point_stiffness_n_m(
+    K: np.ndarray, n_rail: int, sensor_w: int, void_sleepers: list[int], kb_n_m: float
+) -> float:
+    """Rail point stiffness at the sensor (DOF ``sensor_w``) with all sleepers in contact, N/m,
+    per rail (for the P2 frequency)."""
     K_lin = K.copy()
     for s in void_sleepers:
-        K_lin[n_rail + s, n_rail + s] += kb
-    e_w = np.zeros(ndof)
-    e_w[2 * half * per_bay] = 1.0
-    point_stiffness = 1.0 / float(_solve(K_lin, e_w[:, None])[2 * half * per_bay, 0])
-    return _TrackModel(
-        node_x_m=node_x,
-        sets=sets,
-        voided_idx=tuple(range(1, n_void + 1)),
-        gap_m=gap_m,
-        point_stiffness_n_m=point_stiffness,
-    )
+        K_lin[n_rail + s, n_rail + s] += kb_n_m
+    e_w = np.zeros(K.shape[0])
+    e_w[sensor_w] = 1.0
+    return 1.0 / float(_solve(K_lin, e_w[:, None])[sensor_w, 0])
 
 
 def _solve(K: np.ndarray, rhs: np.ndarray) -> np.ndarray:
