@@ -1619,21 +1619,12 @@ def calibration_figures(n_seeds: int = 3) -> dict[str, object]:
 
     seeds = range(n_seeds)
     v = 44.44
-
-    def mean_max(track: TrackParams) -> float:
-        return round(
-            float(
-                np.mean(
-                    [simulate_passage("X2", v, track=track, seed=s).disp_mm.max() for s in seeds]
-                )
-            ),
-            3,
-        )
-
     out: dict[str, object] = {}
     out["max_disp_mm_by_ballast"] = {
         d: {
-            str(kb): mean_max(TrackParams(ballast_stiffness_mn_m2=kb, direction=d))
+            str(kb): _mean_max_disp_mm(
+                v, TrackParams(ballast_stiffness_mn_m2=kb, direction=d), seeds
+            )
             for kb in (10.0, 20.0, 30.0, 45.0)
         }
         for d in ("facing", "trailing")
@@ -1644,33 +1635,56 @@ def calibration_figures(n_seeds: int = 3) -> dict[str, object]:
         "3_voided": 3.0,
     }
     out["max_disp_mm_voids"] = {
-        f"{nv}x{'full' if g == 0 else f'{g:g}mm'}": mean_max(
-            TrackParams(voided_sleepers=nv, void_gap_mm=g)
+        f"{nv}x{'full' if g == 0 else f'{g:g}mm'}": _mean_max_disp_mm(
+            v, TrackParams(voided_sleepers=nv, void_gap_mm=g), seeds
         )
         for nv, g in ((1, 0.0), (3, 0.0), (3, 1.0), (3, 2.0))
     }
-    geo: dict[str, object] = {}
-    for pad in ("soft", "nominal", "stiff"):
-        row: dict[str, object] = {}
-        for name in CROSSING_GEOMETRIES:
-            ps = [
-                simulate_passage("X2", v, track=crossing_track(name, pad=pad), seed=s)
-                for s in seeds
-            ]
-            row[name] = {
-                "band_rms_mm": round(float(np.mean([band_rms_mm(p) for p in ps])), 4),
-                "max_disp_mm": round(float(np.mean([p.disp_mm.max() for p in ps])), 3),
-                "peak_acc_g": round(float(np.mean([np.abs(p.acc_clean_g).max() for p in ps])), 1),
-                "literal_mask_loaded_share": round(
-                    float(np.mean([literal_mask_share(p) for p in ps])), 3
-                ),
-            }
-        geo[pad] = row
-    out["crossing_geometries_44mps"] = geo
+    out["crossing_geometries_44mps"] = {
+        pad: {name: _crossing_geometry_figures(v, pad, name, seeds) for name in CROSSING_GEOMETRIES}
+        for pad in ("soft", "nominal", "stiff")
+    }
     out["paper_6_2_band_rms_mm"] = {
         "A": {"soft": 0.025, "nominal": 0.028, "stiff": 0.029},
         "B": {"soft": 0.045, "nominal": 0.051, "stiff": 0.048},
     }
+    out["peak_acc_random_mix_20_60mps"] = _peak_acc_random_mix(n_seeds)
+    t0 = time.perf_counter()
+    p = simulate_passage("X2", v, noise=NoiseParams(), seed=0)
+    out["time_s_per_passage"] = {
+        "duration_s": round(p.duration_s, 2),
+        "simulate_s": round(time.perf_counter() - t0, 3),
+    }
+    return out
+
+
+def _mean_max_disp_mm(v: float, track: TrackParams, seeds: range) -> float:
+    """Mean over the passage ``seeds`` of the maximum true displacement of an X2 at ``v`` (m/s)
+    on ``track``, mm, rounded to 0.001 mm."""
+    return round(
+        float(
+            np.mean([simulate_passage("X2", v, track=track, seed=s).disp_mm.max() for s in seeds])
+        ),
+        3,
+    )
+
+
+def _crossing_geometry_figures(v: float, pad: str, geometry: str, seeds: range) -> dict[str, float]:
+    """Band RMS (mm), maximum displacement (mm), peak acceleration (g) and the literal mask's
+    loaded share of an X2 at ``v`` (m/s) over a named crossing geometry, means over ``seeds``."""
+    ps = [simulate_passage("X2", v, track=crossing_track(geometry, pad=pad), seed=s) for s in seeds]
+    return {
+        "band_rms_mm": round(float(np.mean([band_rms_mm(p) for p in ps])), 4),
+        "max_disp_mm": round(float(np.mean([p.disp_mm.max() for p in ps])), 3),
+        "peak_acc_g": round(float(np.mean([np.abs(p.acc_clean_g).max() for p in ps])), 1),
+        "literal_mask_loaded_share": round(float(np.mean([literal_mask_share(p) for p in ps])), 3),
+    }
+
+
+def _peak_acc_random_mix(n_seeds: int) -> dict[str, object]:
+    """Per pad: percentiles 5/50/95 (g) and the share above 50 g of the peak clean acceleration
+    of ``8 n_seeds`` random passages at 10 kHz (train 20-60 m/s, ballast, direction and
+    irregularity drawn from one stream, seed 12345, pad after pad)."""
     rng = np.random.default_rng(12345)
     peaks: dict[str, object] = {}
     for pad in ("soft", "nominal", "stiff"):
@@ -1695,14 +1709,7 @@ def calibration_figures(n_seeds: int = 3) -> dict[str, object]:
             "p5_p50_p95_g": [round(float(x), 1) for x in np.percentile(arr, [5, 50, 95])],
             "share_above_50g": round(float(np.mean(arr > 50.0)), 3),
         }
-    out["peak_acc_random_mix_20_60mps"] = peaks
-    t0 = time.perf_counter()
-    p = simulate_passage("X2", v, noise=NoiseParams(), seed=0)
-    out["time_s_per_passage"] = {
-        "duration_s": round(p.duration_s, 2),
-        "simulate_s": round(time.perf_counter() - t0, 3),
-    }
-    return out
+    return peaks
 
 
 # ================================================================================================
