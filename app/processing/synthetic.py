@@ -975,7 +975,7 @@ class _WheelImpacts:
     receptance_m_n: float  # sensor sleeper displacement per unit load at the impact point, m/N
     p2_hz: float  # natural frequencies of the P2 and P1 responses, Hz
     p1_hz: float
-    spec2: np.ndarray  # P2 and P1 oscillator spectra (unit initial velocity), m s
+    spec2: np.ndarray  # P2 and P1 oscillator spectra, per unit initial velocity (1 m/s)
     spec1: np.ndarray
     # impulse-train spectra at the axle times, rows: the load on one rail (N), the P2 and P1
     # amplitudes (m/s) and the P2 factor per wheel
@@ -1188,9 +1188,8 @@ def _irregularity_response_spectrum(
     r_t = np.interp(v * tau, x_prof, r_prof) * rms_m  # m, wheel at the impact point at 0
     rbuf = _circular(r_t, n_fft)
     w2 = (2 * np.pi * f) ** 2
-    h2 = _oscillator_spectrum(
-        f, impacts.p2_hz, _P2_DAMPING, 0.0
-    )  # the profile is band-limited itself
+    # no contact pulse: the profile is band-limited itself
+    h2 = _oscillator_spectrum(f, impacts.p2_hz, _P2_DAMPING, 0.0)
     gain = (
         _P2_TRANSMISSION
         * impacts.receptance_m_n
@@ -1256,6 +1255,7 @@ def _true_axle_max_disp_mm(
 
 
 def _assign_bogies(axle_x: np.ndarray, centres: np.ndarray) -> np.ndarray:
+    """Index of the nearest bogie centre (m) of each axle position (m)."""
     return np.argmin(np.abs(axle_x[:, None] - centres[None, :]), axis=1)
 
 
