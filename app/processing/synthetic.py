@@ -359,9 +359,31 @@ def _track_model(track: TrackParams) -> _TrackModel:
     n_nodes = (ns - 1) * per_bay + 1
     node_x = (np.arange(n_nodes) - half * per_bay) * h
     n_rail = 2 * n_nodes
-    ndof = n_rail + ns
-    K = np.zeros((ndof, ndof))
-    ei0 = track.rail_ei_mnm2 * 1e6
+    K = np.zeros((n_rail + ns, n_rail + ns))
+    _add_rail_beam(K, node_x, h, track.rail_ei_mnm2 * 1e6)
+    kb = track.ballast_stiffness_mn_m2 * 1e6 * _SLEEPER_LENGTH_EFF_M / 2.0  # per rail
+    n_void = int(track.voided_sleepers)
+    if n_void < 0 or n_void > 9:
+        raise ValueError("voided_sleepers must be between 0 and 9")
+    # voided sleepers: centred on the sensor; an even count extends in the direction of travel
+    void_sleepers = [half + j - (n_void - 1) // 2 for j in range(n_void)]
+    _add_pads_and_ballast(K, n_rail, per_bay, track.pad_stiffness * 1e6, kb, void_sleepers)
+    gap_m = track.void_gap_mm * 1e-3 if track.void_gap_mm > 0 else math.inf
+    out_dofs = [n_rail + half] + [n_rail + s for s in void_sleepers]
+    sensor_w = 2 * half * per_bay  # rail displacement DOF above the sensor sleeper
+    return _TrackModel(
+        node_x_m=node_x,
+        sets=_contact_set_rows(K, n_rail, out_dofs, kb, gap_m),
+        voided_idx=tuple(range(1, n_void + 1)),
+        gap_m=gap_m,
+        point_stiffness_n_m=_rail_point_stiffness_n_m(K, n_rail, sensor_w, void_sleepers, kb),
+    )
+
+
+def _add_rail_beam(K: np.ndarray, node_x_m: np.ndarray, h: float, ei_nm2: float) -> None:
+    """Add the rail's Euler-Bernoulli Hermite elements of length ``h`` (m) between the nodes
+    ``node_x_m`` (m) to ``K`` in place; bending stiffness ``ei_nm2`` (N m²), raised by the
+    crossing factor over the crossing."""
     ke = np.array(
         [
             [12.0, 6 * h, -12.0, 6 * h],
@@ -370,59 +392,76 @@ def _track_model(track: TrackParams) -> _TrackModel:
             [6 * h, 2 * h * h, -6 * h, 4 * h * h],
         ]
     )
-    for e in range(n_nodes - 1):
-        xm = 0.5 * (node_x[e] + node_x[e + 1])
-        ei = ei0 * (_CROSSING_EI_FACTOR if abs(xm) <= _CROSSING_HALF_LENGTH_M else 1.0)
+    for e in range(node_x_m.size - 1):
+        xm = 0.5 * (node_x_m[e] + node_x_m[e + 1])
+        ei = ei_nm2 * (_CROSSING_EI_FACTOR if abs(xm) <= _CROSSING_HALF_LENGTH_M else 1.0)
         idx = np.arange(2 * e, 2 * e + 4)
         K[np.ix_(idx, idx)] += ei / h**3 * ke
-    kp = track.pad_stiffness * 1e6
-    kb = track.ballast_stiffness_mn_m2 * 1e6 * _SLEEPER_LENGTH_EFF_M / 2.0  # per rail
-    n_void = int(track.voided_sleepers)
-    if n_void < 0 or n_void > 9:
-        raise ValueError("voided_sleepers must be between 0 and 9")
-    # voided sleepers: centred on the sensor; an even count extends in the direction of travel
-    void_sleepers = [half + j - (n_void - 1) // 2 for j in range(n_void)]
-    for s in range(ns):
+
+
+def _add_pads_and_ballast(
+    K: np.ndarray,
+    n_rail: int,
+    per_bay: int,
+    kp_n_m: float,
+    kb_n_m: float,
+    void_sleepers: list[int],
+) -> None:
+    """Add to ``K`` in place, for every sleeper, the pad spring ``kp_n_m`` (N/m) between it and
+    the rail node above it, and its ballast spring ``kb_n_m`` (N/m) unless it is voided."""
+    for s in range(K.shape[0] - n_rail):
         wi = 2 * (s * per_bay)
         zi = n_rail + s
-        K[wi, wi] += kp
-        K[zi, zi] += kp
-        K[wi, zi] -= kp
-        K[zi, wi] -= kp
+        K[wi, wi] += kp_n_m
+        K[zi, zi] += kp_n_m
+        K[wi, zi] -= kp_n_m
+        K[zi, wi] -= kp_n_m
         if s not in void_sleepers:
-            K[zi, zi] += kb
-    gap_m = track.void_gap_mm * 1e-3 if track.void_gap_mm > 0 else math.inf
-    out_dofs = [n_rail + half] + [n_rail + s for s in void_sleepers]
-    sets: list[tuple[tuple[int, ...], np.ndarray, np.ndarray]] = []
+            K[zi, zi] += kb_n_m
+
+
+def _contact_set_rows(
+    K: np.ndarray, n_rail: int, out_dofs: list[int], kb_n_m: float, gap_m: float
+) -> list[tuple[tuple[int, ...], np.ndarray, np.ndarray]]:
+    """Influence rows for every set of voided sleepers in ballast contact.
+
+    ``out_dofs``: the sensor sleeper, then the voided sleepers. Each voided sleeper in contact
+    gets its ballast spring ``kb_n_m`` (N/m) back, pre-loaded by the gap ``gap_m`` (m); a full
+    void (infinite gap) has only the empty set. Returns ``(active, rows (outputs, rail DOFs) of
+    K^-1 in m/N, displacement of the outputs caused by the gap pre-load in m)`` per set, the
+    all-in-contact set last.
+    """
+    n_void = len(out_dofs) - 1
     subsets: list[tuple[int, ...]] = [()]
     if math.isfinite(gap_m):
         subsets = [c for r in range(n_void + 1) for c in combinations(range(n_void), r)]
+    sets: list[tuple[tuple[int, ...], np.ndarray, np.ndarray]] = []
     for active in subsets:
         Ks = K.copy()
-        f_gap = np.zeros(ndof)
+        f_gap = np.zeros(K.shape[0])
         for j in active:
-            zi = n_rail + void_sleepers[j]
-            Ks[zi, zi] += kb
-            f_gap[zi] += kb * gap_m  # contact force kb (z - gap): constant part on the RHS
-        E = np.zeros((ndof, len(out_dofs)))
+            zi = out_dofs[1 + j]
+            Ks[zi, zi] += kb_n_m
+            f_gap[zi] += kb_n_m * gap_m  # contact force kb (z - gap): constant part on the RHS
+        E = np.zeros((K.shape[0], len(out_dofs)))
         E[out_dofs, np.arange(len(out_dofs))] = 1.0
         rows = _solve(Ks, E).T  # (outputs, ndof): symmetric K, so rows of K^-1
         gap_disp = rows @ f_gap if active else np.zeros(len(out_dofs))
         sets.append((active, rows[:, :n_rail].copy(), gap_disp))
-    # rail point stiffness at the sensor (all sleepers in contact) for the P2 frequency
+    return sets
+
+
+def _rail_point_stiffness_n_m(
+    K: np.ndarray, n_rail: int, sensor_w: int, void_sleepers: list[int], kb_n_m: float
+) -> float:
+    """Rail point stiffness at the sensor (DOF ``sensor_w``) with all sleepers in contact, N/m,
+    per rail (for the P2 frequency)."""
     K_lin = K.copy()
     for s in void_sleepers:
-        K_lin[n_rail + s, n_rail + s] += kb
-    e_w = np.zeros(ndof)
-    e_w[2 * half * per_bay] = 1.0
-    point_stiffness = 1.0 / float(_solve(K_lin, e_w[:, None])[2 * half * per_bay, 0])
-    return _TrackModel(
-        node_x_m=node_x,
-        sets=sets,
-        voided_idx=tuple(range(1, n_void + 1)),
-        gap_m=gap_m,
-        point_stiffness_n_m=point_stiffness,
-    )
+        K_lin[n_rail + s, n_rail + s] += kb_n_m
+    e_w = np.zeros(K.shape[0])
+    e_w[sensor_w] = 1.0
+    return 1.0 / float(_solve(K_lin, e_w[:, None])[sensor_w, 0])
 
 
 def _solve(K: np.ndarray, rhs: np.ndarray) -> np.ndarray:
@@ -823,176 +862,31 @@ def simulate_passage(
         track = TrackParams()
     if speed_mps <= 0:
         raise ValueError("speed_mps must be positive")
-    layout = train if isinstance(train, TrainLayout) else make_train(train, cars)
-    if not isinstance(train, TrainLayout) and cars is None and train in TRAINS:
-        layout = TRAINS[train]
-    if reverse:
-        layout = reversed_layout(layout)
+    layout = _passage_layout(train, cars, reverse)
     rng = np.random.default_rng(seed)
     v = float(speed_mps)
     axle_x = np.asarray(layout.axle_positions_m, dtype=float)
-    axle_q_n = np.asarray(layout.axle_loads_kn, dtype=float) * 1e3
-    if load_spread > 0:
-        rng_load = np.random.default_rng([seed, 7])
-        if layout.bogie_of_axle is not None:
-            vehicle = np.asarray(layout.bogie_of_axle) // 2  # two bogies per vehicle
-        else:
-            vehicle = np.arange(axle_x.size)
-        factor = np.clip(rng_load.normal(1.0, load_spread, int(vehicle.max()) + 1), 0.5, 1.5)
-        axle_q_n = axle_q_n * factor[vehicle]
-    n_bogies_total = len(layout.bogie_centres_m)
-    if not 0 <= first_bogies_missing < n_bogies_total:
+    axle_q_n = _axle_loads_n(layout, seed, load_spread)
+    if not 0 <= first_bogies_missing < len(layout.bogie_centres_m):
         raise ValueError("first_bogies_missing must leave at least one bogie")
-    lead_in = 0.3 + 12.0 / v if lead_in_s is None else float(lead_in_s)
-    lead_out = 0.3 + 12.0 / v if lead_out_s is None else float(lead_out_s)
-    t_axle = lead_in + axle_x / v  # full-train timeline
-    n_full = math.ceil((lead_in + axle_x[-1] / v + lead_out) * fs_hz)
-
-    # ---- quasi-static sleeper displacement (m) -------------------------------------------------
-    # Superposition over axles is a convolution of the (time-scaled) influence line with a train
-    # of impulses at the exact, off-grid axle times: done in the frequency domain, which is also a
-    # band-limited (alias-free) sampling of the exact influence line.
+    lead_in, t_axle, n_full = _axle_timeline(axle_x, v, fs_hz, lead_in_s, lead_out_s)
     model = _track_model(track)
-    reach = _INFLUENCE_TAPER_M[1]
-    m_half = math.ceil(reach / v * fs_hz) + 1
-    # voided sleepers: the contact sets are resolved on a decimated grid (>= 4 kHz; the
-    # quasi-static response has no content near its Nyquist), n_fft a multiple of the factor
-    dec = max(1, int(fs_hz // 4000.0)) if len(model.sets) > 1 else 1
-    n_need = n_full + 2 * m_half + int(0.2 * fs_hz)
-    n_fft = dec * sfft.next_fast_len(math.ceil(n_need / dec), real=True)
+    n_fft, dec = _fft_length(model, v, fs_hz, n_full)
     f = sfft.rfftfreq(n_fft, 1.0 / fs_hz)
-    offset = _IMPACT_OFFSET_M[track.direction]
-
-    def influence_spectra(rows: np.ndarray, rate_hz: float, n: int) -> np.ndarray:
-        """rfft of the time-scaled influence lines sampled at ``rate_hz`` on a circular
-        buffer of ``n`` samples (negative times wrap around), shape (rows, n // 2 + 1)."""
-        m = math.ceil(reach / v * rate_hz) + 1
-        vals = _influence(model, rows, v * np.arange(-m, m + 1) / rate_hz)  # m/N
-        buf = np.zeros((rows.shape[0], n))
-        buf[:, : m + 1] = vals[:, m:]
-        buf[:, -m:] = vals[:, :m]
-        return sfft.rfft(buf, axis=1)
-
     # dynamic amplitudes are drawn here so that the random stream does not depend on voids
-    p2_wheel = rng.lognormal(0.0, 0.1, axle_x.size)
-    p1_passage = rng.lognormal(0.0, 0.15)  # wheel/rail condition, temperature of the day
-    p1_wheel = rng.lognormal(0.0, 0.3, axle_x.size)  # wheel by wheel
-    # the impacts use the same exponentials: t_imp = t_axle + offset / v (a phase shift)
-    lin_set = model.sets[-1]  # all voided sleepers in contact (or no voids): linear, smooth
-    lin_rows = lin_set[1]
-    receptance = float(_influence(model, lin_rows[:1], np.array([offset]))[0, 0])  # m/N
-    amp2, amp1, (f2, f1), spec2, spec1 = _impact_parameters(
-        track, layout, model, v, f, fs_hz, receptance, p2_wheel, p1_passage, p1_wheel
-    )
-    # 6 kHz: above it the 0.2 ms contact pulse leaves < 1e-12 of the P1 spectrum, and the
-    # quasi-static and irregularity responses end below 1 kHz
-    sums = _impact_sums(
-        f, t_axle, np.vstack([axle_q_n / 2.0, amp2, amp1, p2_wheel]), f_max_hz=6000.0
-    )
-    load_sum = sums[0]  # each rail carries half the axle load
-    shift = np.exp(-2j * np.pi * f * (offset / v))
-    # keep the whole circular buffer: parts of the passage before t = 0 (a short lead-in) wrap
-    # to its end, and the derivative below must see them
-    qs_m = sfft.irfft(influence_spectra(lin_rows[:1], fs_hz, n_fft)[0] * load_sum, n_fft)
-    qs_m += lin_set[2][0]
-    if len(model.sets) > 1:
-        n_low = n_fft // dec
-        nf_low = n_low // 2 + 1
-        rows_all = np.concatenate([rows for _, rows, _ in model.sets], axis=0)  # (R, dofs)
-        spec_all = influence_spectra(rows_all, fs_hz / dec, n_low)
-        per_out = sfft.irfft(spec_all * load_sum[:nf_low], n_low, axis=1)
-        n_out = 1 + len(model.voided_idx)
-        per_set = per_out.reshape(len(model.sets), n_out, n_low)
-        for s_i, (_, _, gap_disp) in enumerate(model.sets):
-            per_set[s_i] += gap_disp[:, None]
-        # active set: each voided sleeper is in contact exactly where its displacement >= gap
-        viol = np.zeros((len(model.sets), n_low))
-        for s_i, (active, _, _) in enumerate(model.sets):
-            for j in range(len(model.voided_idx)):
-                z = per_set[s_i, 1 + j] - model.gap_m
-                viol[s_i] += np.maximum(-z, 0.0) if j in active else np.maximum(z, 0.0)
-        best = np.argmin(viol, axis=0)
-        corr = per_set[best, 0, np.arange(n_low)] - per_set[-1, 0]
-        # A hard bilinear contact puts a slope kink (an acceleration delta, as large as the
-        # sample rate allows) where a gap closes or opens. The sleeper's inertia on the ballast
-        # spreads that over about a millisecond: smooth the nonlinear part of the response with a
-        # 1 ms Gaussian, which leaves a "slap" of ~1-2 g per closing (the multiple impacts of
-        # voided sleepers) and the smooth quasi-static shape untouched. The smoothed correction
-        # has nothing left near the decimated Nyquist, so it is brought to the full rate exactly
-        # by zero-padding its spectrum.
-        corr_spec = sfft.rfft(corr) * np.exp(-0.5 * (2 * np.pi * f[:nf_low] * _VOID_SLAP_S) ** 2)
-        full = np.zeros(f.size, dtype=complex)
-        full[:nf_low] = corr_spec * dec
-        qs_m = qs_m + sfft.irfft(full, n_fft)
-        del per_out, per_set, viol
-
-    # ---- dynamic impact responses ---------------------------------------------------------------
-    # irfft of a sampled continuous spectrum needs the factor fs (df = fs / n_fft)
-    disp_dyn_spec = fs_hz * shift * (spec2 * sums[1] + spec1 * sums[2])
-    # every wheel rolls over the same transition-zone irregularity r(x): the coupled wheel + track
-    # mass is driven by -mu r'' (wheel forced along the trajectory), the same P2 oscillator
-    rms_irr = (
-        (_IRREGULARITY_RMS_MM if track.irregularity_rms_mm is None else track.irregularity_rms_mm)
-        * 1e-3
-        * track.geometry_factor
-    )
-    if rms_irr > 0:
-        x_prof, r_prof = _irregularity_profile(track.crossing_seed)
-        m_r = math.ceil(x_prof[-1] / v * fs_hz)
-        tau = np.arange(-m_r, m_r + 1) / fs_hz
-        r_t = np.interp(v * tau, x_prof, r_prof) * rms_irr  # m, wheel at the impact point at 0
-        rbuf = np.zeros(n_fft)
-        rbuf[: m_r + 1] = r_t[m_r:]
-        rbuf[-m_r:] = r_t[:m_r]
-        w2 = (2 * np.pi * f) ** 2
-        h2 = _oscillator_spectrum(f, f2, _P2_DAMPING, 0.0)  # the profile is band-limited itself
-        gain = (
-            _P2_TRANSMISSION
-            * receptance
-            * model.point_stiffness_n_m
-            * (layout.unsprung_mass_kg / (layout.unsprung_mass_kg + _TRACK_MASS_KG))
-        )
-        r_spec = sfft.rfft(rbuf)
-        # the profile holds no wavelength below 0.1 m; drop what linear interpolation adds there
-        r_spec[f > v / (0.8 * _IRREGULARITY_BAND_M[0])] = 0.0
-        disp_dyn_spec = disp_dyn_spec + gain * w2 * h2 * r_spec * shift * sums[3]
-    disp_dyn_m = sfft.irfft(disp_dyn_spec, n_fft)
-
-    disp_circ = qs_m + disp_dyn_m
-    # the exact second derivative of the displacement (spectral, same periodic grid)
-    acc_full = sfft.irfft(-((2 * np.pi * f) ** 2) * sfft.rfft(disp_circ), n_fft)[:n_full] / G_MPS2
-    disp_m = disp_circ[:n_full]
-    qs_m = qs_m[:n_full]
-
-    # ---- the recorded window -------------------------------------------------------------------
-    bogie_of_axle = (
-        np.asarray(layout.bogie_of_axle)
-        if layout.bogie_of_axle is not None
-        else _assign_bogies(axle_x, np.asarray(layout.bogie_centres_m))
-    )
-    keep = bogie_of_axle >= first_bogies_missing
-    i_start = 0
-    if first_bogies_missing > 0:
-        first_kept = int(np.argmax(keep))
-        t_cut = 0.5 * (t_axle[first_kept - 1] + t_axle[first_kept])
-        i_start = round(t_cut * fs_hz)
+    impacts = _wheel_impacts(track, layout, model, v, f, fs_hz, t_axle, axle_q_n, rng)
+    # the whole circular buffer is kept: parts of the passage before t = 0 (a short lead-in)
+    # wrap to its end, and the derivative below must see them
+    qs_m = _quasi_static_disp_m(model, v, fs_hz, f, n_fft, dec, impacts.sums[0])
+    disp_circ = qs_m + _dynamic_disp_m(track, layout, model, v, fs_hz, f, n_fft, impacts)
+    acc_full = _spectral_acceleration_g(disp_circ, f, n_fft, n_full)
+    keep, i_start = _recorded_axles(layout, axle_x, t_axle, first_bogies_missing, fs_hz)
     t0 = i_start / fs_hz
-    disp_mm = disp_m[i_start:] * 1e3
-    acc_clean = acc_full[i_start:]
-    qs_mm = qs_m[i_start:] * 1e3
+    disp_mm = disp_circ[:n_full][i_start:] * 1e3
     axle_times = t_axle[keep] - t0
     bogie_times = lead_in + np.asarray(layout.bogie_centres_m)[first_bogies_missing:] / v - t0
-
-    # true per-axle maxima: window +- half the distance to the nearest other axle
-    gaps = np.diff(axle_x)
-    near = np.minimum(np.r_[np.inf, gaps], np.r_[gaps, np.inf])
-    half_w = np.minimum(0.5 * near, 1.25) / v
-    axle_max = []
-    for tk, wk in zip(t_axle[keep] - t0, half_w[keep], strict=True):
-        a = max(0, math.ceil((tk - wk) * fs_hz))
-        b = min(disp_mm.size, math.floor((tk + wk) * fs_hz) + 1)
-        axle_max.append(float(np.max(disp_mm[a:b])) if b > a else float("nan"))
-
+    axle_max = _true_axle_max_disp_mm(disp_mm, axle_x, keep, axle_times, v, fs_hz)
+    acc_clean = acc_full[i_start:]
     acc, wakeup_end = _corrupt(acc_clean, axle_times, v, fs_hz, noise, rng)
     return SyntheticPassage(
         acc_g=acc,
@@ -1004,20 +898,364 @@ def simulate_passage(
         layout=layout,
         axle_times_s=axle_times,
         bogie_times_s=bogie_times,
-        true_axle_max_disp_mm=np.asarray(axle_max),
+        true_axle_max_disp_mm=axle_max,
         track=track,
         noise=noise,
         seed=seed,
         first_bogies_missing=first_bogies_missing,
         wakeup_end_s=wakeup_end,
-        disp_quasi_static_mm=qs_mm,
-        p2_frequency_hz=f2,
-        p1_frequency_hz=f1,
+        disp_quasi_static_mm=qs_m[:n_full][i_start:] * 1e3,
+        p2_frequency_hz=impacts.p2_hz,
+        p1_frequency_hz=impacts.p1_hz,
         axle_loads_kn=axle_q_n[keep] / 1e3,
     )
 
 
+def _passage_layout(train: str | TrainLayout, cars: int | None, reverse: bool) -> TrainLayout:
+    """The layout of ``train`` (a layout, a :data:`TRAINS` key or a :func:`make_train` kind
+    with ``cars``), turned round if ``reverse``."""
+    layout = train if isinstance(train, TrainLayout) else make_train(train, cars)
+    if not isinstance(train, TrainLayout) and cars is None and train in TRAINS:
+        layout = TRAINS[train]
+    if reverse:
+        layout = reversed_layout(layout)
+    return layout
+
+
+def _axle_loads_n(layout: TrainLayout, seed: int, load_spread: float) -> np.ndarray:
+    """Static axle loads, N, shape (n_axles,): the layout's, each vehicle's scaled by a factor
+    drawn from its own stream ``[seed, 7]`` (relative standard deviation ``load_spread``,
+    clipped to 0.5-1.5) when ``load_spread`` > 0."""
+    axle_q_n = np.asarray(layout.axle_loads_kn, dtype=float) * 1e3
+    if load_spread > 0:
+        rng_load = np.random.default_rng([seed, 7])
+        if layout.bogie_of_axle is not None:
+            vehicle = np.asarray(layout.bogie_of_axle) // 2  # two bogies per vehicle
+        else:
+            vehicle = np.arange(layout.n_axles)
+        factor = np.clip(rng_load.normal(1.0, load_spread, int(vehicle.max()) + 1), 0.5, 1.5)
+        axle_q_n = axle_q_n * factor[vehicle]
+    return axle_q_n
+
+
+def _axle_timeline(
+    axle_x_m: np.ndarray,
+    v: float,
+    fs_hz: float,
+    lead_in_s: float | None,
+    lead_out_s: float | None,
+) -> tuple[float, np.ndarray, int]:
+    """Full-train timeline: ``(lead_in_s, axle times at the sensor (s), samples)``; the lead-in
+    and lead-out default to 0.3 s + 12 m of travel at ``v`` (m/s)."""
+    lead_in = 0.3 + 12.0 / v if lead_in_s is None else float(lead_in_s)
+    lead_out = 0.3 + 12.0 / v if lead_out_s is None else float(lead_out_s)
+    t_axle = lead_in + axle_x_m / v
+    n_full = math.ceil((lead_in + axle_x_m[-1] / v + lead_out) * fs_hz)
+    return lead_in, t_axle, n_full
+
+
+def _fft_length(model: _TrackModel, v: float, fs_hz: float, n_full: int) -> tuple[int, int]:
+    """Length of the circular FFT buffer (samples) and the decimation factor of the contact-set
+    solution: ``(n_fft, dec)``.
+
+    The buffer holds the passage plus the influence line's reach on both sides and 0.2 s.
+    """
+    m_half = math.ceil(_INFLUENCE_TAPER_M[1] / v * fs_hz) + 1
+    # voided sleepers: the contact sets are resolved on a decimated grid (>= 4 kHz; the
+    # quasi-static response has no content near its Nyquist), n_fft a multiple of the factor
+    dec = max(1, int(fs_hz // 4000.0)) if len(model.sets) > 1 else 1
+    n_need = n_full + 2 * m_half + int(0.2 * fs_hz)
+    return dec * sfft.next_fast_len(math.ceil(n_need / dec), real=True), dec
+
+
+@dataclass(frozen=True)
+class _WheelImpacts:
+    """The impacts of a passage's wheels at the transition (see :func:`_impact_parameters`)."""
+
+    receptance_m_n: float  # sensor sleeper displacement per unit load at the impact point, m/N
+    p2_hz: float  # natural frequencies of the P2 and P1 responses, Hz
+    p1_hz: float
+    spec2: np.ndarray  # P2 and P1 oscillator spectra, per unit initial velocity (1 m/s)
+    spec1: np.ndarray
+    # impulse-train spectra at the axle times, rows: the load on one rail (N), the P2 and P1
+    # amplitudes (m/s) and the P2 factor per wheel
+    sums: np.ndarray
+
+
+def _wheel_impacts(
+    track: TrackParams,
+    layout: TrainLayout,
+    model: _TrackModel,
+    v: float,
+    f: np.ndarray,
+    fs_hz: float,
+    t_axle_s: np.ndarray,
+    axle_q_n: np.ndarray,
+    rng: np.random.Generator,
+) -> _WheelImpacts:
+    """Draw the impact factors of the wheels (the first draws of ``rng``) and build the
+    oscillator spectra and the impulse-train spectra of loads and impacts on the grid ``f``."""
+    p2_wheel, p1_passage, p1_wheel = _wheel_impact_factors(rng, t_axle_s.size)
+    receptance = _impact_point_receptance_m_n(model, track.direction)
+    amp2, amp1, (f2, f1), spec2, spec1 = _impact_parameters(
+        track, layout, model, v, f, fs_hz, receptance, p2_wheel, p1_passage, p1_wheel
+    )
+    # each rail carries half the axle load. 6 kHz: above it the 0.2 ms contact pulse leaves
+    # < 1e-12 of the P1 spectrum, and the quasi-static and irregularity responses end below 1 kHz
+    sums = _impact_sums(
+        f, t_axle_s, np.vstack([axle_q_n / 2.0, amp2, amp1, p2_wheel]), f_max_hz=6000.0
+    )
+    return _WheelImpacts(receptance, f2, f1, spec2, spec1, sums)
+
+
+def _wheel_impact_factors(
+    rng: np.random.Generator, n_axles: int
+) -> tuple[np.ndarray, float, np.ndarray]:
+    """Random impact factors (lognormal, median 1): ``(P2 per wheel, P1 of the passage, P1 per
+    wheel)``, drawn in this order."""
+    p2_wheel = rng.lognormal(0.0, 0.1, n_axles)
+    p1_passage = rng.lognormal(0.0, 0.15)  # wheel/rail condition, temperature of the day
+    p1_wheel = rng.lognormal(0.0, 0.3, n_axles)  # wheel by wheel
+    return p2_wheel, p1_passage, p1_wheel
+
+
+def _impact_point_receptance_m_n(model: _TrackModel, direction: str) -> float:
+    """Displacement of the sensor sleeper for a unit load at the impact point, m/N, with all
+    voided sleepers in contact (the linear, smooth case)."""
+    lin_rows = model.sets[-1][1]
+    return float(_influence(model, lin_rows[:1], np.array([_IMPACT_OFFSET_M[direction]]))[0, 0])
+
+
+def _circular(values: np.ndarray, n: int) -> np.ndarray:
+    """Place samples at times ``-m..m`` (last axis, 2m + 1 values) on a circular buffer of ``n``
+    samples: time 0 at index 0, negative times wrapped to the end."""
+    m = (values.shape[-1] - 1) // 2
+    buf = np.zeros((*values.shape[:-1], n))
+    buf[..., : m + 1] = values[..., m:]
+    buf[..., -m:] = values[..., :m]
+    return buf
+
+
+def _influence_spectra(
+    model: _TrackModel, rows: np.ndarray, v: float, rate_hz: float, n: int
+) -> np.ndarray:
+    """rfft of the time-scaled influence lines (m/N) at speed ``v`` (m/s), sampled at
+    ``rate_hz`` on a circular buffer of ``n`` samples, shape (rows, n // 2 + 1)."""
+    m = math.ceil(_INFLUENCE_TAPER_M[1] / v * rate_hz) + 1
+    vals = _influence(model, rows, v * np.arange(-m, m + 1) / rate_hz)  # m/N
+    return sfft.rfft(_circular(vals, n), axis=1)
+
+
+def _quasi_static_disp_m(
+    model: _TrackModel,
+    v: float,
+    fs_hz: float,
+    f: np.ndarray,
+    n_fft: int,
+    dec: int,
+    load_spec: np.ndarray,
+) -> np.ndarray:
+    """Quasi-static sensor sleeper displacement, m, on the whole circular buffer (n_fft,).
+
+    Superposition over axles is a convolution of the (time-scaled) influence line with a train
+    of impulses at the exact, off-grid axle times (spectrum ``load_spec``, N): done in the
+    frequency domain, which is also a band-limited (alias-free) sampling of the exact influence
+    line. Voided sleepers add the correction of their contact states.
+    """
+    lin_set = model.sets[-1]  # all voided sleepers in contact (or no voids): linear, smooth
+    qs_m = sfft.irfft(
+        _influence_spectra(model, lin_set[1][:1], v, fs_hz, n_fft)[0] * load_spec, n_fft
+    )
+    qs_m += lin_set[2][0]
+    if len(model.sets) > 1:
+        qs_m = qs_m + _void_contact_correction_m(model, v, fs_hz, f, n_fft, dec, load_spec)
+    return qs_m
+
+
+def _void_contact_correction_m(
+    model: _TrackModel,
+    v: float,
+    fs_hz: float,
+    f: np.ndarray,
+    n_fft: int,
+    dec: int,
+    load_spec: np.ndarray,
+) -> np.ndarray:
+    """Sensor displacement of the actual contact states minus the all-in-contact one, m (n_fft,).
+
+    Solved on the grid decimated by ``dec``, smoothed over the slap time and brought back to the
+    full rate.
+    """
+    n_low = n_fft // dec
+    nf_low = n_low // 2 + 1
+    per_set = _contact_set_disp_m(model, v, fs_hz / dec, n_low, load_spec[:nf_low])
+    best = _active_contact_set(model, per_set)
+    corr = per_set[best, 0, np.arange(n_low)] - per_set[-1, 0]
+    # A hard bilinear contact puts a slope kink (an acceleration delta, as large as the sample
+    # rate allows) where a gap closes or opens. The sleeper's inertia on the ballast spreads that
+    # over about a millisecond: smooth the nonlinear part of the response with a 1 ms Gaussian,
+    # which leaves a "slap" of ~1-2 g per closing (the multiple impacts of voided sleepers) and
+    # the smooth quasi-static shape untouched. The smoothed correction has nothing left near the
+    # decimated Nyquist, so it is brought to the full rate exactly by zero-padding its spectrum.
+    corr_spec = sfft.rfft(corr) * np.exp(-0.5 * (2 * np.pi * f[:nf_low] * _VOID_SLAP_S) ** 2)
+    full = np.zeros(f.size, dtype=complex)
+    full[:nf_low] = corr_spec * dec
+    return sfft.irfft(full, n_fft)
+
+
+def _contact_set_disp_m(
+    model: _TrackModel, v: float, rate_hz: float, n: int, load_spec: np.ndarray
+) -> np.ndarray:
+    """Displacement of every model output (sensor, then voided sleepers) for every contact set,
+    m, gap pre-load included, at ``rate_hz``: shape (sets, outputs, n)."""
+    rows_all = np.concatenate([rows for _, rows, _ in model.sets], axis=0)  # (R, dofs)
+    spec_all = _influence_spectra(model, rows_all, v, rate_hz, n)
+    per_out = sfft.irfft(spec_all * load_spec, n, axis=1)
+    n_out = 1 + len(model.voided_idx)
+    per_set = per_out.reshape(len(model.sets), n_out, n)
+    for s_i, (_, _, gap_disp) in enumerate(model.sets):
+        per_set[s_i] += gap_disp[:, None]
+    return per_set
+
+
+def _active_contact_set(model: _TrackModel, per_set: np.ndarray) -> np.ndarray:
+    """Index of the consistent contact set per sample, shape (n,): each voided sleeper is in
+    contact exactly where its displacement >= gap (the set violating that least)."""
+    viol = np.zeros((len(model.sets), per_set.shape[2]))
+    for s_i, (active, _, _) in enumerate(model.sets):
+        for j in range(len(model.voided_idx)):
+            z = per_set[s_i, 1 + j] - model.gap_m
+            viol[s_i] += np.maximum(-z, 0.0) if j in active else np.maximum(z, 0.0)
+    return np.argmin(viol, axis=0)
+
+
+def _dynamic_disp_m(
+    track: TrackParams,
+    layout: TrainLayout,
+    model: _TrackModel,
+    v: float,
+    fs_hz: float,
+    f: np.ndarray,
+    n_fft: int,
+    impacts: _WheelImpacts,
+) -> np.ndarray:
+    """Dynamic sensor sleeper displacement, m, on the circular buffer (n_fft,): the P2 and P1
+    impact responses plus the P2 response to the transition-zone irregularity, every wheel at
+    its axle time shifted by the impact offset."""
+    sums = impacts.sums
+    # the impacts use the same exponentials: t_imp = t_axle + offset / v (a phase shift)
+    shift = np.exp(-2j * np.pi * f * (_IMPACT_OFFSET_M[track.direction] / v))
+    # irfft of a sampled continuous spectrum needs the factor fs (df = fs / n_fft)
+    disp_dyn_spec = fs_hz * shift * (impacts.spec2 * sums[1] + impacts.spec1 * sums[2])
+    rms_irr = _irregularity_rms_m(track)
+    if rms_irr > 0:
+        r_resp = _irregularity_response_spectrum(
+            track.crossing_seed, rms_irr, layout, model, v, fs_hz, f, n_fft, impacts
+        )
+        disp_dyn_spec = disp_dyn_spec + r_resp * shift * sums[3]
+    return sfft.irfft(disp_dyn_spec, n_fft)
+
+
+def _irregularity_rms_m(track: TrackParams) -> float:
+    """RMS of the transition-zone irregularity, m (after the geometry factor)."""
+    return (
+        (_IRREGULARITY_RMS_MM if track.irregularity_rms_mm is None else track.irregularity_rms_mm)
+        * 1e-3
+        * track.geometry_factor
+    )
+
+
+def _irregularity_response_spectrum(
+    crossing_seed: int,
+    rms_m: float,
+    layout: TrainLayout,
+    model: _TrackModel,
+    v: float,
+    fs_hz: float,
+    f: np.ndarray,
+    n_fft: int,
+    impacts: _WheelImpacts,
+) -> np.ndarray:
+    """Spectrum of the sensor displacement (m, before the factor per wheel and the impact phase)
+    of one wheel rolling over the transition-zone irregularity of RMS ``rms_m`` (m).
+
+    The coupled wheel + track mass is driven by -mu r'' (wheel forced along the trajectory
+    r(x)), the same P2 oscillator as the impact.
+    """
+    x_prof, r_prof = _irregularity_profile(crossing_seed)
+    m_r = math.ceil(x_prof[-1] / v * fs_hz)
+    tau = np.arange(-m_r, m_r + 1) / fs_hz
+    r_t = np.interp(v * tau, x_prof, r_prof) * rms_m  # m, wheel at the impact point at 0
+    rbuf = _circular(r_t, n_fft)
+    w2 = (2 * np.pi * f) ** 2
+    # no contact pulse: the profile is band-limited itself
+    h2 = _oscillator_spectrum(f, impacts.p2_hz, _P2_DAMPING, 0.0)
+    gain = (
+        _P2_TRANSMISSION
+        * impacts.receptance_m_n
+        * model.point_stiffness_n_m
+        * (layout.unsprung_mass_kg / (layout.unsprung_mass_kg + _TRACK_MASS_KG))
+    )
+    r_spec = sfft.rfft(rbuf)
+    # the profile holds no wavelength below 0.1 m; drop what linear interpolation adds there
+    r_spec[f > v / (0.8 * _IRREGULARITY_BAND_M[0])] = 0.0
+    return gain * w2 * h2 * r_spec
+
+
+def _spectral_acceleration_g(
+    disp_m: np.ndarray, f: np.ndarray, n_fft: int, n_out: int
+) -> np.ndarray:
+    """The exact second time-derivative of the circular displacement ``disp_m`` (m), in g, over
+    its first ``n_out`` samples (spectral, same periodic grid)."""
+    return sfft.irfft(-((2 * np.pi * f) ** 2) * sfft.rfft(disp_m), n_fft)[:n_out] / G_MPS2
+
+
+def _recorded_axles(
+    layout: TrainLayout,
+    axle_x_m: np.ndarray,
+    t_axle_s: np.ndarray,
+    first_bogies_missing: int,
+    fs_hz: float,
+) -> tuple[np.ndarray, int]:
+    """Axles in the recording (bool mask) and its first sample of the full timeline: halfway
+    between the last missing and the first recorded axle (0 without missing bogies)."""
+    bogie_of_axle = (
+        np.asarray(layout.bogie_of_axle)
+        if layout.bogie_of_axle is not None
+        else _assign_bogies(axle_x_m, np.asarray(layout.bogie_centres_m))
+    )
+    keep = bogie_of_axle >= first_bogies_missing
+    i_start = 0
+    if first_bogies_missing > 0:
+        first_kept = int(np.argmax(keep))
+        t_cut = 0.5 * (t_axle_s[first_kept - 1] + t_axle_s[first_kept])
+        i_start = round(t_cut * fs_hz)
+    return keep, i_start
+
+
+def _true_axle_max_disp_mm(
+    disp_mm: np.ndarray,
+    axle_x_m: np.ndarray,
+    keep: np.ndarray,
+    axle_times_s: np.ndarray,
+    v: float,
+    fs_hz: float,
+) -> np.ndarray:
+    """Per recorded axle: max of ``disp_mm`` (mm) within +- half the distance to the nearest
+    other axle (at most 1.25 m) of travel at ``v`` (m/s) around its time (s); NaN if empty."""
+    gaps = np.diff(axle_x_m)
+    near = np.minimum(np.r_[np.inf, gaps], np.r_[gaps, np.inf])
+    half_w = np.minimum(0.5 * near, 1.25) / v
+    axle_max = []
+    for tk, wk in zip(axle_times_s, half_w[keep], strict=True):
+        a = max(0, math.ceil((tk - wk) * fs_hz))
+        b = min(disp_mm.size, math.floor((tk + wk) * fs_hz) + 1)
+        axle_max.append(float(np.max(disp_mm[a:b])) if b > a else float("nan"))
+    return np.asarray(axle_max)
+
+
 def _assign_bogies(axle_x: np.ndarray, centres: np.ndarray) -> np.ndarray:
+    """Index of the nearest bogie centre (m) of each axle position (m)."""
     return np.argmin(np.abs(axle_x[:, None] - centres[None, :]), axis=1)
 
 
@@ -1033,81 +1271,150 @@ def _corrupt(
     acc = acc_clean.copy()
     if noise is None:
         return acc, None
-    n = acc.size
-    t = np.arange(n) / fs_hz
+    t = np.arange(acc.size) / fs_hz
     if noise.noise_rms_ratio > 0:
-        # (1) white noise, band 0 - white_band_hz (brick wall in the frequency domain)
-        white = rng.standard_normal(n)
-        band = min(noise.white_band_hz, fs_hz / 2)
-        if band < fs_hz / 2:
-            spec = sfft.rfft(white)
-            spec[sfft.rfftfreq(n, 1 / fs_hz) > band] = 0.0
-            white = sfft.irfft(spec, n)
-        # (2) sine at 1/(2T), amplitude = sine_ratio x peak magnitude of the white noise
-        T = n / fs_hz
-        ref = (
-            float(np.max(np.abs(white)))
-            if noise.sine_reference == "peak"
-            else float(np.sqrt(np.mean(white**2)))
-        )
-        sine = noise.sine_ratio * ref * np.sin(2 * np.pi * t / (2 * T))
-        # (3) pulsation: smooth bumps up to `pulsation` over +-1 m of travel around each axle
-        pulse = np.ones(n)
-        if noise.pulsation != 1.0 and axle_times_s.size:
-            half = 1.0 / speed_mps
-            bump = np.zeros(n)
-            for tk in axle_times_s:
-                a = max(0, int((tk - half) * fs_hz))
-                b = min(n, int((tk + half) * fs_hz) + 1)
-                if b > a:
-                    u = (t[a:b] - tk) / half
-                    bump[a:b] = np.maximum(bump[a:b], 0.5 * (1 + np.cos(np.pi * np.clip(u, -1, 1))))
-            pulse = 1.0 + (noise.pulsation - 1.0) * bump
-        total = (white + sine) * pulse
-        rms_sig = float(np.sqrt(np.mean(acc_clean**2)))
-        rms_noise = float(np.sqrt(np.mean(total**2)))
-        if rms_noise > 0:
-            acc += total * (noise.noise_rms_ratio * rms_sig / rms_noise)
+        paper = _scaled_paper_noise_g(acc_clean, t, axle_times_s, speed_mps, fs_hz, noise, rng)
+        if paper is not None:
+            acc += paper
     acc += noise.bias_g
     wakeup_end: float | None = None
     if noise.wakeup:
-        dur = (
-            noise.wakeup_duration_s
-            if noise.wakeup_duration_s is not None
-            # relative to the first recorded axle: ~17 % of bursts outlast it, more reach the
-            # basin of the first bogie (the sensor woke up late, paper section 2.1)
-            else float(rng.uniform(0.25, 1.15))
-            # (at least 0.4 s: a recording that starts late, first bogies missing, still has
-            # a burst of normal length, over its first axles)
-            * max(0.4, float(axle_times_s[0]) if axle_times_s.size else 0.5)
-        )
-        amp = (
-            noise.wakeup_amplitude_g
-            if noise.wakeup_amplitude_g is not None
-            else float(rng.uniform(2.0, 15.0))
-        )
-        m = min(n, int(dur * fs_hz))
-        tw = t[:m]
-        # non-physical: a ringing burst plus a decaying offset (what ruins a double integration),
-        # ending smoothly at `dur`
-        f_ring = float(rng.uniform(20.0, 200.0))
-        ring = np.sin(2 * np.pi * f_ring * tw + rng.uniform(0, 2 * np.pi))
-        hiss = rng.standard_normal(m)
-        offset = rng.uniform(-0.4, 0.4)
-        env = np.exp(-4.0 * tw / dur) * 0.5 * (1 + np.cos(np.pi * tw / dur))
-        burst = amp * env * (0.6 * ring + 0.3 * hiss + offset)
-        peak = float(np.max(np.abs(burst))) if m else 0.0
-        if peak > 0:
-            burst *= amp / peak
-        acc[:m] += burst
-        wakeup_end = m / fs_hz
+        burst = _wakeup_burst_g(t, axle_times_s, fs_hz, noise, rng)
+        acc[: burst.size] += burst
+        wakeup_end = burst.size / fs_hz
     if noise.clip_g is not None:
         acc = np.clip(acc, -noise.clip_g, noise.clip_g)
     if noise.quantise_bits is not None:
-        fs_range = noise.quantise_range_g
-        step = 2 * fs_range / 2**noise.quantise_bits
-        acc = np.clip(np.round(acc / step) * step, -fs_range, fs_range - step)
+        acc = _quantised(acc, noise.quantise_bits, noise.quantise_range_g)
     return acc, wakeup_end
+
+
+def _scaled_paper_noise_g(
+    acc_clean: np.ndarray,
+    t_s: np.ndarray,
+    axle_times_s: np.ndarray,
+    speed_mps: float,
+    fs_hz: float,
+    noise: NoiseParams,
+    rng: np.random.Generator,
+) -> np.ndarray | None:
+    """The paper's section 4.3 noise (white + sine, pulsed over the axles), g.
+
+    Scaled to ``noise_rms_ratio`` x the RMS of ``acc_clean``; None when the noise is all zero.
+    """
+    white = _band_limited_white_noise(acc_clean.size, fs_hz, noise.white_band_hz, rng)
+    sine = _low_frequency_sine(white, t_s, fs_hz, noise)
+    pulse = _axle_pulsation(t_s, axle_times_s, speed_mps, fs_hz, noise.pulsation)
+    total = (white + sine) * pulse
+    rms_sig = float(np.sqrt(np.mean(acc_clean**2)))
+    rms_noise = float(np.sqrt(np.mean(total**2)))
+    if rms_noise > 0:
+        return total * (noise.noise_rms_ratio * rms_sig / rms_noise)
+    return None
+
+
+def _band_limited_white_noise(
+    n: int, fs_hz: float, band_hz: float, rng: np.random.Generator
+) -> np.ndarray:
+    """Step (1): unit-variance white noise of ``n`` samples, band 0 - ``band_hz`` Hz (a brick
+    wall in the frequency domain; untouched when the band reaches the Nyquist frequency)."""
+    white = rng.standard_normal(n)
+    band = min(band_hz, fs_hz / 2)
+    if band < fs_hz / 2:
+        spec = sfft.rfft(white)
+        spec[sfft.rfftfreq(n, 1 / fs_hz) > band] = 0.0
+        white = sfft.irfft(spec, n)
+    return white
+
+
+def _low_frequency_sine(
+    white: np.ndarray, t_s: np.ndarray, fs_hz: float, noise: NoiseParams
+) -> np.ndarray:
+    """Step (2): sine at 1/(2T) Hz (T the signal duration, s), amplitude ``sine_ratio`` x the
+    peak (or RMS, see ``sine_reference``) magnitude of the white noise."""
+    T = white.size / fs_hz
+    ref = (
+        float(np.max(np.abs(white)))
+        if noise.sine_reference == "peak"
+        else float(np.sqrt(np.mean(white**2)))
+    )
+    return noise.sine_ratio * ref * np.sin(2 * np.pi * t_s / (2 * T))
+
+
+def _axle_pulsation(
+    t_s: np.ndarray, axle_times_s: np.ndarray, speed_mps: float, fs_hz: float, pulsation: float
+) -> np.ndarray:
+    """Step (3): noise scale per sample, smooth bumps up to ``pulsation`` over +-1 m of travel
+    around each axle time (s); all ones when ``pulsation`` is 1 or there is no axle."""
+    n = t_s.size
+    pulse = np.ones(n)
+    if pulsation != 1.0 and axle_times_s.size:
+        half = 1.0 / speed_mps
+        bump = np.zeros(n)
+        for tk in axle_times_s:
+            a = max(0, int((tk - half) * fs_hz))
+            b = min(n, int((tk + half) * fs_hz) + 1)
+            if b > a:
+                u = (t_s[a:b] - tk) / half
+                bump[a:b] = np.maximum(bump[a:b], 0.5 * (1 + np.cos(np.pi * np.clip(u, -1, 1))))
+        pulse = 1.0 + (pulsation - 1.0) * bump
+    return pulse
+
+
+def _wakeup_burst_g(
+    t_s: np.ndarray,
+    axle_times_s: np.ndarray,
+    fs_hz: float,
+    noise: NoiseParams,
+    rng: np.random.Generator,
+) -> np.ndarray:
+    """The wake-up burst added to the first samples, g; its length (samples) sets the end.
+
+    Draws, in this order: the duration and the amplitude when not given, then the ring
+    frequency and phase, the hiss and the offset.
+    """
+    dur = (
+        noise.wakeup_duration_s
+        if noise.wakeup_duration_s is not None
+        # relative to the first recorded axle: ~17 % of bursts outlast it, more reach the
+        # basin of the first bogie (the sensor woke up late, paper section 2.1)
+        else float(rng.uniform(0.25, 1.15))
+        # (at least 0.4 s: a recording that starts late, first bogies missing, still has
+        # a burst of normal length, over its first axles)
+        * max(0.4, float(axle_times_s[0]) if axle_times_s.size else 0.5)
+    )
+    amp = (
+        noise.wakeup_amplitude_g
+        if noise.wakeup_amplitude_g is not None
+        else float(rng.uniform(2.0, 15.0))
+    )
+    m = min(t_s.size, int(dur * fs_hz))
+    return _wakeup_burst_shape_g(t_s, m, dur, amp, rng)
+
+
+def _wakeup_burst_shape_g(
+    t_s: np.ndarray, m: int, dur_s: float, amp_g: float, rng: np.random.Generator
+) -> np.ndarray:
+    """Burst over the first ``m`` sample times ``t_s`` (s), ending smoothly at ``dur_s`` (s),
+    peak ``amp_g`` (g)."""
+    tw = t_s[:m]
+    # non-physical: a ringing burst plus a decaying offset (what ruins a double integration)
+    f_ring = float(rng.uniform(20.0, 200.0))
+    ring = np.sin(2 * np.pi * f_ring * tw + rng.uniform(0, 2 * np.pi))
+    hiss = rng.standard_normal(m)
+    offset = rng.uniform(-0.4, 0.4)
+    env = np.exp(-4.0 * tw / dur_s) * 0.5 * (1 + np.cos(np.pi * tw / dur_s))
+    burst = amp_g * env * (0.6 * ring + 0.3 * hiss + offset)
+    peak = float(np.max(np.abs(burst))) if m else 0.0
+    if peak > 0:
+        burst *= amp_g / peak
+    return burst
+
+
+def _quantised(acc_g: np.ndarray, bits: int, range_g: float) -> np.ndarray:
+    """ADC quantisation of ``acc_g`` (g) with ``bits`` over +-``range_g`` (g), saturating."""
+    step = 2 * range_g / 2**bits
+    return np.clip(np.round(acc_g / step) * step, -range_g, range_g - step)
 
 
 # ================================================================================================
@@ -1312,21 +1619,12 @@ def calibration_figures(n_seeds: int = 3) -> dict[str, object]:
 
     seeds = range(n_seeds)
     v = 44.44
-
-    def mean_max(track: TrackParams) -> float:
-        return round(
-            float(
-                np.mean(
-                    [simulate_passage("X2", v, track=track, seed=s).disp_mm.max() for s in seeds]
-                )
-            ),
-            3,
-        )
-
     out: dict[str, object] = {}
     out["max_disp_mm_by_ballast"] = {
         d: {
-            str(kb): mean_max(TrackParams(ballast_stiffness_mn_m2=kb, direction=d))
+            str(kb): _mean_max_disp_mm(
+                v, TrackParams(ballast_stiffness_mn_m2=kb, direction=d), seeds
+            )
             for kb in (10.0, 20.0, 30.0, 45.0)
         }
         for d in ("facing", "trailing")
@@ -1337,33 +1635,56 @@ def calibration_figures(n_seeds: int = 3) -> dict[str, object]:
         "3_voided": 3.0,
     }
     out["max_disp_mm_voids"] = {
-        f"{nv}x{'full' if g == 0 else f'{g:g}mm'}": mean_max(
-            TrackParams(voided_sleepers=nv, void_gap_mm=g)
+        f"{nv}x{'full' if g == 0 else f'{g:g}mm'}": _mean_max_disp_mm(
+            v, TrackParams(voided_sleepers=nv, void_gap_mm=g), seeds
         )
         for nv, g in ((1, 0.0), (3, 0.0), (3, 1.0), (3, 2.0))
     }
-    geo: dict[str, object] = {}
-    for pad in ("soft", "nominal", "stiff"):
-        row: dict[str, object] = {}
-        for name in CROSSING_GEOMETRIES:
-            ps = [
-                simulate_passage("X2", v, track=crossing_track(name, pad=pad), seed=s)
-                for s in seeds
-            ]
-            row[name] = {
-                "band_rms_mm": round(float(np.mean([band_rms_mm(p) for p in ps])), 4),
-                "max_disp_mm": round(float(np.mean([p.disp_mm.max() for p in ps])), 3),
-                "peak_acc_g": round(float(np.mean([np.abs(p.acc_clean_g).max() for p in ps])), 1),
-                "literal_mask_loaded_share": round(
-                    float(np.mean([literal_mask_share(p) for p in ps])), 3
-                ),
-            }
-        geo[pad] = row
-    out["crossing_geometries_44mps"] = geo
+    out["crossing_geometries_44mps"] = {
+        pad: {name: _crossing_geometry_figures(v, pad, name, seeds) for name in CROSSING_GEOMETRIES}
+        for pad in ("soft", "nominal", "stiff")
+    }
     out["paper_6_2_band_rms_mm"] = {
         "A": {"soft": 0.025, "nominal": 0.028, "stiff": 0.029},
         "B": {"soft": 0.045, "nominal": 0.051, "stiff": 0.048},
     }
+    out["peak_acc_random_mix_20_60mps"] = _peak_acc_random_mix(n_seeds)
+    t0 = time.perf_counter()
+    p = simulate_passage("X2", v, noise=NoiseParams(), seed=0)
+    out["time_s_per_passage"] = {
+        "duration_s": round(p.duration_s, 2),
+        "simulate_s": round(time.perf_counter() - t0, 3),
+    }
+    return out
+
+
+def _mean_max_disp_mm(v: float, track: TrackParams, seeds: range) -> float:
+    """Mean over the passage ``seeds`` of the maximum true displacement of an X2 at ``v`` (m/s)
+    on ``track``, mm, rounded to 0.001 mm."""
+    return round(
+        float(
+            np.mean([simulate_passage("X2", v, track=track, seed=s).disp_mm.max() for s in seeds])
+        ),
+        3,
+    )
+
+
+def _crossing_geometry_figures(v: float, pad: str, geometry: str, seeds: range) -> dict[str, float]:
+    """Band RMS (mm), maximum displacement (mm), peak acceleration (g) and the literal mask's
+    loaded share of an X2 at ``v`` (m/s) over a named crossing geometry, means over ``seeds``."""
+    ps = [simulate_passage("X2", v, track=crossing_track(geometry, pad=pad), seed=s) for s in seeds]
+    return {
+        "band_rms_mm": round(float(np.mean([band_rms_mm(p) for p in ps])), 4),
+        "max_disp_mm": round(float(np.mean([p.disp_mm.max() for p in ps])), 3),
+        "peak_acc_g": round(float(np.mean([np.abs(p.acc_clean_g).max() for p in ps])), 1),
+        "literal_mask_loaded_share": round(float(np.mean([literal_mask_share(p) for p in ps])), 3),
+    }
+
+
+def _peak_acc_random_mix(n_seeds: int) -> dict[str, object]:
+    """Per pad: percentiles 5/50/95 (g) and the share above 50 g of the peak clean acceleration
+    of ``8 n_seeds`` random passages at 10 kHz (train 20-60 m/s, ballast, direction and
+    irregularity drawn from one stream, seed 12345, pad after pad)."""
     rng = np.random.default_rng(12345)
     peaks: dict[str, object] = {}
     for pad in ("soft", "nominal", "stiff"):
@@ -1388,14 +1709,7 @@ def calibration_figures(n_seeds: int = 3) -> dict[str, object]:
             "p5_p50_p95_g": [round(float(x), 1) for x in np.percentile(arr, [5, 50, 95])],
             "share_above_50g": round(float(np.mean(arr > 50.0)), 3),
         }
-    out["peak_acc_random_mix_20_60mps"] = peaks
-    t0 = time.perf_counter()
-    p = simulate_passage("X2", v, noise=NoiseParams(), seed=0)
-    out["time_s_per_passage"] = {
-        "duration_s": round(p.duration_s, 2),
-        "simulate_s": round(time.perf_counter() - t0, 3),
-    }
-    return out
+    return peaks
 
 
 # ================================================================================================
