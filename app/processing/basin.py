@@ -32,6 +32,7 @@ restored low band is then biased (a few % to ~20 % at 3 fully voided sleepers on
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from scipy import linalg
@@ -206,6 +207,100 @@ def fit_basins(
     BasinFit
     """
     t = np.asarray(axle_times_s, dtype=np.float64)
+    band = _basin_band(spec, n_fft, fs_hz, speed_mps, t, band_hz, weight_exponent, max_bins)
+    if float(np.sum(band.wt * np.abs(band.y) ** 2)) <= 0 or t.size == 0:
+        return BasinFit(1.0, 0.0, np.zeros(t.size), 1.0)
+    grid = _band_grid(band)
+    om, z, v = band.om, band.z, band.v
+    # Coarse grid, then a finer one around the best (the residual is smooth in both).
+    best = _scan(grid, np.arange(0.5, 1.6001, 0.15), np.arange(-0.8, 0.8001, 0.1), band.wt)
+    res, b, dl, p, yy = _fine_scan(grid, best.beta, best.delta, band.wt)
+    if noise_psd <= 0 or n_samples <= 0:
+        return BasinFit(b, dl, p, res / yy)
+    # Generalised least squares: the doubly integrated noise has the known power N_k (at-rest
+    # PSD / omega^4) and swamps the lowest bins of the band on noisy passages, where omega^2
+    # alone still gives them weight and pulls beta. Refit with omega^2 / (1 + N_k / |M_k|^2)
+    # (M_k: the first fit), i.e. omega^2 where the basin dominates, omega^2 x SNR where the
+    # noise does.
+    # (basin_spectrum at the fitted bins, with the phasors already at hand)
+    m1 = winkler_spectrum(om / v, b) * (fs_hz / v) * np.exp(-1j * om * dl / v) * (z @ p)
+    noise = n_samples * fs_hz * 0.5 * noise_psd / om**4
+    wt2 = band.wt / (1.0 + noise / np.maximum(np.abs(m1) ** 2, 1e-300))
+    # The reweighting moves the optimum by a few grid steps at most: a fine scan around it.
+    res, b, dl, p, yy = _fine_scan(grid, b, dl, wt2, half=0.15)
+    oversampling = n_fft / (n_samples * band.stride)
+    cov = _fit_covariance(b, dl, p, om, z, fs_hz, v, wt2, noise, oversampling)
+    beta_std = float(np.sqrt(max(cov[t.size, t.size], 0.0)))
+    delta_std = float(np.sqrt(max(cov[t.size + 1, t.size + 1], 0.0)))
+    b_own, dl_own = b, dl
+    if beta_prior is not None and beta_std > 0:
+        b_post, post_std = _combine_beta(b, beta_std, beta_prior)
+        if b_post != b:
+            # delta and the amplitudes at the combined beta (one beta, the fine delta steps)
+            res, _, dl, p, yy = _fine_scan(grid, b_post, dl, wt2, half=0.0)
+            b = b_post
+            cov = _fit_covariance(b, dl, p, om, z, fs_hz, v, wt2, noise, oversampling)
+        cov = _condition_on(cov, t.size, post_std)
+    if delta_prior is not None and delta_std > 0:
+        # delta given beta (the std of delta at the combined beta), then the amplitudes at
+        # the combined delta; sequential, so the beta-prior path above is unchanged
+        d_std = float(np.sqrt(max(cov[t.size + 1, t.size + 1], 0.0)))
+        d_post, d_post_std = _combine(dl, d_std if d_std > 0 else delta_std, delta_prior)
+        if d_post != dl:
+            res, _, dl, p, yy = _scan(grid, np.array([b]), np.array([d_post]), wt2)
+            cov_b = cov[t.size, t.size]
+            cov = _fit_covariance(b, dl, p, om, z, fs_hz, v, wt2, noise, oversampling)
+            cov = _condition_on(cov, t.size, float(np.sqrt(max(cov_b, 0.0))))
+        cov = _condition_on(cov, t.size + 1, d_post_std)
+    return BasinFit(b, dl, p, res / yy, _mean_rel_std(cov, p), beta_std, b_own, delta_std, dl_own)
+
+
+@dataclass(frozen=True)
+class _BasinBand:
+    """The fitting band's bins, their weights and the axles' phasors (see :func:`fit_basins`).
+
+    Attributes
+    ----------
+    om : ndarray, shape (K,)
+        Angular frequency of the used bins, rad/s (every ``stride``-th bin of the band).
+    y : ndarray, complex, shape (K,)
+        Measured displacement spectrum at those bins, mm (DFT scale).
+    wt : ndarray, shape (K,)
+        First-fit weights omega**weight_exponent.
+    z : ndarray, complex, shape (K, n_axles)
+        exp(-i om t_j) for the axle (impact) times t_j.
+    dom : float
+        Spacing of the used bins, rad/s.
+    stride : int
+        Every how many FFT bins one is used.
+    v : float
+        Train speed, m/s.
+    fs_hz : float
+        Sampling rate, Hz.
+    """
+
+    om: np.ndarray
+    y: np.ndarray
+    wt: np.ndarray
+    z: np.ndarray
+    dom: float
+    stride: int
+    v: float
+    fs_hz: float
+
+
+def _basin_band(
+    spec: np.ndarray,
+    n_fft: int,
+    fs_hz: float,
+    speed_mps: float,
+    t: np.ndarray,
+    band_hz: tuple[float, float],
+    weight_exponent: float,
+    max_bins: int,
+) -> _BasinBand:
+    """Bins of ``band_hz`` (Hz) used by the fit, their weights and the phasors of axle times
+    ``t`` (s); arguments as :func:`fit_basins`."""
     v = float(speed_mps)
     k0 = max(1, int(np.ceil(band_hz[0] * n_fft / fs_hz)))
     k1 = min(spec.size - 1, int(np.floor(band_hz[1] * n_fft / fs_hz)))
@@ -217,117 +312,147 @@ def fit_basins(
     wt = om**weight_exponent
     dom = 2.0 * np.pi * fs_hz / n_fft * stride  # uniform bins: phasors by products
     z = _phasors(float(om[0]), dom, k.size, t)  # exp(-i om t), (K, n_axles)
-    if float(np.sum(wt * np.abs(y) ** 2)) <= 0 or t.size == 0:
-        return BasinFit(1.0, 0.0, np.zeros(t.size), 1.0)
+    return _BasinBand(om, y, wt, z, dom, stride, v, fs_hz)
 
+
+@dataclass(frozen=True)
+class _BandGrid:
+    """What every grid scan of :func:`fit_basins` shares: the band and its Gram-matrix parts.
+
+    Attributes
+    ----------
+    band : _BasinBand
+        Bins, weights and phasors.
+    zr, zi : ndarray, shape (K, n_axles)
+        Real and imaginary parts of ``band.z`` (contiguous).
+    iu, ju : ndarray of int
+        Row and column indices of the upper triangle of an (n_axles x n_axles) matrix.
+    pair : ndarray, shape (K, n_axles (n_axles + 1) / 2), or None
+        Re(conj(z_ki) z_kj) for i <= j; None when the scans loop over beta (long trains).
+    """
+
+    band: _BasinBand
+    zr: np.ndarray
+    zi: np.ndarray
+    iu: np.ndarray
+    ju: np.ndarray
+    pair: np.ndarray | None
+
+
+def _band_grid(band: _BasinBand) -> _BandGrid:
+    """The Gram-matrix parts of :class:`_BandGrid` for ``band``."""
+    z = band.z
+    n_axles = z.shape[1]
     zr, zi = np.ascontiguousarray(z.real), np.ascontiguousarray(z.imag)
     # The Gram matrices of all betas of a scan are one batched product
     # (zr^T diag(w_b) zr + zi^T diag(w_b) zi); long trains (K n^2 large) keep the per-beta loop,
     # whose memory is O(K n).
-    batched = k.size * t.size * t.size <= 2_000_000
+    batched = band.om.size * n_axles * n_axles <= 2_000_000
     # Re(conj(z_ki) z_kj) per bin for i <= j (the Gram matrices are symmetric), once for the
     # three scans: each scan's Gram matrices are then one (n_beta x K) @ (K x n(n+1)/2) product.
     pair = None
-    iu, ju = np.triu_indices(t.size)
+    iu, ju = np.triu_indices(n_axles)
     if batched:
         pair = zr[:, iu] * zr[:, ju]
         pair += zi[:, iu] * zi[:, ju]
+    return _BandGrid(band, zr, zi, iu, ju, pair)
 
-    def scan_loop(betas: np.ndarray, deltas: np.ndarray, wt: np.ndarray) -> tuple:
-        # Reference form (one Cholesky per beta); used when a Gram matrix is not definite.
-        yy = float(np.sum(wt * np.abs(y) ** 2))
-        best = (np.inf, 1.0, 0.0, np.zeros(t.size), yy)
-        shift = _phasors(float(om[0]), dom, k.size, -deltas / v)  # exp(i om delta / v)
-        for b in betas:
-            g = winkler_spectrum(om / v, float(b)) * (fs_hz / v)  # sampled-DFT scale
-            gm = ((z.conj().T * (wt * g * g)) @ z).real
-            gm += 1e-12 * np.trace(gm) / t.size * np.eye(t.size)
-            rhs = (z.conj().T @ ((wt * g * y)[:, None] * shift)).real  # (n, n_delta)
-            try:
-                cf = linalg.cho_factor(gm, check_finite=False)
-            except linalg.LinAlgError:
-                continue
-            p = linalg.cho_solve(cf, rhs, check_finite=False)
-            res = yy - np.sum(rhs * p, axis=0)
-            j = int(np.argmin(res))
-            if res[j] < best[0]:
-                best = (float(res[j]), float(b), float(deltas[j]), p[:, j].copy(), yy)
-        return best
 
-    def scan(betas: np.ndarray, deltas: np.ndarray, wt: np.ndarray) -> tuple:
-        """Best (residual, beta, delta, amplitudes, weighted energy) on the grid, all betas."""
-        if not batched:
-            return scan_loop(betas, deltas, wt)
-        yy = float(np.sum(wt * np.abs(y) ** 2))
-        nb, nd, na = betas.size, deltas.size, t.size
-        g = winkler_spectrum((om / v)[None, :], betas[:, None]) * (fs_hz / v)  # (nb, K)
-        tri = (wt * g * g) @ pair  # zr^T diag(w_b) zr + zi^T diag(w_b) zi, upper triangles
-        gm = np.empty((nb, na, na))
-        gm[:, iu, ju] = tri
-        gm[:, ju, iu] = tri
-        reg = 1e-12 * np.trace(gm, axis1=1, axis2=2) / na
-        gm[:, np.arange(na), np.arange(na)] += reg[:, None]
-        shift = _phasors(float(om[0]), dom, k.size, -deltas / v)  # exp(i om delta / v)
-        m = (wt * y)[:, None, None] * g.T[:, :, None] * shift[:, None, :]  # (K, nb, nd)
-        m = m.reshape(k.size, nb * nd)
-        rhs = (zr.T @ m.real + zi.T @ m.imag).reshape(na, nb, nd).transpose(1, 0, 2)
+class _GridBest(NamedTuple):
+    """Best point of a grid scan: weighted residual and energy (mm^2), beta (1/m), delta (m),
+    per-axle amplitudes (mm)."""
+
+    residual: float
+    beta: float
+    delta: float
+    amp: np.ndarray
+    energy: float
+
+
+def _scan(grid: _BandGrid, betas: np.ndarray, deltas: np.ndarray, wt: np.ndarray) -> _GridBest:
+    """Best (residual, beta, delta, amplitudes, weighted energy) on the grid, all betas.
+
+    Parameters
+    ----------
+    grid : _BandGrid
+        Band data shared by the scans.
+    betas, deltas : ndarray
+        Grid of beta, 1/m, and of delta, m.
+    wt : ndarray, shape (K,)
+        Weight of each bin.
+    """
+    if grid.pair is None:
+        return _scan_per_beta(grid, betas, deltas, wt)
+    band = grid.band
+    om, y, v, fs_hz = band.om, band.y, band.v, band.fs_hz
+    iu, ju = grid.iu, grid.ju
+    yy = float(np.sum(wt * np.abs(y) ** 2))
+    nb, nd, na = betas.size, deltas.size, band.z.shape[1]
+    g = winkler_spectrum((om / v)[None, :], betas[:, None]) * (fs_hz / v)  # (nb, K)
+    tri = (wt * g * g) @ grid.pair  # zr^T diag(w_b) zr + zi^T diag(w_b) zi, upper triangles
+    gm = np.empty((nb, na, na))
+    gm[:, iu, ju] = tri
+    gm[:, ju, iu] = tri
+    reg = 1e-12 * np.trace(gm, axis1=1, axis2=2) / na
+    gm[:, np.arange(na), np.arange(na)] += reg[:, None]
+    shift = _phasors(float(om[0]), band.dom, om.size, -deltas / v)  # exp(i om delta / v)
+    m = (wt * y)[:, None, None] * g.T[:, :, None] * shift[:, None, :]  # (K, nb, nd)
+    m = m.reshape(om.size, nb * nd)
+    rhs = (grid.zr.T @ m.real + grid.zi.T @ m.imag).reshape(na, nb, nd).transpose(1, 0, 2)
+    try:
+        np.linalg.cholesky(gm)  # same definiteness test as the reference form
+    except np.linalg.LinAlgError:
+        return _scan_per_beta(grid, betas, deltas, wt)
+    p = np.linalg.solve(gm, rhs)  # (nb, n, nd)
+    res = yy - np.sum(rhs * p, axis=1)  # (nb, nd)
+    ib, jd = np.unravel_index(int(np.argmin(res)), res.shape)
+    return _GridBest(
+        float(res[ib, jd]), float(betas[ib]), float(deltas[jd]), p[ib, :, jd].copy(), yy
+    )
+
+
+def _scan_per_beta(
+    grid: _BandGrid, betas: np.ndarray, deltas: np.ndarray, wt: np.ndarray
+) -> _GridBest:
+    """:func:`_scan` in its reference form, one Cholesky factorisation per beta (1/m).
+
+    Used for long trains and when a batched Gram matrix is not definite; a beta whose Gram
+    matrix is not definite is skipped.
+    """
+    band = grid.band
+    om, y, z, v, fs_hz = band.om, band.y, band.z, band.v, band.fs_hz
+    na = z.shape[1]
+    yy = float(np.sum(wt * np.abs(y) ** 2))
+    best = _GridBest(np.inf, 1.0, 0.0, np.zeros(na), yy)
+    shift = _phasors(float(om[0]), band.dom, om.size, -deltas / v)  # exp(i om delta / v)
+    for b in betas:
+        g = winkler_spectrum(om / v, float(b)) * (fs_hz / v)  # sampled-DFT scale
+        gm = ((z.conj().T * (wt * g * g)) @ z).real
+        gm += 1e-12 * np.trace(gm) / na * np.eye(na)
+        rhs = (z.conj().T @ ((wt * g * y)[:, None] * shift)).real  # (n, n_delta)
         try:
-            np.linalg.cholesky(gm)  # same definiteness test as the reference form
-        except np.linalg.LinAlgError:
-            return scan_loop(betas, deltas, wt)
-        p = np.linalg.solve(gm, rhs)  # (nb, n, nd)
-        res = yy - np.sum(rhs * p, axis=1)  # (nb, nd)
-        ib, jd = np.unravel_index(int(np.argmin(res)), res.shape)
-        return float(res[ib, jd]), float(betas[ib]), float(deltas[jd]), p[ib, :, jd].copy(), yy
+            cf = linalg.cho_factor(gm, check_finite=False)
+        except linalg.LinAlgError:
+            continue
+        p = linalg.cho_solve(cf, rhs, check_finite=False)
+        res = yy - np.sum(rhs * p, axis=0)
+        j = int(np.argmin(res))
+        if res[j] < best.residual:
+            best = _GridBest(float(res[j]), float(b), float(deltas[j]), p[:, j].copy(), yy)
+    return best
 
-    def fine_scan(b: float, dl: float, wt: np.ndarray, half: float = 0.1) -> tuple:
-        return scan(
-            np.clip(b + np.arange(-half, half + 1e-4, 0.025), 0.3, 2.5),
-            dl + np.arange(-0.075, 0.0751, 0.025),
-            wt,
-        )
 
-    # Coarse grid, then a finer one around the best (the residual is smooth in both).
-    best = scan(np.arange(0.5, 1.6001, 0.15), np.arange(-0.8, 0.8001, 0.1), wt)
-    res, b, dl, p, yy = fine_scan(best[1], best[2], wt)
-    if noise_psd <= 0 or n_samples <= 0:
-        return BasinFit(b, dl, p, res / yy)
-    # Generalised least squares: the doubly integrated noise has the known power N_k (at-rest
-    # PSD / omega^4) and swamps the lowest bins of the band on noisy passages, where omega^2
-    # alone still gives them weight and pulls beta. Refit with omega^2 / (1 + N_k / |M_k|^2)
-    # (M_k: the first fit), i.e. omega^2 where the basin dominates, omega^2 x SNR where the
-    # noise does.
-    # (basin_spectrum at the fitted bins, with the phasors already at hand)
-    m1 = winkler_spectrum(om / v, b) * (fs_hz / v) * np.exp(-1j * om * dl / v) * (z @ p)
-    noise = n_samples * fs_hz * 0.5 * noise_psd / om**4
-    wt2 = wt / (1.0 + noise / np.maximum(np.abs(m1) ** 2, 1e-300))
-    # The reweighting moves the optimum by a few grid steps at most: a fine scan around it.
-    res, b, dl, p, yy = fine_scan(b, dl, wt2, half=0.15)
-    oversampling = n_fft / (n_samples * stride)
-    cov = _fit_covariance(b, dl, p, om, z, fs_hz, v, wt2, noise, oversampling)
-    beta_std = float(np.sqrt(max(cov[t.size, t.size], 0.0)))
-    delta_std = float(np.sqrt(max(cov[t.size + 1, t.size + 1], 0.0)))
-    b_own, dl_own = b, dl
-    if beta_prior is not None and beta_std > 0:
-        b_post, post_std = _combine_beta(b, beta_std, beta_prior)
-        if b_post != b:
-            # delta and the amplitudes at the combined beta (one beta, the fine delta steps)
-            res, _, dl, p, yy = fine_scan(b_post, dl, wt2, half=0.0)
-            b = b_post
-            cov = _fit_covariance(b, dl, p, om, z, fs_hz, v, wt2, noise, oversampling)
-        cov = _condition_on(cov, t.size, post_std)
-    if delta_prior is not None and delta_std > 0:
-        # delta given beta (the std of delta at the combined beta), then the amplitudes at
-        # the combined delta; sequential, so the beta-prior path above is unchanged
-        d_std = float(np.sqrt(max(cov[t.size + 1, t.size + 1], 0.0)))
-        d_post, d_post_std = _combine(dl, d_std if d_std > 0 else delta_std, delta_prior)
-        if d_post != dl:
-            res, _, dl, p, yy = scan(np.array([b]), np.array([d_post]), wt2)
-            cov_b = cov[t.size, t.size]
-            cov = _fit_covariance(b, dl, p, om, z, fs_hz, v, wt2, noise, oversampling)
-            cov = _condition_on(cov, t.size, float(np.sqrt(max(cov_b, 0.0))))
-        cov = _condition_on(cov, t.size + 1, d_post_std)
-    return BasinFit(b, dl, p, res / yy, _mean_rel_std(cov, p), beta_std, b_own, delta_std, dl_own)
+def _fine_scan(
+    grid: _BandGrid, beta: float, delta: float, wt: np.ndarray, half: float = 0.1
+) -> _GridBest:
+    """:func:`_scan` on beta +- ``half`` (1/m, steps 0.025, within 0.3-2.5) and delta
+    +- 0.075 m (steps 0.025) around (``beta``, ``delta``)."""
+    return _scan(
+        grid,
+        np.clip(beta + np.arange(-half, half + 1e-4, 0.025), 0.3, 2.5),
+        delta + np.arange(-0.075, 0.0751, 0.025),
+        wt,
+    )
 
 
 def _fit_covariance(
