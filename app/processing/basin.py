@@ -211,48 +211,33 @@ def fit_basins(
     if float(np.sum(band.wt * np.abs(band.y) ** 2)) <= 0 or t.size == 0:
         return BasinFit(1.0, 0.0, np.zeros(t.size), 1.0)
     grid = _band_grid(band)
-    om, z, v = band.om, band.z, band.v
     # Coarse grid, then a finer one around the best (the residual is smooth in both).
-    best = _scan(grid, np.arange(0.5, 1.6001, 0.15), np.arange(-0.8, 0.8001, 0.1), band.wt)
-    res, b, dl, p, yy = _fine_scan(grid, best.beta, best.delta, band.wt)
+    coarse = _scan(grid, np.arange(0.5, 1.6001, 0.15), np.arange(-0.8, 0.8001, 0.1), band.wt)
+    best = _fine_scan(grid, coarse.beta, coarse.delta, band.wt)
     if noise_psd <= 0 or n_samples <= 0:
-        return BasinFit(b, dl, p, res / yy)
-    # Generalised least squares: the doubly integrated noise has the known power N_k (at-rest
-    # PSD / omega^4) and swamps the lowest bins of the band on noisy passages, where omega^2
-    # alone still gives them weight and pulls beta. Refit with omega^2 / (1 + N_k / |M_k|^2)
-    # (M_k: the first fit), i.e. omega^2 where the basin dominates, omega^2 x SNR where the
-    # noise does.
-    # (basin_spectrum at the fitted bins, with the phasors already at hand)
-    m1 = winkler_spectrum(om / v, b) * (fs_hz / v) * np.exp(-1j * om * dl / v) * (z @ p)
-    noise = n_samples * fs_hz * 0.5 * noise_psd / om**4
-    wt2 = band.wt / (1.0 + noise / np.maximum(np.abs(m1) ** 2, 1e-300))
+        return BasinFit(best.beta, best.delta, best.amp, best.residual / best.energy)
+    gls = _gls_weights(band, best, noise_psd, n_samples, n_fft)
     # The reweighting moves the optimum by a few grid steps at most: a fine scan around it.
-    res, b, dl, p, yy = _fine_scan(grid, b, dl, wt2, half=0.15)
-    oversampling = n_fft / (n_samples * band.stride)
-    cov = _fit_covariance(b, dl, p, om, z, fs_hz, v, wt2, noise, oversampling)
+    best = _fine_scan(grid, best.beta, best.delta, gls.wt, half=0.15)
+    cov = _band_covariance(band, gls, best)
     beta_std = float(np.sqrt(max(cov[t.size, t.size], 0.0)))
     delta_std = float(np.sqrt(max(cov[t.size + 1, t.size + 1], 0.0)))
-    b_own, dl_own = b, dl
+    own = best
     if beta_prior is not None and beta_std > 0:
-        b_post, post_std = _combine_beta(b, beta_std, beta_prior)
-        if b_post != b:
-            # delta and the amplitudes at the combined beta (one beta, the fine delta steps)
-            res, _, dl, p, yy = _fine_scan(grid, b_post, dl, wt2, half=0.0)
-            b = b_post
-            cov = _fit_covariance(b, dl, p, om, z, fs_hz, v, wt2, noise, oversampling)
-        cov = _condition_on(cov, t.size, post_std)
+        best, cov = _refit_at_beta_prior(grid, gls, best, cov, beta_std, beta_prior)
     if delta_prior is not None and delta_std > 0:
-        # delta given beta (the std of delta at the combined beta), then the amplitudes at
-        # the combined delta; sequential, so the beta-prior path above is unchanged
-        d_std = float(np.sqrt(max(cov[t.size + 1, t.size + 1], 0.0)))
-        d_post, d_post_std = _combine(dl, d_std if d_std > 0 else delta_std, delta_prior)
-        if d_post != dl:
-            res, _, dl, p, yy = _scan(grid, np.array([b]), np.array([d_post]), wt2)
-            cov_b = cov[t.size, t.size]
-            cov = _fit_covariance(b, dl, p, om, z, fs_hz, v, wt2, noise, oversampling)
-            cov = _condition_on(cov, t.size, float(np.sqrt(max(cov_b, 0.0))))
-        cov = _condition_on(cov, t.size + 1, d_post_std)
-    return BasinFit(b, dl, p, res / yy, _mean_rel_std(cov, p), beta_std, b_own, delta_std, dl_own)
+        best, cov = _refit_at_delta_prior(grid, gls, best, cov, delta_std, delta_prior)
+    return BasinFit(
+        best.beta,
+        best.delta,
+        best.amp,
+        best.residual / best.energy,
+        _mean_rel_std(cov, best.amp),
+        beta_std,
+        own.beta,
+        delta_std,
+        own.delta,
+    )
 
 
 @dataclass(frozen=True)
@@ -453,6 +438,118 @@ def _fine_scan(
         delta + np.arange(-0.075, 0.0751, 0.025),
         wt,
     )
+
+
+@dataclass(frozen=True)
+class _GlsWeights:
+    """Noise-aware weights of the second fit (see :func:`_gls_weights`).
+
+    Attributes
+    ----------
+    wt : ndarray, shape (K,)
+        Weight of each used bin.
+    noise : ndarray, shape (K,)
+        Power of the doubly integrated at-rest noise per used bin, mm^2 (DFT scale).
+    oversampling : float
+        N / (T stride): correlation of neighbouring bins of the zero-padded spectrum.
+    """
+
+    wt: np.ndarray
+    noise: np.ndarray
+    oversampling: float
+
+
+def _gls_weights(
+    band: _BasinBand, first: _GridBest, noise_psd: float, n_samples: int, n_fft: int
+) -> _GlsWeights:
+    """Generalised-least-squares weights from the first fit and the at-rest noise PSD.
+
+    Why: the doubly integrated noise has the known power N_k (at-rest PSD / omega^4) and
+    swamps the lowest bins of the band on noisy passages, where omega^2 alone still gives them
+    weight and pulls beta. The refit uses omega^2 / (1 + N_k / |M_k|^2) (M_k: the first fit),
+    i.e. omega^2 where the basin dominates, omega^2 x SNR where the noise does.
+
+    Parameters
+    ----------
+    band : _BasinBand
+        Bins, first-fit weights and phasors.
+    first : _GridBest
+        The first (omega^weight_exponent weighted) fit.
+    noise_psd : float
+        One-sided acceleration noise PSD at rest, (mm/s^2)^2/Hz.
+    n_samples, n_fft : int
+        Recording length T and FFT length N, samples.
+    """
+    om, z, v, fs_hz = band.om, band.z, band.v, band.fs_hz
+    b, dl, p = first.beta, first.delta, first.amp
+    # (basin_spectrum at the fitted bins, with the phasors already at hand)
+    m1 = winkler_spectrum(om / v, b) * (fs_hz / v) * np.exp(-1j * om * dl / v) * (z @ p)
+    noise = n_samples * fs_hz * 0.5 * noise_psd / om**4
+    wt2 = band.wt / (1.0 + noise / np.maximum(np.abs(m1) ** 2, 1e-300))
+    return _GlsWeights(wt2, noise, n_fft / (n_samples * band.stride))
+
+
+def _band_covariance(band: _BasinBand, gls: _GlsWeights, fit: _GridBest) -> np.ndarray:
+    """:func:`_fit_covariance` of (P_1..P_n (mm), beta (1/m), delta (m)) at ``fit``."""
+    return _fit_covariance(
+        fit.beta,
+        fit.delta,
+        fit.amp,
+        band.om,
+        band.z,
+        band.fs_hz,
+        band.v,
+        gls.wt,
+        gls.noise,
+        gls.oversampling,
+    )
+
+
+def _refit_at_beta_prior(
+    grid: _BandGrid,
+    gls: _GlsWeights,
+    fit: _GridBest,
+    cov: np.ndarray,
+    beta_std: float,
+    prior: tuple[float, float],
+) -> tuple[_GridBest, np.ndarray]:
+    """The fit and its covariance after combining beta with ``prior`` (mean, std), 1/m.
+
+    ``beta_std`` is this fit's own std of beta, 1/m; delta and the amplitudes are refitted
+    at the combined beta (one beta, the fine delta steps) when it differs.
+    """
+    n = grid.band.z.shape[1]
+    b_post, post_std = _combine_beta(fit.beta, beta_std, prior)
+    if b_post != fit.beta:
+        fit = _fine_scan(grid, b_post, fit.delta, gls.wt, half=0.0)._replace(beta=b_post)
+        cov = _band_covariance(grid.band, gls, fit)
+    return fit, _condition_on(cov, n, post_std)
+
+
+def _refit_at_delta_prior(
+    grid: _BandGrid,
+    gls: _GlsWeights,
+    fit: _GridBest,
+    cov: np.ndarray,
+    delta_std: float,
+    prior: tuple[float, float],
+) -> tuple[_GridBest, np.ndarray]:
+    """The fit and its covariance after combining delta with ``prior`` (mean, std), m.
+
+    delta given beta (the std of delta at the current, possibly combined, beta; this fit's
+    own ``delta_std``, m, if that is 0), then the amplitudes at the combined delta; beta is
+    not refitted, so the beta-prior step before is unchanged.
+    """
+    n = grid.band.z.shape[1]
+    d_std = float(np.sqrt(max(cov[n + 1, n + 1], 0.0)))
+    d_post, d_post_std = _combine(fit.delta, d_std if d_std > 0 else delta_std, prior)
+    if d_post != fit.delta:
+        best = _scan(grid, np.array([fit.beta]), np.array([d_post]), gls.wt)
+        fit = best._replace(beta=fit.beta)
+        cov_b = cov[n, n]
+        cov = _band_covariance(grid.band, gls, fit)
+        cov = _condition_on(cov, n, float(np.sqrt(max(cov_b, 0.0))))
+    return fit, _condition_on(cov, n + 1, d_post_std)
 
 
 def _fit_covariance(
