@@ -205,6 +205,40 @@ def read_passage(
         For every input that cannot be accepted, with ``code`` one of ``ERROR_CODES``. No other
         exception is raised.
     """
+    data, limits = _checked_call(data, fs_hz, max_duration_s, max_samples)
+    if _blank(data):
+        raise PassageFileError("empty", "the file is empty: it contains no samples")
+    data, suffix = _unpacked(data, limits)
+    parsed, fmt = _parsed_content(data, limits)
+    fs = _resolve_fs(limits.fs_hint_hz, parsed)
+    acc_g = parsed.acc
+    if parsed.unit == "mps2":
+        acc_g = acc_g / G_MPS2
+    _check_length(acc_g.size, fs, limits)
+    return Recording(
+        acc_g=np.ascontiguousarray(acc_g, dtype=np.float64),
+        fs_hz=fs,
+        format=fmt + suffix,
+        metadata=parsed.metadata,
+    )
+
+
+def _checked_call(
+    data: bytes, fs_hz: float | None, max_duration_s: float, max_samples: int | None
+) -> tuple[bytes, _Limits]:
+    """The arguments of :func:`read_passage` checked: the file as bytes and its limits.
+
+    Parameters
+    ----------
+    data : bytes
+        The file (a bytearray or memoryview is copied to bytes; anything else is refused).
+    fs_hz : float or None
+        Sample rate given by the caller, Hz.
+    max_duration_s : float
+        Longest accepted recording, s.
+    max_samples : int or None
+        Most samples accepted.
+    """
     if isinstance(data, bytearray | memoryview):
         data = bytes(data)
     if not isinstance(data, bytes):
@@ -227,10 +261,19 @@ def read_passage(
     limits = _Limits(
         float(max_duration_s), None if max_samples is None else int(max_samples), fs_arg
     )
+    return data, limits
 
-    if _blank(data):
-        raise PassageFileError("empty", "the file is empty: it contains no samples")
 
+def _unpacked(data: bytes, limits: _Limits) -> tuple[bytes, str]:
+    """The file's content, gunzipped if it is gzip, and the format suffix (``".gz"`` or "").
+
+    Parameters
+    ----------
+    data : bytes
+        The whole (non-blank) file.
+    limits : _Limits
+        Bound of the (decompressed) size, bytes.
+    """
     suffix = ""
     if data.startswith(GZIP_MAGIC):
         data = _gunzip(data, limits.bytes)
@@ -250,22 +293,22 @@ def read_passage(
             f"the file is {len(data)} bytes; at most {limits.bytes} bytes are accepted for "
             f"{limits.samples} samples",
         )
+    return data, suffix
 
+
+def _parsed_content(data: bytes, limits: _Limits) -> tuple[_Parsed, str]:
+    """The content parsed by the reader of its format (.npy, .npz or CSV/TSV text) and the
+    format name (``"npy"``, ``"npz"``, ``"csv"`` or ``"tsv"``)."""
     if data.startswith(NPY_MAGIC):
-        parsed = _read_npy_passage(data, limits)
-        fmt = "npy"
-    elif data.startswith(ZIP_MAGICS):
-        parsed = _read_npz_passage(data, limits)
-        fmt = "npz"
-    else:
-        parsed = _read_text_passage(data, limits)
-        fmt = parsed.fmt
+        return _read_npy_passage(data, limits), "npy"
+    if data.startswith(ZIP_MAGICS):
+        return _read_npz_passage(data, limits), "npz"
+    parsed = _read_text_passage(data, limits)
+    return parsed, parsed.fmt
 
-    fs = _resolve_fs(fs_arg, parsed)
-    acc_g = parsed.acc
-    if parsed.unit == "mps2":
-        acc_g = acc_g / G_MPS2
-    n = acc_g.size
+
+def _check_length(n: int, fs: float, limits: _Limits) -> None:
+    """Refuse ``n`` samples at ``fs`` Hz beyond ``limits`` or shorter than MIN_DURATION_S (s)."""
     if limits.max_samples is not None and n > limits.max_samples:
         raise limits.too_many(n)
     duration_s = n / fs
@@ -282,12 +325,6 @@ def read_passage(
             f"the recording is only {_fmt(duration_s)} s long ({n} samples at {_fmt(fs)} Hz); "
             f"at least {_fmt(MIN_DURATION_S)} s is needed",
         )
-    return Recording(
-        acc_g=np.ascontiguousarray(acc_g, dtype=np.float64),
-        fs_hz=fs,
-        format=fmt + suffix,
-        metadata=parsed.metadata,
-    )
 
 
 @dataclass
