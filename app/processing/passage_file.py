@@ -18,12 +18,14 @@ no other exception escapes :func:`read_passage` (tests/processing/test_passage_f
 
 from __future__ import annotations
 
+import functools
 import io
 import math
 import re
 import warnings
 import zipfile
 import zlib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import datetime
 
@@ -790,29 +792,77 @@ def _check_text(data: bytes) -> bytes:
 
 
 def _read_text_passage(data: bytes, limits: _Limits) -> _Parsed:
+    """CSV/TSV text: metadata lines, a header row (or none), one or two sample columns.
+
+    Parameters
+    ----------
+    data : bytes
+        The (decompressed) file.
+    limits : _Limits
+        Most rows accepted.
+    """
     text = _check_text(data)
     if b"\r" in text:
         text = text.replace(b"\r\n", b"\n").replace(b"\r", b"\n")
+    head = _text_head(text)
+    delimiter, names, has_header = _split_header(head.header_line, head.header_lineno)
+    # Header-less files: the first row is already data.
+    body_start = head.body_pos if has_header else head.header_pos
+    first_data_lineno = head.header_lineno + 1 if has_header else head.header_lineno
+    _check_row_count(text, body_start, limits)
+    roles = _column_roles(names, head.header_lineno, has_header)
+    unit = _text_unit(head.metadata, roles, names)
+    _validate_metadata(head.metadata, "the metadata")
 
-    # Metadata block and header: walk lines one by one until the header row.
+    table = _loadtxt(text, first_data_lineno - 1, delimiter, len(names))
+    if table.shape[0] == 0:
+        raise PassageFileError(
+            "no_data", f"the file has a header row (line {head.header_lineno}) but no sample rows"
+        )
+    if table.shape[0] > limits.samples:
+        raise limits.too_many(table.shape[0])
+    line_of = functools.partial(_data_line, text, body_start, first_data_lineno)
+    acc = np.ascontiguousarray(table[:, roles["acc"]])
+    col = names[roles["acc"]] if has_header else f"column {roles['acc'] + 1}"
+    _check_finite(acc, f"the acceleration column {col!r}", line_of)
+    fs_sources = _text_fs_sources(head.metadata, table, roles, names, line_of)
+    fmt = "tsv" if delimiter == "\t" else "csv"
+    return _Parsed(acc=acc, unit=unit, metadata=head.metadata, fs_sources=fs_sources, fmt=fmt)
+
+
+@dataclass(frozen=True)
+class _TextHead:
+    """What precedes the sample rows of a CSV/TSV text.
+
+    Attributes
+    ----------
+    metadata : dict
+        The ``# key: value`` lines, lower-case keys.
+    header_line : str
+        The first other non-blank line, stripped (a header row, or the first data row).
+    header_lineno : int
+        Its line number, 1-based.
+    header_pos, body_pos : int
+        Byte offsets of that line and of the line after it.
+    """
+
+    metadata: dict[str, str]
+    header_line: str
+    header_lineno: int
+    header_pos: int
+    body_pos: int
+
+
+def _text_head(text: bytes) -> _TextHead:
+    """Walk the lines of ``text`` one by one: metadata lines up to the header row."""
     metadata: dict[str, str] = {}
     pos = 0
     lineno = 0
-    header_line = None
-    header_lineno = 0
-    header_pos = 0
     meta_lines = 0
     while pos < len(text):
         line_pos = pos
-        # UTF-8 has at most 4 bytes per character: never scan further than that for a line end
-        reach = pos + 4 * _MAX_LINE_CHARS + 4
-        end = text.find(b"\n", pos, reach)
-        if end < 0:
-            end = len(text) if len(text) <= reach else reach
-        # a cut inside a character only happens in a too long line, which is refused below
-        line = text[pos:end].decode("utf-8", "ignore")
+        line, pos = _text_line(text, pos)
         lineno += 1
-        pos = end + 1
         if len(line) > _MAX_LINE_CHARS:
             raise PassageFileError(
                 "bad_header" if not line.lstrip().startswith("#") else "bad_metadata",
@@ -831,28 +881,35 @@ def _read_text_passage(data: bytes, limits: _Limits) -> _Parsed:
                 )
             _metadata_line(stripped, lineno, metadata)
             continue
-        header_line = stripped
-        header_lineno = lineno
-        header_pos = line_pos
-        break
-    if header_line is None:
-        raise PassageFileError(
-            "no_data", "the file has metadata lines but no header row and no samples"
-        )
+        return _TextHead(metadata, stripped, lineno, line_pos, pos)
+    raise PassageFileError(
+        "no_data", "the file has metadata lines but no header row and no samples"
+    )
 
-    delimiter, names, has_header = _split_header(header_line, header_lineno)
-    # Header-less files: the first row is already data.
-    body_start = pos if has_header else header_pos
-    first_data_lineno = header_lineno + 1 if has_header else header_lineno
 
-    # Refuse absurd row counts before parsing anything.
+def _text_line(text: bytes, pos: int) -> tuple[str, int]:
+    """The line starting at byte ``pos``, decoded without its newline, and the byte offset of
+    the next line."""
+    # UTF-8 has at most 4 bytes per character: never scan further than that for a line end
+    reach = pos + 4 * _MAX_LINE_CHARS + 4
+    end = text.find(b"\n", pos, reach)
+    if end < 0:
+        end = len(text) if len(text) <= reach else reach
+    # a cut inside a character only happens in a too long line, which the caller refuses
+    return text[pos:end].decode("utf-8", "ignore"), end + 1
+
+
+def _check_row_count(text: bytes, body_start: int, limits: _Limits) -> None:
+    """Refuse absurd row counts (rows from byte ``body_start`` on) before parsing anything."""
     if text.count(b"\n", body_start) + 1 > limits.samples:
         rows = _count_data_rows(text[body_start:])
         if rows > limits.samples:
             raise limits.too_many(rows)
 
-    ncols = len(names)
-    roles = _column_roles(names, header_lineno, has_header)
+
+def _text_unit(metadata: dict[str, str], roles: dict, names: list[str]) -> str:
+    """Unit of the acceleration column (``"g"`` or ``"mps2"``): the ``# unit`` line, which
+    must agree with the column name, or the column name's, or g."""
     unit_col = roles["unit"]
     if "unit" in metadata:
         declared = _parse_unit(metadata["unit"], f"the metadata line '# unit: {metadata['unit']}'")
@@ -862,26 +919,23 @@ def _read_text_passage(data: bytes, limits: _Limits) -> _Parsed:
                 f"the metadata line '# unit: {metadata['unit']}' contradicts the column "
                 f"'{names[roles['acc']]}'",
             )
-        unit = declared
-    else:
-        unit = unit_col or "g"
-    _validate_metadata(metadata, "the metadata")
+        return declared
+    return unit_col or "g"
 
-    table = _loadtxt(text, first_data_lineno - 1, delimiter, ncols)
-    if table.shape[0] == 0:
-        raise PassageFileError(
-            "no_data", f"the file has a header row (line {header_lineno}) but no sample rows"
-        )
-    if table.shape[0] > limits.samples:
-        raise limits.too_many(table.shape[0])
 
-    def line_of(i: int) -> str:
-        return f"line {_data_line_number(text[body_start:], i, first_data_lineno)}"
+def _data_line(text: bytes, body_start: int, first_lineno: int, row: int) -> str:
+    """``"line N"``: where parsed data row ``row`` is in the file (error messages only)."""
+    return f"line {_data_line_number(text[body_start:], row, first_lineno)}"
 
-    acc = np.ascontiguousarray(table[:, roles["acc"]])
-    col = names[roles["acc"]] if has_header else f"column {roles['acc'] + 1}"
-    _check_finite(acc, f"the acceleration column {col!r}", line_of)
 
+def _text_fs_sources(
+    metadata: dict[str, str],
+    table: np.ndarray,
+    roles: dict,
+    names: list[str],
+    line_of: Callable[[int], str],
+) -> list[tuple[str, float]]:
+    """The text's sample-rate sources (description, Hz): the ``# fs_hz`` line, the time column."""
     fs_sources: list[tuple[str, float]] = []
     if "fs_hz" in metadata:
         fs_sources.append(
@@ -895,8 +949,7 @@ def _read_text_passage(data: bytes, limits: _Limits) -> _Parsed:
         t = table[:, roles["time"]] * roles["time_scale"]
         _check_finite(t, f"the time column {tcol!r}", line_of)
         fs_sources.append((f"the time column '{tcol}'", _fs_from_time(t, tcol, line_of)))
-    fmt = "tsv" if delimiter == "\t" else "csv"
-    return _Parsed(acc=acc, unit=unit, metadata=metadata, fs_sources=fs_sources, fmt=fmt)
+    return fs_sources
 
 
 def _count_data_rows(body: bytes) -> int:
