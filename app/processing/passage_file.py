@@ -561,6 +561,38 @@ _TIME_KEYS = {"t_s": 1.0, "time_s": 1.0}
 
 
 def _read_npz_passage(data: bytes, limits: _Limits) -> _Parsed:
+    """.npz archive: one of acc_g / acc_mps2, optionally fs_hz, a time array, scalar metadata.
+
+    Parameters
+    ----------
+    data : bytes
+        The (decompressed) file.
+    limits : _Limits
+        Most samples and bytes accepted per member.
+    """
+    zf, members = _open_npz(data)
+    acc_key = _npz_acc_key(members)
+    acc = _as_acc_vector(
+        _load_npz_member(zf, members[acc_key], acc_key, limits, limits.samples),
+        f"the .npz member '{acc_key}'",
+    )
+    _check_finite(acc, f"the .npz member '{acc_key}'")
+    unit = _ACC_KEYS[acc_key]
+    fs_sources, metadata = _npz_fields(zf, members, acc_key, acc.size, limits)
+    _validate_metadata(metadata, "the .npz archive")
+    if "unit" in metadata:
+        declared = _parse_unit(metadata["unit"], "the .npz field 'unit'")
+        if declared != unit:
+            raise PassageFileError(
+                "unit_conflict",
+                f"the .npz field 'unit' says {metadata['unit']!r} but the acceleration is "
+                f"stored as '{acc_key}'",
+            )
+    return _Parsed(acc=acc, unit=unit, metadata=metadata, fs_sources=fs_sources)
+
+
+def _open_npz(data: bytes) -> tuple[zipfile.ZipFile, dict[str, zipfile.ZipInfo]]:
+    """The archive and its members by key (member name without ``.npy``)."""
     try:
         zf = zipfile.ZipFile(io.BytesIO(data))
         infos = zf.infolist()
@@ -580,23 +612,11 @@ def _read_npz_passage(data: bytes, limits: _Limits) -> _Parsed:
         if key in members:
             raise PassageFileError("bad_npz_keys", f"the .npz archive has '{key}' twice")
         members[key] = info
+    return zf, members
 
-    def load(key: str, max_count: int) -> np.ndarray:
-        info = members[key]
-        if info.file_size > limits.bytes:
-            raise PassageFileError(
-                "too_large",
-                f"the .npz member '{key}' expands to {info.file_size} bytes; at most "
-                f"{limits.bytes} bytes are accepted",
-            )
-        try:
-            raw = zf.read(info)
-        except Exception as e:
-            raise PassageFileError(
-                "corrupt_npz", f"the .npz member '{key}' cannot be read ({_short(e)})"
-            ) from None
-        return _npy_array(raw, f"the .npz member '{key}'", limits, max_count=max_count)
 
+def _npz_acc_key(members: dict[str, zipfile.ZipInfo]) -> str:
+    """The one acceleration key of the archive (``"acc_g"`` or ``"acc_mps2"``)."""
     acc_keys = [k for k in _ACC_KEYS if k in members]
     if len(acc_keys) != 1:
         found = ", ".join(repr(k) for k in sorted(members)) or "none"
@@ -606,11 +626,37 @@ def _read_npz_passage(data: bytes, limits: _Limits) -> _Parsed:
             f"the .npz archive must hold exactly one of 'acc_g' or 'acc_mps2' ({problem} "
             f"found; keys present: {found})",
         )
-    acc_key = acc_keys[0]
-    acc = _as_acc_vector(load(acc_key, limits.samples), f"the .npz member '{acc_key}'")
-    _check_finite(acc, f"the .npz member '{acc_key}'")
-    unit = _ACC_KEYS[acc_key]
+    return acc_keys[0]
 
+
+def _load_npz_member(
+    zf: zipfile.ZipFile, info: zipfile.ZipInfo, key: str, limits: _Limits, max_count: int
+) -> np.ndarray:
+    """Member ``key`` (``info``) as a float64 array of at most ``max_count`` values, bounded."""
+    if info.file_size > limits.bytes:
+        raise PassageFileError(
+            "too_large",
+            f"the .npz member '{key}' expands to {info.file_size} bytes; at most "
+            f"{limits.bytes} bytes are accepted",
+        )
+    try:
+        raw = zf.read(info)
+    except Exception as e:
+        raise PassageFileError(
+            "corrupt_npz", f"the .npz member '{key}' cannot be read ({_short(e)})"
+        ) from None
+    return _npy_array(raw, f"the .npz member '{key}'", limits, max_count=max_count)
+
+
+def _npz_fields(
+    zf: zipfile.ZipFile,
+    members: dict[str, zipfile.ZipInfo],
+    acc_key: str,
+    n_acc: int,
+    limits: _Limits,
+) -> tuple[list[tuple[str, float]], dict[str, str]]:
+    """The members other than ``acc_key``, by key: the sample-rate sources (description, Hz)
+    of fs_hz and a time array of ``n_acc`` samples, and the scalar metadata as text."""
     fs_sources: list[tuple[str, float]] = []
     metadata: dict[str, str] = {}
     for key in sorted(members):
@@ -618,44 +664,44 @@ def _read_npz_passage(data: bytes, limits: _Limits) -> _Parsed:
             continue
         lkey = key.lower()
         if lkey == "fs_hz":
-            arr = load(key, 1024)
-            if arr.size != 1:
-                raise PassageFileError(
-                    "bad_npz_keys",
-                    f"the .npz member 'fs_hz' must be a single number, not shape {arr.shape}",
-                )
             fs_sources.append(
-                (
-                    "the .npz field fs_hz",
-                    _parse_fs_value(repr(float(arr.ravel()[0])), "the .npz field fs_hz"),
-                )
+                ("the .npz field fs_hz", _npz_fs_field(zf, members[key], key, limits))
             )
         elif lkey in _TIME_KEYS:
-            t = load(key, limits.samples)
-            if t.ndim != 1 or t.size != acc.size:
-                raise PassageFileError(
-                    "bad_npz_keys",
-                    f"the .npz member '{key}' has shape {t.shape} but '{acc_key}' has "
-                    f"{acc.size} samples; a time array must match it one to one",
-                )
-            _check_finite(t, f"the .npz member '{key}'")
-            fs_sources.append(
-                (f"the time array '{key}'", _fs_from_time(t * _TIME_KEYS[lkey], key, None))
-            )
+            fs = _npz_time_fs(zf, members[key], key, acc_key, n_acc, limits)
+            fs_sources.append((f"the time array '{key}'", fs))
         elif _META_KEY.match(lkey):
             value = _npz_scalar_text(members[key], zf, key, limits)
             if value is not None:
                 metadata[lkey] = value
-    _validate_metadata(metadata, "the .npz archive")
-    if "unit" in metadata:
-        declared = _parse_unit(metadata["unit"], "the .npz field 'unit'")
-        if declared != unit:
-            raise PassageFileError(
-                "unit_conflict",
-                f"the .npz field 'unit' says {metadata['unit']!r} but the acceleration is "
-                f"stored as '{acc_key}'",
-            )
-    return _Parsed(acc=acc, unit=unit, metadata=metadata, fs_sources=fs_sources)
+    return fs_sources, metadata
+
+
+def _npz_fs_field(zf: zipfile.ZipFile, info: zipfile.ZipInfo, key: str, limits: _Limits) -> float:
+    """The sample rate stored in the fs_hz member ``key``, Hz."""
+    arr = _load_npz_member(zf, info, key, limits, 1024)
+    if arr.size != 1:
+        raise PassageFileError(
+            "bad_npz_keys",
+            f"the .npz member 'fs_hz' must be a single number, not shape {arr.shape}",
+        )
+    return _parse_fs_value(repr(float(arr.ravel()[0])), "the .npz field fs_hz")
+
+
+def _npz_time_fs(
+    zf: zipfile.ZipFile, info: zipfile.ZipInfo, key: str, acc_key: str, n_acc: int, limits: _Limits
+) -> float:
+    """The sample rate (Hz) from the time array member ``key`` (s), which must match the
+    ``n_acc`` samples of ``acc_key`` one to one."""
+    t = _load_npz_member(zf, info, key, limits, limits.samples)
+    if t.ndim != 1 or t.size != n_acc:
+        raise PassageFileError(
+            "bad_npz_keys",
+            f"the .npz member '{key}' has shape {t.shape} but '{acc_key}' has "
+            f"{n_acc} samples; a time array must match it one to one",
+        )
+    _check_finite(t, f"the .npz member '{key}'")
+    return _fs_from_time(t * _TIME_KEYS[key.lower()], key, None)
 
 
 def _npz_scalar_text(
