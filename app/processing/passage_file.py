@@ -18,12 +18,14 @@ no other exception escapes :func:`read_passage` (tests/processing/test_passage_f
 
 from __future__ import annotations
 
+import functools
 import io
 import math
 import re
 import warnings
 import zipfile
 import zlib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import datetime
 
@@ -205,6 +207,40 @@ def read_passage(
         For every input that cannot be accepted, with ``code`` one of ``ERROR_CODES``. No other
         exception is raised.
     """
+    data, limits = _checked_call(data, fs_hz, max_duration_s, max_samples)
+    if _blank(data):
+        raise PassageFileError("empty", "the file is empty: it contains no samples")
+    data, suffix = _unpacked(data, limits)
+    parsed, fmt = _parsed_content(data, limits)
+    fs = _resolve_fs(limits.fs_hint_hz, parsed)
+    acc_g = parsed.acc
+    if parsed.unit == "mps2":
+        acc_g = acc_g / G_MPS2
+    _check_length(acc_g.size, fs, limits)
+    return Recording(
+        acc_g=np.ascontiguousarray(acc_g, dtype=np.float64),
+        fs_hz=fs,
+        format=fmt + suffix,
+        metadata=parsed.metadata,
+    )
+
+
+def _checked_call(
+    data: bytes, fs_hz: float | None, max_duration_s: float, max_samples: int | None
+) -> tuple[bytes, _Limits]:
+    """The arguments of :func:`read_passage` checked: the file as bytes and its limits.
+
+    Parameters
+    ----------
+    data : bytes
+        The file (a bytearray or memoryview is copied to bytes; anything else is refused).
+    fs_hz : float or None
+        Sample rate given by the caller, Hz.
+    max_duration_s : float
+        Longest accepted recording, s.
+    max_samples : int or None
+        Most samples accepted.
+    """
     if isinstance(data, bytearray | memoryview):
         data = bytes(data)
     if not isinstance(data, bytes):
@@ -227,10 +263,19 @@ def read_passage(
     limits = _Limits(
         float(max_duration_s), None if max_samples is None else int(max_samples), fs_arg
     )
+    return data, limits
 
-    if _blank(data):
-        raise PassageFileError("empty", "the file is empty: it contains no samples")
 
+def _unpacked(data: bytes, limits: _Limits) -> tuple[bytes, str]:
+    """The file's content, gunzipped if it is gzip, and the format suffix (``".gz"`` or "").
+
+    Parameters
+    ----------
+    data : bytes
+        The whole (non-blank) file.
+    limits : _Limits
+        Bound of the (decompressed) size, bytes.
+    """
     suffix = ""
     if data.startswith(GZIP_MAGIC):
         data = _gunzip(data, limits.bytes)
@@ -250,22 +295,22 @@ def read_passage(
             f"the file is {len(data)} bytes; at most {limits.bytes} bytes are accepted for "
             f"{limits.samples} samples",
         )
+    return data, suffix
 
+
+def _parsed_content(data: bytes, limits: _Limits) -> tuple[_Parsed, str]:
+    """The content parsed by the reader of its format (.npy, .npz or CSV/TSV text) and the
+    format name (``"npy"``, ``"npz"``, ``"csv"`` or ``"tsv"``)."""
     if data.startswith(NPY_MAGIC):
-        parsed = _read_npy_passage(data, limits)
-        fmt = "npy"
-    elif data.startswith(ZIP_MAGICS):
-        parsed = _read_npz_passage(data, limits)
-        fmt = "npz"
-    else:
-        parsed = _read_text_passage(data, limits)
-        fmt = parsed.fmt
+        return _read_npy_passage(data, limits), "npy"
+    if data.startswith(ZIP_MAGICS):
+        return _read_npz_passage(data, limits), "npz"
+    parsed = _read_text_passage(data, limits)
+    return parsed, parsed.fmt
 
-    fs = _resolve_fs(fs_arg, parsed)
-    acc_g = parsed.acc
-    if parsed.unit == "mps2":
-        acc_g = acc_g / G_MPS2
-    n = acc_g.size
+
+def _check_length(n: int, fs: float, limits: _Limits) -> None:
+    """Refuse ``n`` samples at ``fs`` Hz beyond ``limits`` or shorter than MIN_DURATION_S (s)."""
     if limits.max_samples is not None and n > limits.max_samples:
         raise limits.too_many(n)
     duration_s = n / fs
@@ -282,12 +327,6 @@ def read_passage(
             f"the recording is only {_fmt(duration_s)} s long ({n} samples at {_fmt(fs)} Hz); "
             f"at least {_fmt(MIN_DURATION_S)} s is needed",
         )
-    return Recording(
-        acc_g=np.ascontiguousarray(acc_g, dtype=np.float64),
-        fs_hz=fs,
-        format=fmt + suffix,
-        metadata=parsed.metadata,
-    )
 
 
 @dataclass
@@ -522,6 +561,38 @@ _TIME_KEYS = {"t_s": 1.0, "time_s": 1.0}
 
 
 def _read_npz_passage(data: bytes, limits: _Limits) -> _Parsed:
+    """.npz archive: one of acc_g / acc_mps2, optionally fs_hz, a time array, scalar metadata.
+
+    Parameters
+    ----------
+    data : bytes
+        The (decompressed) file.
+    limits : _Limits
+        Most samples and bytes accepted per member.
+    """
+    zf, members = _open_npz(data)
+    acc_key = _npz_acc_key(members)
+    acc = _as_acc_vector(
+        _load_npz_member(zf, members[acc_key], acc_key, limits, limits.samples),
+        f"the .npz member '{acc_key}'",
+    )
+    _check_finite(acc, f"the .npz member '{acc_key}'")
+    unit = _ACC_KEYS[acc_key]
+    fs_sources, metadata = _npz_fields(zf, members, acc_key, acc.size, limits)
+    _validate_metadata(metadata, "the .npz archive")
+    if "unit" in metadata:
+        declared = _parse_unit(metadata["unit"], "the .npz field 'unit'")
+        if declared != unit:
+            raise PassageFileError(
+                "unit_conflict",
+                f"the .npz field 'unit' says {metadata['unit']!r} but the acceleration is "
+                f"stored as '{acc_key}'",
+            )
+    return _Parsed(acc=acc, unit=unit, metadata=metadata, fs_sources=fs_sources)
+
+
+def _open_npz(data: bytes) -> tuple[zipfile.ZipFile, dict[str, zipfile.ZipInfo]]:
+    """The archive and its members by key (member name without ``.npy``)."""
     try:
         zf = zipfile.ZipFile(io.BytesIO(data))
         infos = zf.infolist()
@@ -541,23 +612,11 @@ def _read_npz_passage(data: bytes, limits: _Limits) -> _Parsed:
         if key in members:
             raise PassageFileError("bad_npz_keys", f"the .npz archive has '{key}' twice")
         members[key] = info
+    return zf, members
 
-    def load(key: str, max_count: int) -> np.ndarray:
-        info = members[key]
-        if info.file_size > limits.bytes:
-            raise PassageFileError(
-                "too_large",
-                f"the .npz member '{key}' expands to {info.file_size} bytes; at most "
-                f"{limits.bytes} bytes are accepted",
-            )
-        try:
-            raw = zf.read(info)
-        except Exception as e:
-            raise PassageFileError(
-                "corrupt_npz", f"the .npz member '{key}' cannot be read ({_short(e)})"
-            ) from None
-        return _npy_array(raw, f"the .npz member '{key}'", limits, max_count=max_count)
 
+def _npz_acc_key(members: dict[str, zipfile.ZipInfo]) -> str:
+    """The one acceleration key of the archive (``"acc_g"`` or ``"acc_mps2"``)."""
     acc_keys = [k for k in _ACC_KEYS if k in members]
     if len(acc_keys) != 1:
         found = ", ".join(repr(k) for k in sorted(members)) or "none"
@@ -567,11 +626,37 @@ def _read_npz_passage(data: bytes, limits: _Limits) -> _Parsed:
             f"the .npz archive must hold exactly one of 'acc_g' or 'acc_mps2' ({problem} "
             f"found; keys present: {found})",
         )
-    acc_key = acc_keys[0]
-    acc = _as_acc_vector(load(acc_key, limits.samples), f"the .npz member '{acc_key}'")
-    _check_finite(acc, f"the .npz member '{acc_key}'")
-    unit = _ACC_KEYS[acc_key]
+    return acc_keys[0]
 
+
+def _load_npz_member(
+    zf: zipfile.ZipFile, info: zipfile.ZipInfo, key: str, limits: _Limits, max_count: int
+) -> np.ndarray:
+    """Member ``key`` (``info``) as a float64 array of at most ``max_count`` values, bounded."""
+    if info.file_size > limits.bytes:
+        raise PassageFileError(
+            "too_large",
+            f"the .npz member '{key}' expands to {info.file_size} bytes; at most "
+            f"{limits.bytes} bytes are accepted",
+        )
+    try:
+        raw = zf.read(info)
+    except Exception as e:
+        raise PassageFileError(
+            "corrupt_npz", f"the .npz member '{key}' cannot be read ({_short(e)})"
+        ) from None
+    return _npy_array(raw, f"the .npz member '{key}'", limits, max_count=max_count)
+
+
+def _npz_fields(
+    zf: zipfile.ZipFile,
+    members: dict[str, zipfile.ZipInfo],
+    acc_key: str,
+    n_acc: int,
+    limits: _Limits,
+) -> tuple[list[tuple[str, float]], dict[str, str]]:
+    """The members other than ``acc_key``, by key: the sample-rate sources (description, Hz)
+    of fs_hz and a time array of ``n_acc`` samples, and the scalar metadata as text."""
     fs_sources: list[tuple[str, float]] = []
     metadata: dict[str, str] = {}
     for key in sorted(members):
@@ -579,44 +664,44 @@ def _read_npz_passage(data: bytes, limits: _Limits) -> _Parsed:
             continue
         lkey = key.lower()
         if lkey == "fs_hz":
-            arr = load(key, 1024)
-            if arr.size != 1:
-                raise PassageFileError(
-                    "bad_npz_keys",
-                    f"the .npz member 'fs_hz' must be a single number, not shape {arr.shape}",
-                )
             fs_sources.append(
-                (
-                    "the .npz field fs_hz",
-                    _parse_fs_value(repr(float(arr.ravel()[0])), "the .npz field fs_hz"),
-                )
+                ("the .npz field fs_hz", _npz_fs_field(zf, members[key], key, limits))
             )
         elif lkey in _TIME_KEYS:
-            t = load(key, limits.samples)
-            if t.ndim != 1 or t.size != acc.size:
-                raise PassageFileError(
-                    "bad_npz_keys",
-                    f"the .npz member '{key}' has shape {t.shape} but '{acc_key}' has "
-                    f"{acc.size} samples; a time array must match it one to one",
-                )
-            _check_finite(t, f"the .npz member '{key}'")
-            fs_sources.append(
-                (f"the time array '{key}'", _fs_from_time(t * _TIME_KEYS[lkey], key, None))
-            )
+            fs = _npz_time_fs(zf, members[key], key, acc_key, n_acc, limits)
+            fs_sources.append((f"the time array '{key}'", fs))
         elif _META_KEY.match(lkey):
             value = _npz_scalar_text(members[key], zf, key, limits)
             if value is not None:
                 metadata[lkey] = value
-    _validate_metadata(metadata, "the .npz archive")
-    if "unit" in metadata:
-        declared = _parse_unit(metadata["unit"], "the .npz field 'unit'")
-        if declared != unit:
-            raise PassageFileError(
-                "unit_conflict",
-                f"the .npz field 'unit' says {metadata['unit']!r} but the acceleration is "
-                f"stored as '{acc_key}'",
-            )
-    return _Parsed(acc=acc, unit=unit, metadata=metadata, fs_sources=fs_sources)
+    return fs_sources, metadata
+
+
+def _npz_fs_field(zf: zipfile.ZipFile, info: zipfile.ZipInfo, key: str, limits: _Limits) -> float:
+    """The sample rate stored in the fs_hz member ``key``, Hz."""
+    arr = _load_npz_member(zf, info, key, limits, 1024)
+    if arr.size != 1:
+        raise PassageFileError(
+            "bad_npz_keys",
+            f"the .npz member 'fs_hz' must be a single number, not shape {arr.shape}",
+        )
+    return _parse_fs_value(repr(float(arr.ravel()[0])), "the .npz field fs_hz")
+
+
+def _npz_time_fs(
+    zf: zipfile.ZipFile, info: zipfile.ZipInfo, key: str, acc_key: str, n_acc: int, limits: _Limits
+) -> float:
+    """The sample rate (Hz) from the time array member ``key`` (s), which must match the
+    ``n_acc`` samples of ``acc_key`` one to one."""
+    t = _load_npz_member(zf, info, key, limits, limits.samples)
+    if t.ndim != 1 or t.size != n_acc:
+        raise PassageFileError(
+            "bad_npz_keys",
+            f"the .npz member '{key}' has shape {t.shape} but '{acc_key}' has "
+            f"{n_acc} samples; a time array must match it one to one",
+        )
+    _check_finite(t, f"the .npz member '{key}'")
+    return _fs_from_time(t * _TIME_KEYS[key.lower()], key, None)
 
 
 def _npz_scalar_text(
@@ -753,29 +838,77 @@ def _check_text(data: bytes) -> bytes:
 
 
 def _read_text_passage(data: bytes, limits: _Limits) -> _Parsed:
+    """CSV/TSV text: metadata lines, a header row (or none), one or two sample columns.
+
+    Parameters
+    ----------
+    data : bytes
+        The (decompressed) file.
+    limits : _Limits
+        Most rows accepted.
+    """
     text = _check_text(data)
     if b"\r" in text:
         text = text.replace(b"\r\n", b"\n").replace(b"\r", b"\n")
+    head = _text_head(text)
+    delimiter, names, has_header = _split_header(head.header_line, head.header_lineno)
+    # Header-less files: the first row is already data.
+    body_start = head.body_pos if has_header else head.header_pos
+    first_data_lineno = head.header_lineno + 1 if has_header else head.header_lineno
+    _check_row_count(text, body_start, limits)
+    roles = _column_roles(names, head.header_lineno, has_header)
+    unit = _text_unit(head.metadata, roles, names)
+    _validate_metadata(head.metadata, "the metadata")
 
-    # Metadata block and header: walk lines one by one until the header row.
+    table = _loadtxt(text, first_data_lineno - 1, delimiter, len(names))
+    if table.shape[0] == 0:
+        raise PassageFileError(
+            "no_data", f"the file has a header row (line {head.header_lineno}) but no sample rows"
+        )
+    if table.shape[0] > limits.samples:
+        raise limits.too_many(table.shape[0])
+    line_of = functools.partial(_data_line, text, body_start, first_data_lineno)
+    acc = np.ascontiguousarray(table[:, roles["acc"]])
+    col = names[roles["acc"]] if has_header else f"column {roles['acc'] + 1}"
+    _check_finite(acc, f"the acceleration column {col!r}", line_of)
+    fs_sources = _text_fs_sources(head.metadata, table, roles, names, line_of)
+    fmt = "tsv" if delimiter == "\t" else "csv"
+    return _Parsed(acc=acc, unit=unit, metadata=head.metadata, fs_sources=fs_sources, fmt=fmt)
+
+
+@dataclass(frozen=True)
+class _TextHead:
+    """What precedes the sample rows of a CSV/TSV text.
+
+    Attributes
+    ----------
+    metadata : dict
+        The ``# key: value`` lines, lower-case keys.
+    header_line : str
+        The first other non-blank line, stripped (a header row, or the first data row).
+    header_lineno : int
+        Its line number, 1-based.
+    header_pos, body_pos : int
+        Byte offsets of that line and of the line after it.
+    """
+
+    metadata: dict[str, str]
+    header_line: str
+    header_lineno: int
+    header_pos: int
+    body_pos: int
+
+
+def _text_head(text: bytes) -> _TextHead:
+    """Walk the lines of ``text`` one by one: metadata lines up to the header row."""
     metadata: dict[str, str] = {}
     pos = 0
     lineno = 0
-    header_line = None
-    header_lineno = 0
-    header_pos = 0
     meta_lines = 0
     while pos < len(text):
         line_pos = pos
-        # UTF-8 has at most 4 bytes per character: never scan further than that for a line end
-        reach = pos + 4 * _MAX_LINE_CHARS + 4
-        end = text.find(b"\n", pos, reach)
-        if end < 0:
-            end = len(text) if len(text) <= reach else reach
-        # a cut inside a character only happens in a too long line, which is refused below
-        line = text[pos:end].decode("utf-8", "ignore")
+        line, pos = _text_line(text, pos)
         lineno += 1
-        pos = end + 1
         if len(line) > _MAX_LINE_CHARS:
             raise PassageFileError(
                 "bad_header" if not line.lstrip().startswith("#") else "bad_metadata",
@@ -794,28 +927,35 @@ def _read_text_passage(data: bytes, limits: _Limits) -> _Parsed:
                 )
             _metadata_line(stripped, lineno, metadata)
             continue
-        header_line = stripped
-        header_lineno = lineno
-        header_pos = line_pos
-        break
-    if header_line is None:
-        raise PassageFileError(
-            "no_data", "the file has metadata lines but no header row and no samples"
-        )
+        return _TextHead(metadata, stripped, lineno, line_pos, pos)
+    raise PassageFileError(
+        "no_data", "the file has metadata lines but no header row and no samples"
+    )
 
-    delimiter, names, has_header = _split_header(header_line, header_lineno)
-    # Header-less files: the first row is already data.
-    body_start = pos if has_header else header_pos
-    first_data_lineno = header_lineno + 1 if has_header else header_lineno
 
-    # Refuse absurd row counts before parsing anything.
+def _text_line(text: bytes, pos: int) -> tuple[str, int]:
+    """The line starting at byte ``pos``, decoded without its newline, and the byte offset of
+    the next line."""
+    # UTF-8 has at most 4 bytes per character: never scan further than that for a line end
+    reach = pos + 4 * _MAX_LINE_CHARS + 4
+    end = text.find(b"\n", pos, reach)
+    if end < 0:
+        end = len(text) if len(text) <= reach else reach
+    # a cut inside a character only happens in a too long line, which the caller refuses
+    return text[pos:end].decode("utf-8", "ignore"), end + 1
+
+
+def _check_row_count(text: bytes, body_start: int, limits: _Limits) -> None:
+    """Refuse absurd row counts (rows from byte ``body_start`` on) before parsing anything."""
     if text.count(b"\n", body_start) + 1 > limits.samples:
         rows = _count_data_rows(text[body_start:])
         if rows > limits.samples:
             raise limits.too_many(rows)
 
-    ncols = len(names)
-    roles = _column_roles(names, header_lineno, has_header)
+
+def _text_unit(metadata: dict[str, str], roles: dict, names: list[str]) -> str:
+    """Unit of the acceleration column (``"g"`` or ``"mps2"``): the ``# unit`` line, which
+    must agree with the column name, or the column name's, or g."""
     unit_col = roles["unit"]
     if "unit" in metadata:
         declared = _parse_unit(metadata["unit"], f"the metadata line '# unit: {metadata['unit']}'")
@@ -825,26 +965,23 @@ def _read_text_passage(data: bytes, limits: _Limits) -> _Parsed:
                 f"the metadata line '# unit: {metadata['unit']}' contradicts the column "
                 f"'{names[roles['acc']]}'",
             )
-        unit = declared
-    else:
-        unit = unit_col or "g"
-    _validate_metadata(metadata, "the metadata")
+        return declared
+    return unit_col or "g"
 
-    table = _loadtxt(text, first_data_lineno - 1, delimiter, ncols)
-    if table.shape[0] == 0:
-        raise PassageFileError(
-            "no_data", f"the file has a header row (line {header_lineno}) but no sample rows"
-        )
-    if table.shape[0] > limits.samples:
-        raise limits.too_many(table.shape[0])
 
-    def line_of(i: int) -> str:
-        return f"line {_data_line_number(text[body_start:], i, first_data_lineno)}"
+def _data_line(text: bytes, body_start: int, first_lineno: int, row: int) -> str:
+    """``"line N"``: where parsed data row ``row`` is in the file (error messages only)."""
+    return f"line {_data_line_number(text[body_start:], row, first_lineno)}"
 
-    acc = np.ascontiguousarray(table[:, roles["acc"]])
-    col = names[roles["acc"]] if has_header else f"column {roles['acc'] + 1}"
-    _check_finite(acc, f"the acceleration column {col!r}", line_of)
 
+def _text_fs_sources(
+    metadata: dict[str, str],
+    table: np.ndarray,
+    roles: dict,
+    names: list[str],
+    line_of: Callable[[int], str],
+) -> list[tuple[str, float]]:
+    """The text's sample-rate sources (description, Hz): the ``# fs_hz`` line, the time column."""
     fs_sources: list[tuple[str, float]] = []
     if "fs_hz" in metadata:
         fs_sources.append(
@@ -858,8 +995,7 @@ def _read_text_passage(data: bytes, limits: _Limits) -> _Parsed:
         t = table[:, roles["time"]] * roles["time_scale"]
         _check_finite(t, f"the time column {tcol!r}", line_of)
         fs_sources.append((f"the time column '{tcol}'", _fs_from_time(t, tcol, line_of)))
-    fmt = "tsv" if delimiter == "\t" else "csv"
-    return _Parsed(acc=acc, unit=unit, metadata=metadata, fs_sources=fs_sources, fmt=fmt)
+    return fs_sources
 
 
 def _count_data_rows(body: bytes) -> int:
