@@ -18,8 +18,8 @@ from typing import Any
 import numpy as np
 
 from app.processing import impacts, reconstruction, screening, speed
-from app.processing.axles import drop_weak_bursts, find_axles_and_bogies
-from app.processing.indicators import compute_indicators
+from app.processing.axles import AxleDetection, drop_weak_bursts, find_axles_and_bogies
+from app.processing.indicators import Indicators, compute_indicators
 from app.processing.passage_file import Recording
 from app.processing.result import Axle, Bogie, PassageResult, SpeedSource
 
@@ -169,6 +169,7 @@ def _rejected(
     flags: list[str],
     transient_end_s: float | None = None,
 ) -> PassageResult:
+    """The ``status="rejected"`` result with ``reason`` and the flags raised so far."""
     return PassageResult(
         status="rejected",
         reject_reason=reason,
@@ -226,83 +227,130 @@ def analyse_passage(
     fs = float(recording.fs_hz)
     scr = screening.screen(acc, fs, sensor_range_g=p.sensor_range_g, min_peak_g=p.min_peak_g)
     flags = list(scr.flags)
+    # A step that rules the passage out raises: the passage then comes back rejected, the
+    # flags raised so far kept.
+    try:
+        a, t0_s = _analysed_samples(acc, fs, scr, p)
+        # Impacts once: they mark the axles for the robust at-rest mask and for axles.py. Bursts
+        # of a voided sleeper closing its gap are set apart (their energy is below 300 Hz).
+        bursts = impacts.find_bursts(a, fs)
+        impact_times = np.asarray(bursts.wheel_times_s, dtype=float)
+        spd = _passage_speed(
+            a, fs, speed_mps, references, impact_times, bursts.wheel_strength_g, p, flags
+        )
+        if _void_contact(bursts.void_times_s, impact_times, spd.speed_mps, p):
+            flags.append("void_contact_bursts")
+        rec = _reconstruct(a, fs, spd.speed_mps, impact_times, p, beta_prior, flags)
+    except _RejectionError as rejection:
+        return _rejected(
+            recording,
+            p,
+            rejection.reason,
+            peak_acc_g=scr.peak_acc_g,
+            flags=flags,
+            transient_end_s=scr.transient_end_s,
+        )
+    disp = np.asarray(rec.disp_mm, dtype=float)
+    det = _axles_and_bogies(disp, fs, spd.speed_mps, impact_times, bursts.wheel_strength_g, p)
+    ind = _passage_indicators(a, disp, fs, spd.speed_mps, det, p)
+    flags += det.flags + ind.flags
+    if ind.max_disp_mm is not None and ind.max_disp_mm > p.disp_limit_mm:
+        flags.append("max_disp_above_limit")
+    return _ok_result(
+        fs_hz=fs,
+        duration_s=float(acc.size / fs),
+        p=p,
+        flags=flags,
+        spd=spd,
+        rec=rec,
+        det=det,
+        ind=ind,
+        t0_s=t0_s,
+        transient_end_s=scr.transient_end_s,
+        disp_mm=disp,
+    )
+
+
+class _RejectionError(Exception):
+    """A step of :func:`analyse_passage` ruled the passage out (``reason``: the reject reason).
+
+    Raised by the steps, turned into the ``status="rejected"`` result by ``analyse_passage``:
+    a passage never raises out of the pipeline for its data.
+    """
+
+    def __init__(self, reason: str) -> None:
+        super().__init__(reason)
+        self.reason = reason
+
+
+def _analysed_samples(
+    acc_g: np.ndarray, fs_hz: float, scr: screening.Screening, p: ProcessingParams
+) -> tuple[np.ndarray, float]:
+    """The acceleration analysed (g) and its start (s from the first sample).
+
+    Screening's verdict, then the wake-up transient cut. Raises :class:`_RejectionError` when
+    screening rejects the recording or too little is left after the cut.
+    """
     if not scr.accepted:
-        return _rejected(
-            recording,
-            p,
-            scr.reason or "rejected by screening",
-            peak_acc_g=scr.peak_acc_g,
-            flags=flags,
-            transient_end_s=scr.transient_end_s,
-        )
+        raise _RejectionError(scr.reason or "rejected by screening")
     start = int(scr.start_index) if p.cut_transient else 0
-    t0_s = start / fs
-    a = acc[start:]
-    if a.size < fs:  # the reconstruction needs at-rest gaps; 1 s is the file minimum too
-        return _rejected(
-            recording,
-            p,
-            f"too short after the wake-up transient cut: {a.size / fs:.2f} s left",
-            peak_acc_g=scr.peak_acc_g,
-            flags=flags,
-            transient_end_s=scr.transient_end_s,
+    a = acc_g[start:]
+    if a.size < fs_hz:  # the reconstruction needs at-rest gaps; 1 s is the file minimum too
+        raise _RejectionError(
+            f"too short after the wake-up transient cut: {a.size / fs_hz:.2f} s left"
         )
+    return a, start / fs_hz
 
-    # Impacts once: they mark the axles for the robust at-rest mask and for axles.py. Bursts
-    # of a voided sleeper closing its gap are set apart (their energy is below 300 Hz).
-    bursts = impacts.find_bursts(a, fs)
-    impact_times = np.asarray(bursts.wheel_times_s, dtype=float)
-    impact_strength = bursts.wheel_strength_g
 
-    # Speed: given > identified > estimated. A given speed that is no speed is ignored.
-    if speed_mps is not None and not (np.isfinite(speed_mps) and speed_mps > 0):
-        flags.append(f"given_speed_invalid: {speed_mps!r}")
-        speed_mps = None
-    ident = None
+@dataclass(frozen=True)
+class _PassageSpeed:
+    """The train speed used for the passage and where it comes from.
+
+    Attributes
+    ----------
+    speed_mps : float
+        Speed, m/s.
+    source : SpeedSource
+        ``"given"``, ``"identified"`` or ``"estimated"``.
+    uncertainty_mps : float or None
+        Uncertainty, m/s (None for a given speed).
+    identification : Any
+        The identification result (train type, similarities), or None without references or
+        when identification failed.
+    """
+
+    speed_mps: float
     source: SpeedSource
+    uncertainty_mps: float | None
+    identification: Any
+
+
+def _passage_speed(
+    a: np.ndarray,
+    fs_hz: float,
+    speed_mps: float | None,
+    references: Any,
+    impact_times_s: np.ndarray,
+    impact_strength: np.ndarray,
+    p: ProcessingParams,
+    flags: list[str],
+) -> _PassageSpeed:
+    """Speed: given > identified against the references > estimated from the recording.
+
+    Appends the speed flags to ``flags``. Raises :class:`_RejectionError` when the speed has
+    to be estimated and cannot be.
+    """
+    speed_mps = _valid_given_speed(speed_mps, flags)
+    ident = _identification(a, fs_hz, references, flags)
     uncertainty: float | None = None
-    if references is not None:
-        try:
-            ident = _identify(a, fs, references)
-        except (ValueError, FloatingPointError) as err:
-            # Identification is an aid: without it the passage is still analysed.
-            flags.append(f"identification_failed: {' '.join(str(err).split())}")
+    source: SpeedSource
     if speed_mps is not None:
         v, source = float(speed_mps), "given"
     elif ident is not None and ident.train_type is not None and ident.speed_mps is not None:
         v, source = float(ident.speed_mps), "identified"
         uncertainty = p.identified_speed_rel_uncertainty * v
     else:
-        try:
-            est = speed.estimate_speed(a, fs, impact_times_s=impact_times)
-        except (ValueError, FloatingPointError) as err:
-            est, why = None, str(err)
-        else:
-            why = "no estimate"
-        if est is None or not np.isfinite(est.speed_mps) or est.speed_mps <= 0:
-            return _rejected(
-                recording,
-                p,
-                f"speed unknown: {why}",
-                peak_acc_g=scr.peak_acc_g,
-                flags=flags,
-                transient_end_s=scr.transient_end_s,
-            )
-        lo, hi = p.speed_retry_range_mps
-        if not lo <= est.speed_mps <= hi and impact_times.size >= 4:
-            # Secondary bursts (a wheel hitting wing rail and nose, a void closing) make the
-            # shortest recurring impact interval intra-wheel: speeds of 100-180 m/s. Retry
-            # on the main impacts only.
-            alt = _speed_from_main_impacts(impact_times, impact_strength, p)
-            if alt is not None and lo <= alt.speed_mps <= hi:
-                est = alt
-                flags.append("speed_from_main_impacts")
-            else:
-                # Still intra-wheel: only intervals a plausible speed can give are wheelbases.
-                alt = speed.speed_from_impacts(impact_times, max_speed_mps=hi)
-                if alt.method != "fallback_default" and lo <= alt.speed_mps <= hi:
-                    est = alt
-                    flags.append("speed_from_plausible_intervals")
+        est = _estimated_speed(a, fs_hz, impact_times_s, impact_strength, p, flags)
         v, source = float(est.speed_mps), "estimated"
         uncertainty = float(est.uncertainty_mps)
         flags.append(f"speed_method:{est.method}")
@@ -310,74 +358,188 @@ def analyse_passage(
         flags.append("speed_implausible")
     if uncertainty is not None and uncertainty > p.max_speed_rel_uncertainty * v:
         flags.append("speed_uncertain")
+    return _PassageSpeed(v, source, uncertainty, ident)
 
-    hanging = _void_contact(bursts.void_times_s, impact_times, v, p)
-    if hanging:
-        flags.append("void_contact_bursts")
+
+def _valid_given_speed(speed_mps: float | None, flags: list[str]) -> float | None:
+    """The given speed, m/s, or None; a given speed that is no speed is ignored and flagged."""
+    if speed_mps is not None and not (np.isfinite(speed_mps) and speed_mps > 0):
+        flags.append(f"given_speed_invalid: {speed_mps!r}")
+        return None
+    return speed_mps
+
+
+def _identification(a: np.ndarray, fs_hz: float, references: Any, flags: list[str]) -> Any:
+    """Train identification against ``references`` (None without them or when it fails)."""
+    if references is None:
+        return None
+    try:
+        return _identify(a, fs_hz, references)
+    except (ValueError, FloatingPointError) as err:
+        # Identification is an aid: without it the passage is still analysed.
+        flags.append(f"identification_failed: {' '.join(str(err).split())}")
+        return None
+
+
+def _estimated_speed(
+    a: np.ndarray,
+    fs_hz: float,
+    impact_times_s: np.ndarray,
+    impact_strength: np.ndarray,
+    p: ProcessingParams,
+    flags: list[str],
+) -> speed.SpeedEstimate:
+    """Reference-free speed estimate, retried when outside the usual speeds at a crossing.
+
+    Raises :class:`_RejectionError` (``"speed unknown: ..."``) without a positive estimate.
+    """
+    try:
+        est = speed.estimate_speed(a, fs_hz, impact_times_s=impact_times_s)
+    except (ValueError, FloatingPointError) as err:
+        est, why = None, str(err)
+    else:
+        why = "no estimate"
+    if est is None or not np.isfinite(est.speed_mps) or est.speed_mps <= 0:
+        raise _RejectionError(f"speed unknown: {why}")
+    lo, hi = p.speed_retry_range_mps
+    if not lo <= est.speed_mps <= hi and impact_times_s.size >= 4:
+        est = _retried_speed(est, impact_times_s, impact_strength, p, flags)
+    return est
+
+
+def _retried_speed(
+    est: speed.SpeedEstimate,
+    impact_times_s: np.ndarray,
+    impact_strength: np.ndarray,
+    p: ProcessingParams,
+    flags: list[str],
+) -> speed.SpeedEstimate:
+    """Retry of an estimate outside ``p.speed_retry_range_mps``: main impacts, then intervals.
+
+    Secondary bursts (a wheel hitting wing rail and nose, a void closing) make the shortest
+    recurring impact interval intra-wheel: speeds of 100-180 m/s. Retry on the main impacts
+    only; if still outside, on the intervals a plausible speed can give (wheelbases). The
+    first retry inside the range replaces ``est`` and is flagged.
+    """
+    lo, hi = p.speed_retry_range_mps
+    alt = _speed_from_main_impacts(impact_times_s, impact_strength, p)
+    if alt is not None and lo <= alt.speed_mps <= hi:
+        flags.append("speed_from_main_impacts")
+        return alt
+    alt = speed.speed_from_impacts(impact_times_s, max_speed_mps=hi)
+    if alt.method != "fallback_default" and lo <= alt.speed_mps <= hi:
+        flags.append("speed_from_plausible_intervals")
+        return alt
+    return est
+
+
+def _reconstruct(
+    a: np.ndarray,
+    fs_hz: float,
+    speed_mps: float,
+    impact_times_s: np.ndarray,
+    p: ProcessingParams,
+    beta_prior: tuple[float, float] | None,
+    flags: list[str],
+) -> reconstruction.Reconstruction:
+    """Sleeper displacement reconstruction with the pipeline's parameters, and its flags.
+
+    Raises :class:`_RejectionError` (``"processing failed: ..."``) when it fails on the data.
+    """
     try:
         rec = reconstruction.reconstruct_displacement(
             a,
-            fs,
-            v,
+            fs_hz,
+            speed_mps,
             method=p.method,
-            axle_times_s=impact_times,
+            axle_times_s=impact_times_s,
             uncertain_above=p.max_disp_rel_uncertainty,
             basin_beta_prior=beta_prior,
         )
     except (ValueError, FloatingPointError, np.linalg.LinAlgError) as err:
-        return _rejected(
-            recording,
-            p,
-            f"processing failed: {err}",
-            peak_acc_g=scr.peak_acc_g,
-            flags=flags,
-            transient_end_s=scr.transient_end_s,
-        )
-    disp = np.asarray(rec.disp_mm, dtype=float)
+        raise _RejectionError(f"processing failed: {err}") from err
     if rec.params.get("uncertain"):
         flags.append("displacement_uncertain")
     if rec.params.get("lead_in_zeroed_s", 0.0) > 0.0:
         # Wake-up remains the screening left before the first axle, zeroed by the
         # reconstruction (its at-rest lead-in was many times louder than the noise floor).
         flags.append("lead_in_zeroed")
-    det = find_axles_and_bogies(
-        disp,
-        fs,
-        v,
-        impact_times_s=impact_times,
+    return rec
+
+
+def _axles_and_bogies(
+    disp_mm: np.ndarray,
+    fs_hz: float,
+    speed_mps: float,
+    impact_times_s: np.ndarray,
+    impact_strength: np.ndarray,
+    p: ProcessingParams,
+) -> AxleDetection:
+    """Axles and bogies from the wheel impacts and the displacement (mm), pipeline parameters."""
+    return find_axles_and_bogies(
+        disp_mm,
+        fs_hz,
+        speed_mps,
+        impact_times_s=impact_times_s,
         impact_strength=impact_strength,
         wheelbase_range_m=p.wheelbase_range_m,
         merge_m=p.impact_merge_m,
         min_load_fraction=p.min_load_fraction,
         axle_window_m=p.axle_window_m,
     )
-    ind = compute_indicators(
+
+
+def _passage_indicators(
+    a: np.ndarray,
+    disp_mm: np.ndarray,
+    fs_hz: float,
+    speed_mps: float,
+    det: AxleDetection,
+    p: ProcessingParams,
+) -> Indicators:
+    """The passage's indicators (acceleration in g, displacement in mm), pipeline parameters."""
+    return compute_indicators(
         a,
-        disp,
-        fs,
-        v,
+        disp_mm,
+        fs_hz,
+        speed_mps,
         det,
         band_wavelengths_m=p.band_wavelengths_m,
         long_wave_m=p.long_wave_m,
         quasi_static_m=p.quasi_static_m,
         grid_m=p.grid_m(),
     )
-    flags += det.flags + ind.flags
-    if ind.max_disp_mm is not None and ind.max_disp_mm > p.disp_limit_mm:
-        flags.append("max_disp_above_limit")
 
+
+def _ok_result(
+    *,
+    fs_hz: float,
+    duration_s: float,
+    p: ProcessingParams,
+    flags: list[str],
+    spd: _PassageSpeed,
+    rec: reconstruction.Reconstruction,
+    det: AxleDetection,
+    ind: Indicators,
+    t0_s: float,
+    transient_end_s: float | None,
+    disp_mm: np.ndarray,
+) -> PassageResult:
+    """The ``status="ok"`` result; axle and bogie times shifted by ``t0_s`` (the cut, s) onto
+    the recording's time base."""
+    ident = spd.identification
     return PassageResult(
         status="ok",
         reject_reason=None,
-        fs_hz=fs,
-        duration_s=float(acc.size / fs),
+        fs_hz=fs_hz,
+        duration_s=duration_s,
         peak_acc_g=ind.peak_acc_g,
         algorithm_version=ALGORITHM_VERSION,
         params={**p.as_dict(), **_basin_params(rec.params)},
         flags=flags,
-        speed_mps=v,
-        speed_source=source,
-        speed_uncertainty_mps=uncertainty,
+        speed_mps=spd.speed_mps,
+        speed_source=spd.source,
+        speed_uncertainty_mps=spd.uncertainty_mps,
         train_type=getattr(ident, "train_type", None),
         train_subtype=getattr(ident, "train_subtype", None),
         similarity=_opt_float(getattr(ident, "similarity", None)),
@@ -398,9 +560,9 @@ def analyse_passage(
         band_rms_mm=ind.band_rms_mm,
         long_wave_energy_share=ind.long_wave_energy_share,
         quasi_static_max_disp_mm=ind.quasi_static_max_disp_mm,
-        transient_end_s=scr.transient_end_s,
+        transient_end_s=transient_end_s,
         last_bogie_signature_mm=ind.last_bogie_signature_mm,
-        displacement_mm=disp,
+        displacement_mm=disp_mm,
         band_disp_mm=ind.band_disp_mm,
         at_rest=None if rec.at_rest is None else np.asarray(rec.at_rest, dtype=bool),
     )
