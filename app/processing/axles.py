@@ -426,86 +426,47 @@ def find_axles_and_bogies(
     lag_s = 0.0
     n = disp_mm.size
     duration_s = n / fs_hz
-    events = (
-        np.empty(0) if impact_times_s is None else np.asarray(impact_times_s, dtype=float).ravel()
-    )
-    inside = (events >= 0) & (events < duration_s)
-    strength = None
-    if impact_strength is not None:
-        strength = np.asarray(impact_strength, dtype=float).ravel()[inside]
-    events = events[inside]
+    events, strength = _impacts_in_recording(impact_times_s, impact_strength, duration_s)
     if strength is not None and events.size:
-        kept = drop_weak_bursts(events, strength, speed_mps)
-        if kept.size < events.size:
-            flags.append("weak_bursts_dropped")
-        strength = strength[np.isin(events, kept)]
-        events = events[np.isin(events, kept)]
+        events, strength = _without_weak_bursts(events, strength, speed_mps, flags)
     if events.size:
         method = "impacts"
         raw_events = events
-        merged = merge_impacts(events, speed_mps, merge_m)
-        if strength is not None:
-            # A wheel event is its strongest burst: time and strength.
-            order = np.argsort(events)
-            ev_sorted, st_sorted = events[order], strength[order]
-            cluster = np.searchsorted(merged, ev_sorted, side="right") - 1
-            best = [np.flatnonzero(cluster == i)[np.argmax(st_sorted[cluster == i])]
-                    for i in range(merged.size)]  # fmt: skip
-            merged, strength = ev_sorted[best], st_sorted[best]
-        events = merged
+        events, strength = _wheel_events(events, strength, speed_mps, merge_m)
         # Impacts in pairs at a plausible wheelbase are wheels of a bogie. A lone impact (noise
         # in an unloaded gap, or an axle whose partner is outside the recording) counts only
         # if the sleeper is loaded under it.
-        in_pair = np.zeros(events.size, dtype=bool)
-        for g in pair_bogies(events, speed_mps, wheelbase_range_m):
-            in_pair[list(g)] = True
-        _, wide_d = axle_maxima(
-            disp_mm, fs_hz, speed_mps, events, window_m=lag_search_m, spacing_fraction=0.45
+        in_pair = _in_bogie_pair(events, speed_mps, wheelbase_range_m)
+        loaded = _loaded_events(
+            events, in_pair, disp_mm, fs_hz, speed_mps, min_load_fraction, lag_search_m
         )
-        ref_d = wide_d[in_pair] if np.any(in_pair) else wide_d
-        ref = float(np.percentile(ref_d, 90)) if ref_d.size else 0.0
-        loaded = in_pair | (wide_d >= min_load_fraction * ref) if ref > 0 else in_pair
         if strength is not None and np.any(in_pair):
-            # A lone wheel at the recording's edge whose partner would be outside it (e.g. cut
-            # with the wake-up transient) counts if it hits like the paired wheels and the
-            # train follows within one car's axle gap. The displacement is least reliable at
-            # the edges, so there this rule replaces the load test.
-            reach_s = wheelbase_range_m[1] / speed_mps
-            at_edge = (events < reach_s) | (events > duration_s - reach_s)
-            gaps = np.abs(events[:, None] - events[None, :])
-            np.fill_diagonal(gaps, np.inf)
-            in_train = gaps.min(axis=1) <= max_axle_gap_m / speed_mps
-            strong = strength >= strong_fraction * float(np.median(strength[in_pair]))
-            # ... but not within the first/last ms: the impact detector's high-pass rings
-            # there when a recording starts or ends loaded.
-            clear = (events >= edge_guard_s) & (events <= duration_s - edge_guard_s)
-            edge_ok = strong & in_train & clear
-            loaded = np.where(at_edge & ~in_pair, edge_ok, loaded)
+            loaded = _with_lone_edge_wheels(
+                loaded,
+                events,
+                strength,
+                in_pair,
+                speed_mps,
+                duration_s,
+                wheelbase_range_m,
+                strong_fraction=strong_fraction,
+                max_axle_gap_m=max_axle_gap_m,
+                edge_guard_s=edge_guard_s,
+            )
         if np.any(~loaded):
             flags.append("impacts_without_load")
         events = events[loaded]
         if events.size:
             lag_s = impact_lag(disp_mm, fs_hz, speed_mps, events, lag_search_m)
-        centres = events + lag_s
-        # Several bursts per wheel (voided sleepers) leave many axles without a partner: then
-        # choose one burst per wheel by a common lag (comb_select) if that pairs better.
-        n_paired = sum(len(g) for g in pair_bogies(centres, speed_mps, wheelbase_range_m))
-        if centres.size - n_paired > max(1, 0.1 * centres.size):
-            alt, alt_lag = comb_select(raw_events, disp_mm, fs_hz, speed_mps, wheelbase_range_m)
-            alt_paired = sum(len(g) for g in pair_bogies(alt, speed_mps, wheelbase_range_m))
-            if alt.size - alt_paired < centres.size - n_paired and alt_paired >= 0.8 * n_paired:
-                centres, lag_s = alt, alt_lag
-                flags.append("several_bursts_per_wheel")
+        centres, lag_s = _one_burst_per_wheel(
+            events + lag_s, lag_s, raw_events, disp_mm, fs_hz, speed_mps, wheelbase_range_m, flags
+        )
     else:
         method = "displacement"
         flags.append("axles_from_displacement")
         centres = _axles_from_displacement(disp_mm, fs_hz, speed_mps, wheelbase_range_m)
 
-    centres = np.sort(np.clip(centres, 0.0, (n - 1) / fs_hz))
-    # Two events closer than the merge distance after the lag shift are one wheel.
-    if centres.size > 1:
-        distinct = np.concatenate([[True], np.diff(centres) > merge_m / speed_mps])
-        centres = centres[distinct]
+    centres = _distinct_centres(centres, n, fs_hz, speed_mps, merge_m)
     _, axle_d = axle_maxima(disp_mm, fs_hz, speed_mps, centres, window_m=axle_window_m)
     # The axle's time is its passage over the sensor (lagged impact), not the argmax: under a
     # short bogie on soft support the two basins merge and the argmax sits between the axles.
@@ -513,23 +474,8 @@ def find_axles_and_bogies(
 
     groups = pair_bogies(axle_t, speed_mps, wheelbase_range_m)
     bogie_t = np.array([float(np.mean(axle_t[list(g)])) for g in groups])
-    # Bogie maximum: its axles' maxima and everything between its first and last axle.
-    bogie_d = np.array(
-        [
-            max(
-                float(np.max(axle_d[list(g)])),
-                float(np.max(disp_mm[int(axle_t[g[0]] * fs_hz) : int(axle_t[g[-1]] * fs_hz) + 1])),
-            )
-            for g in groups
-        ]
-    )
-    paired = sum(len(g) for g in groups)
-    if axle_t.size == 0:
-        flags.append("no_axles")
-    elif not groups:
-        flags.append("no_bogies")
-    elif paired < axle_t.size:
-        flags.append("unpaired_axles")
+    bogie_d = _bogie_maxima(disp_mm, fs_hz, axle_t, axle_d, groups)
+    flags += _pairing_flags(axle_t.size, groups)
     return AxleDetection(
         axle_times_s=axle_t,
         axle_disp_mm=axle_d,
@@ -541,3 +487,181 @@ def find_axles_and_bogies(
         impact_lag_s=lag_s,
         flags=flags,
     )
+
+
+def _impacts_in_recording(
+    impact_times_s: np.ndarray | None, impact_strength: np.ndarray | None, duration_s: float
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """The impacts inside the recording ``[0, duration_s)``: times (s) and strengths (or None)."""
+    events = (
+        np.empty(0) if impact_times_s is None else np.asarray(impact_times_s, dtype=float).ravel()
+    )
+    inside = (events >= 0) & (events < duration_s)
+    strength = None
+    if impact_strength is not None:
+        strength = np.asarray(impact_strength, dtype=float).ravel()[inside]
+    return events[inside], strength
+
+
+def _without_weak_bursts(
+    events_s: np.ndarray, strength: np.ndarray, speed_mps: float, flags: list[str]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Step 1: the impacts (s) and strengths left after :func:`drop_weak_bursts` (flagged)."""
+    kept = drop_weak_bursts(events_s, strength, speed_mps)
+    if kept.size < events_s.size:
+        flags.append("weak_bursts_dropped")
+    return events_s[np.isin(events_s, kept)], strength[np.isin(events_s, kept)]
+
+
+def _wheel_events(
+    events_s: np.ndarray, strength: np.ndarray | None, speed_mps: float, merge_m: float
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """Step 2: one event per wheel from impacts closer than ``merge_m`` of travel.
+
+    Without strengths the first impact of each wheel is kept (:func:`merge_impacts`); with
+    them the strongest, whose time (s) and strength are returned.
+    """
+    merged = merge_impacts(events_s, speed_mps, merge_m)
+    if strength is None:
+        return merged, None
+    # A wheel event is its strongest burst: time and strength.
+    order = np.argsort(events_s)
+    ev_sorted, st_sorted = events_s[order], strength[order]
+    cluster = np.searchsorted(merged, ev_sorted, side="right") - 1
+    best = [np.flatnonzero(cluster == i)[np.argmax(st_sorted[cluster == i])]
+            for i in range(merged.size)]  # fmt: skip
+    return ev_sorted[best], st_sorted[best]
+
+
+def _in_bogie_pair(
+    events_s: np.ndarray, speed_mps: float, wheelbase_range_m: tuple[float, float]
+) -> np.ndarray:
+    """Step 3: which wheel events pair with a neighbour at a plausible wheelbase (bool mask)."""
+    in_pair = np.zeros(events_s.size, dtype=bool)
+    for g in pair_bogies(events_s, speed_mps, wheelbase_range_m):
+        in_pair[list(g)] = True
+    return in_pair
+
+
+def _loaded_events(
+    events_s: np.ndarray,
+    in_pair: np.ndarray,
+    disp_mm: np.ndarray,
+    fs_hz: float,
+    speed_mps: float,
+    min_load_fraction: float,
+    window_m: float,
+) -> np.ndarray:
+    """Step 3: paired wheel events, and lone ones under which the sleeper is loaded (bool mask).
+
+    Loaded: the displacement maximum within ``window_m`` (m) reaches ``min_load_fraction`` of
+    the 90th percentile of the paired events' maxima (of all events when none is paired).
+    """
+    _, wide_d = axle_maxima(
+        disp_mm, fs_hz, speed_mps, events_s, window_m=window_m, spacing_fraction=0.45
+    )
+    ref_d = wide_d[in_pair] if np.any(in_pair) else wide_d
+    ref = float(np.percentile(ref_d, 90)) if ref_d.size else 0.0
+    return in_pair | (wide_d >= min_load_fraction * ref) if ref > 0 else in_pair
+
+
+def _with_lone_edge_wheels(
+    loaded: np.ndarray,
+    events_s: np.ndarray,
+    strength: np.ndarray,
+    in_pair: np.ndarray,
+    speed_mps: float,
+    duration_s: float,
+    wheelbase_range_m: tuple[float, float],
+    *,
+    strong_fraction: float,
+    max_axle_gap_m: float,
+    edge_guard_s: float,
+) -> np.ndarray:
+    """Step 3 at the recording's edges: ``loaded`` with the lone events there decided anew.
+
+    A lone wheel at the recording's edge whose partner would be outside it (e.g. cut with the
+    wake-up transient) counts if it hits like the paired wheels (``strong_fraction`` of their
+    median strength) and the train follows within one car's axle gap (``max_axle_gap_m``, m),
+    unless it is within ``edge_guard_s`` (s) of the ends. The displacement is least reliable
+    at the edges, so there this rule replaces the load test.
+    """
+    reach_s = wheelbase_range_m[1] / speed_mps
+    at_edge = (events_s < reach_s) | (events_s > duration_s - reach_s)
+    gaps = np.abs(events_s[:, None] - events_s[None, :])
+    np.fill_diagonal(gaps, np.inf)
+    in_train = gaps.min(axis=1) <= max_axle_gap_m / speed_mps
+    strong = strength >= strong_fraction * float(np.median(strength[in_pair]))
+    # ... but not within the first/last ms: the impact detector's high-pass rings there when
+    # a recording starts or ends loaded.
+    clear = (events_s >= edge_guard_s) & (events_s <= duration_s - edge_guard_s)
+    edge_ok = strong & in_train & clear
+    return np.where(at_edge & ~in_pair, edge_ok, loaded)
+
+
+def _one_burst_per_wheel(
+    centres_s: np.ndarray,
+    lag_s: float,
+    raw_events_s: np.ndarray,
+    disp_mm: np.ndarray,
+    fs_hz: float,
+    speed_mps: float,
+    wheelbase_range_m: tuple[float, float],
+    flags: list[str],
+) -> tuple[np.ndarray, float]:
+    """Step 5: the axle centres (s) and lag (s), by :func:`comb_select` if that pairs better.
+
+    Several bursts per wheel (voided sleepers) leave many axles without a partner: then one
+    burst per wheel is chosen among all impacts ``raw_events_s`` by a common lag (flagged).
+    """
+    n_paired = sum(len(g) for g in pair_bogies(centres_s, speed_mps, wheelbase_range_m))
+    if centres_s.size - n_paired > max(1, 0.1 * centres_s.size):
+        alt, alt_lag = comb_select(raw_events_s, disp_mm, fs_hz, speed_mps, wheelbase_range_m)
+        alt_paired = sum(len(g) for g in pair_bogies(alt, speed_mps, wheelbase_range_m))
+        if alt.size - alt_paired < centres_s.size - n_paired and alt_paired >= 0.8 * n_paired:
+            flags.append("several_bursts_per_wheel")
+            return alt, alt_lag
+    return centres_s, lag_s
+
+
+def _distinct_centres(
+    centres_s: np.ndarray, n: int, fs_hz: float, speed_mps: float, merge_m: float
+) -> np.ndarray:
+    """Axle centres (s) sorted, inside the ``n`` samples, one per ``merge_m`` of travel."""
+    centres_s = np.sort(np.clip(centres_s, 0.0, (n - 1) / fs_hz))
+    # Two events closer than the merge distance after the lag shift are one wheel.
+    if centres_s.size > 1:
+        distinct = np.concatenate([[True], np.diff(centres_s) > merge_m / speed_mps])
+        centres_s = centres_s[distinct]
+    return centres_s
+
+
+def _bogie_maxima(
+    disp_mm: np.ndarray,
+    fs_hz: float,
+    axle_times_s: np.ndarray,
+    axle_disp_mm: np.ndarray,
+    groups: list[tuple[int, ...]],
+) -> np.ndarray:
+    """Step 6: maximum displacement of each bogie, mm.
+
+    Its axles' maxima and everything between its first and last axle.
+    """
+    out = []
+    for g in groups:
+        first, last = int(axle_times_s[g[0]] * fs_hz), int(axle_times_s[g[-1]] * fs_hz)
+        between = float(np.max(disp_mm[first : last + 1]))
+        out.append(max(float(np.max(axle_disp_mm[list(g)])), between))
+    return np.array(out)
+
+
+def _pairing_flags(n_axles: int, groups: list[tuple[int, ...]]) -> list[str]:
+    """``"no_axles"``, ``"no_bogies"`` or ``"unpaired_axles"`` (at most one), or none."""
+    paired = sum(len(g) for g in groups)
+    if n_axles == 0:
+        return ["no_axles"]
+    if not groups:
+        return ["no_bogies"]
+    if paired < n_axles:
+        return ["unpaired_axles"]
+    return []
