@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import Any, Literal
@@ -50,7 +51,7 @@ from app.processing.at_rest import (
     quadratic_detrend,
     segments,
 )
-from app.processing.basin import basin_spectrum, fit_basins, shrink_residual
+from app.processing.basin import BasinFit, basin_spectrum, fit_basins, shrink_residual
 
 G0_MPS2 = 9.80665  # standard gravity, m/s^2 per g
 
@@ -1298,6 +1299,684 @@ def _decimation(fs_hz: float, coarse_hz: float, n_fft: int) -> int:
     return min(q, n_fft)
 
 
+# --------------------------------------------------------------------------------------------
+# Steps of reconstruct_displacement
+# --------------------------------------------------------------------------------------------
+
+Score = Callable[[np.ndarray, np.ndarray], np.ndarray]
+Baseline = PaperBaseline | SplineBaseline | _ZeroBaseline
+
+
+def _checked_acceleration(acc_g: np.ndarray, fs_hz: float, speed_mps: float) -> np.ndarray:
+    """Sleeper acceleration as a 1-D float64 array, g; ValueError for invalid arguments."""
+    acc_g = np.asarray(acc_g, dtype=np.float64)
+    if acc_g.ndim != 1 or acc_g.size < 8:
+        raise ValueError("acc_g must be a 1-D array of at least 8 samples")
+    if not (fs_hz > 0 and speed_mps > 0):
+        raise ValueError("fs_hz and speed_mps must be positive")
+    return acc_g
+
+
+@dataclass(frozen=True)
+class _FdiSetup:
+    """FFT length, coarse grid, cut-off range and FFT path of one reconstruction.
+
+    Attributes
+    ----------
+    n : int
+        Samples of the record, T.
+    fs_hz : float
+        Sampling rate, Hz.
+    n_fft : int
+        Zero-padded FFT length N.
+    q : int
+        Decimation of the coarse grid (a power of two dividing N).
+    fs_c : float
+        Rate of the coarse grid, Hz.
+    fmax_hz : float
+        Upper end of the cut-off search, Hz.
+    p_max : int
+        Largest candidate bin (f_p = p fs / N <= fmax).
+    base_cut_hz : float
+        Cut-off of the baseline low-pass (speed / baseline wavelength), Hz.
+    n_bins : int
+        Low bins 0..n_bins-1 that the search needs.
+    use_conv : bool
+        The N-point FDI is evaluated from the length ~2T convolution, not padded transforms.
+    """
+
+    n: int
+    fs_hz: float
+    n_fft: int
+    q: int
+    fs_c: float
+    fmax_hz: float
+    p_max: int
+    base_cut_hz: float
+    n_bins: int
+    use_conv: bool
+
+
+def _fdi_setup(
+    n: int,
+    fs_hz: float,
+    speed_mps: float,
+    fmax_hz: float,
+    *,
+    baseline_wavelength_m: float,
+    coarse_hz: float,
+    max_resolution_hz: float,
+    cutoff_search: Search,
+    cutoff_hz: float | None,
+    fft_path: FftPath,
+) -> _FdiSetup:
+    """FFT length N, coarse grid, candidate bins and FFT path for a record of ``n`` samples.
+
+    Rates in Hz, the baseline wavelength in m, the speed in m/s (see
+    :func:`reconstruct_displacement`). ValueError for an FFT path that cannot serve.
+    """
+    n_fft = fft_length(n, fs_hz, max_resolution_hz)
+    q = _decimation(fs_hz, coarse_hz, n_fft)
+    p_max = max(1, int(np.floor(fmax_hz * n_fft / fs_hz + 1e-9)))
+    # Bins the search needs: the coarse grid's band (N/(2q)), the basin fit and the bias
+    # (<= 15 Hz) and the candidates (<= fmax).
+    n_bins = min(
+        n_fft // 2 + 1,
+        max(n_fft // (2 * q) + 1, int(np.floor(15.0 * n_fft / fs_hz)) + 2, p_max + 2),
+    )
+    return _FdiSetup(
+        n=n,
+        fs_hz=fs_hz,
+        n_fft=n_fft,
+        q=q,
+        fs_c=fs_hz / q,
+        fmax_hz=fmax_hz,
+        p_max=p_max,
+        base_cut_hz=speed_mps / baseline_wavelength_m,
+        n_bins=n_bins,
+        use_conv=_use_conv_path(fft_path, cutoff_search, cutoff_hz, n, n_fft, n_bins),
+    )
+
+
+def _use_conv_path(
+    fft_path: FftPath,
+    cutoff_search: Search,
+    cutoff_hz: float | None,
+    n: int,
+    n_fft: int,
+    n_bins: int,
+) -> bool:
+    """Whether the N-point FDI is evaluated from the length ~2T convolution.
+
+    ``n`` samples, N = ``n_fft``, ``n_bins`` low bins needed, ``cutoff_hz`` in Hz.
+    ValueError for an unknown ``fft_path`` or a convolution path that cannot serve.
+    """
+    if fft_path == "auto":
+        return cutoff_search != "two_stage" and conv_path_pays(n, n_fft, n_bins)
+    if fft_path not in ("padded", "convolution"):
+        raise ValueError(f"unknown fft_path {fft_path!r}")
+    use_conv = fft_path == "convolution"
+    if use_conv and (cutoff_search == "two_stage" and cutoff_hz is None):
+        raise ValueError("the two-stage scan needs the padded N-point spectrum")
+    if use_conv and conv_length(n) > n_fft:
+        raise ValueError("convolution path needs 2T - 1 <= N")
+    return use_conv
+
+
+@dataclass(frozen=True)
+class _AxleRest:
+    """The robust method's axle mask, at-rest noise floor and zeroed lead-in.
+
+    Attributes
+    ----------
+    axle_times_s : ndarray
+        Axle times, s (given or found; may be empty).
+    rest : ndarray of bool, shape (T,), or None
+        At rest outside every axle's basin; None without axles.
+    floor_psd : float
+        At-rest acceleration noise floor, (mm/s^2)^2/Hz (0 without axles).
+    n_zeroed : int
+        Samples of the loud lead-in set to zero (0 when none was).
+    """
+
+    axle_times_s: np.ndarray
+    rest: np.ndarray | None
+    floor_psd: float
+    n_zeroed: int
+
+
+def _axle_rest(
+    acc_g: np.ndarray,
+    fs_hz: float,
+    speed_mps: float,
+    axle_times_s: np.ndarray | None,
+    basin_half_length_m: float,
+    zero_loud_lead_in: bool,
+) -> tuple[_AxleRest, np.ndarray]:
+    """Axle mask and noise floor, and the acceleration with a loud lead-in zeroed, g.
+
+    Axle times in s (None: :func:`find_wheel_impacts`), speed in m/s, half-length in m.
+    Done before any transform, so that a loud at-rest lead-in (wake-up remains: ringing, hiss
+    and a decaying offset that the double integration turns into metres) is zeroed before the
+    spectrum is taken.
+    """
+    if axle_times_s is None:
+        from app.processing.impacts import find_wheel_impacts
+
+        axle_times_s = find_wheel_impacts(acc_g, fs_hz)
+    axle_times_s = np.asarray(axle_times_s, dtype=np.float64)
+    if not axle_times_s.size:
+        return _AxleRest(axle_times_s, None, 0.0, 0), acc_g
+    rest = axle_at_rest_mask(
+        acc_g.size, fs_hz, speed_mps, axle_times_s, basin_half_length_m=basin_half_length_m
+    )
+    floor_psd, n_zeroed = _rest_noise_floor(acc_g, fs_hz, rest)
+    if n_zeroed and zero_loud_lead_in:
+        acc_g = _zero_lead_in(acc_g, fs_hz, n_zeroed)
+    else:
+        n_zeroed = 0
+    return _AxleRest(axle_times_s, rest, floor_psd, n_zeroed), acc_g
+
+
+def _search_spectrum(
+    acc_g: np.ndarray, setup: _FdiSetup
+) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """Displacement spectrum for the search, and the convolution path's pieces.
+
+    Returns
+    -------
+    spec : ndarray, complex
+        Displacement bins, mm (unnormalised FFT): 0..n_bins-1 on the convolution path, else
+        all N//2+1 (:func:`displacement_spectrum`).
+    a_det : ndarray or None
+        Detrended acceleration, g (convolution path only).
+    spec_conv : ndarray or None
+        Its length-L spectrum (convolution path only), reused by :func:`full_band_conv`.
+    """
+    if not setup.use_conv:
+        return displacement_spectrum(acc_g, setup.fs_hz, setup.n_fft), None, None
+    a_det = quadratic_detrend(acc_g)
+    # The length-L spectrum of the convolution serves the low bins too (and is reused by
+    # full_band_conv after the search); the chirp-z transform for the rare (L, N) pairs
+    # with too many fractional offsets.
+    n_conv = conv_length(setup.n)
+    spec_conv = sfft.rfft(a_det, n=n_conv, workers=1)
+    spec = low_bins_from_conv_spectrum(spec_conv, n_conv, setup.n_fft, setup.n_bins)
+    if spec is None:
+        spec = low_bins(a_det, setup.n_fft, setup.n_bins)
+    spec *= _fdi_factor(setup.n_fft, setup.fs_hz, setup.n_bins)
+    return spec, a_det, spec_conv
+
+
+def _base_params(method: str, cutoff_search: str, setup: _FdiSetup) -> dict[str, Any]:
+    """The ``params`` every result has: method, search, FFT and coarse grid (Hz, bins)."""
+    return {
+        "method": method,
+        "cutoff_search": cutoff_search,
+        "fmax_hz": setup.fmax_hz,
+        "n_fft": setup.n_fft,
+        "bin_hz": setup.fs_hz / setup.n_fft,
+        "decimation": setup.q,
+        "baseline_cutoff_hz": setup.base_cut_hz,
+        "fft_path": "convolution" if setup.use_conv else "padded",
+    }
+
+
+@dataclass(frozen=True)
+class _BasinRestoration:
+    """Fitted Winkler basins and what they add to the robust criterion.
+
+    Attributes
+    ----------
+    fit : BasinFit
+        The fitted basins (:func:`.basin.fit_basins`).
+    axle_times_s : ndarray
+        Axle times the basins belong to, s.
+    model_all : ndarray, complex
+        Model displacement spectrum of bins 0..k_model (k_model >= 15 Hz and fmax, up to
+        ``shrink_fmax_hz``), mm (unnormalised FFT).
+    bias_k : ndarray, shape (p_max,)
+        Expected mean-square error added by restoring each bin 1..p_max, mm^2.
+    tail_k : ndarray, shape (p_max + 1,)
+        Integrated noise left above f_p for p = 0..p_max, mm^2.
+    noise_psd : float
+        At-rest acceleration noise PSD, (mm/s^2)^2/Hz.
+    """
+
+    fit: BasinFit
+    axle_times_s: np.ndarray
+    model_all: np.ndarray
+    bias_k: np.ndarray
+    tail_k: np.ndarray
+    noise_psd: float
+
+
+def _restore_basins(
+    spec: np.ndarray,
+    acc_g: np.ndarray,
+    rest: np.ndarray,
+    setup: _FdiSetup,
+    axles: _AxleRest,
+    params: dict[str, Any],
+    *,
+    speed_mps: float,
+    basin_band_hz: tuple[float, float] | None,
+    basin_gls: bool,
+    basin_beta_prior: tuple[float, float] | None,
+    basin_delta_prior: tuple[float, float] | None,
+    shrink_fmax_hz: float,
+    uncertain_above: float,
+) -> _BasinRestoration:
+    """Fit the basins, their model spectrum and the restoration bias (robust method).
+
+    ``spec[0]`` (the DC the integration cannot see) is set to the model's, in place; the fit's
+    figures and the relative uncertainty go into ``params``. Options as in
+    :func:`reconstruct_displacement` (Hz, m/s, the priors' units).
+    """
+    fs_hz, n_fft, p_max = setup.fs_hz, setup.n_fft, setup.p_max
+    if basin_band_hz is None:
+        scale = max(1.0, speed_mps / 40.0)
+        basin_band_hz = (3.0 * scale, 15.0 * scale)
+    noise_psd = axles.floor_psd
+    fit = fit_basins(
+        spec,
+        n_fft,
+        fs_hz,
+        speed_mps,
+        axles.axle_times_s,
+        band_hz=basin_band_hz,
+        noise_psd=noise_psd if basin_gls else 0.0,
+        n_samples=setup.n,
+        beta_prior=basin_beta_prior,
+        delta_prior=basin_delta_prior,
+    )
+    k15 = max(p_max, int(np.floor(15.0 * n_fft / fs_hz)))
+    # One model spectrum for the bias (bins 0..k15) and, after the search, the
+    # Wiener-type estimate (bins p_opt+1..k_hi <= shrink_fmax_hz): sliced, not redone.
+    k_model = max(k15, min(spec.size - 1, int(np.floor(shrink_fmax_hz * n_fft / fs_hz))))
+    model_all = basin_spectrum(
+        fit, np.arange(k_model + 1), n_fft, fs_hz, speed_mps, axles.axle_times_s
+    )
+    model = model_all[: k15 + 1]
+    bias_k, tail_k, rho, noise_psd = _restoration_bias(
+        spec, model, n_fft, setup.n, fs_hz, acc_g, rest, p_max, psd=noise_psd
+    )
+    spec[0] = model[0]  # the DC the integration cannot see
+    params.update(
+        _restoration_params(
+            fit, basin_band_hz, rho, noise_psd, basin_beta_prior, basin_delta_prior, uncertain_above
+        )
+    )
+    return _BasinRestoration(fit, axles.axle_times_s, model_all, bias_k, tail_k, noise_psd)
+
+
+def _restoration_params(
+    fit: BasinFit,
+    basin_band_hz: tuple[float, float],
+    rho: float,
+    noise_psd: float,
+    basin_beta_prior: tuple[float, float] | None,
+    basin_delta_prior: tuple[float, float] | None,
+    uncertain_above: float,
+) -> dict[str, Any]:
+    """The ``params`` of the basin restoration: fit (1/m, m), band (Hz), PSD, uncertainty.
+
+    ``rho`` is the relative model misfit of :func:`_restoration_bias`, ``noise_psd`` in
+    (mm/s^2)^2/Hz.
+    """
+    out: dict[str, Any] = dict(
+        restoration="winkler_basins",
+        basin_beta_per_m=fit.beta_per_m,
+        basin_delta_m=fit.delta_m,
+        basin_residual=fit.residual,
+        basin_band_hz=list(basin_band_hz),
+        basin_relative_error=rho,
+        basin_amplitude_rel_std=fit.amplitude_rel_std,
+        basin_beta_std_per_m=fit.beta_std_per_m,
+        basin_beta_own_per_m=fit.beta_own_per_m,
+        basin_delta_std_m=fit.delta_std_m,
+        basin_delta_own_m=fit.delta_own_m,
+        noise_psd_mm2_s4_hz=noise_psd,
+    )
+    if basin_beta_prior is not None:
+        out["basin_beta_prior"] = [float(x) for x in basin_beta_prior]
+    if basin_delta_prior is not None:
+        out["basin_delta_prior"] = [float(x) for x in basin_delta_prior]
+    # Per-passage relative uncertainty of the restored basins: noise propagated
+    # through the fit, combined with the measured model misfit (both relative to the
+    # basin amplitude). A screening aid, see docs/reconstruction.md for how well it
+    # ranks the actual errors.
+    unc = float(np.hypot(fit.amplitude_rel_std, np.sqrt(rho)))
+    out.update(disp_rel_uncertainty=unc, uncertain=bool(not unc <= uncertain_above))
+    return out
+
+
+@dataclass(frozen=True)
+class _Criterion:
+    """Mask, baselines and score of one method's cut-off criterion.
+
+    Attributes
+    ----------
+    rest : ndarray of bool, shape (T,)
+        At-rest samples (the result's ``at_rest``).
+    final_op : PaperBaseline | SplineBaseline | _ZeroBaseline
+        Baseline subtracted from the result (on the coarse grid).
+    crit_op : PaperBaseline | SplineBaseline | _ZeroBaseline
+        Baseline inside the criterion (the robust one without the held-out samples).
+    score : callable
+        (d_bd (K, Tc), bins (K,)) -> criterion (K,), lower is better (Eq. 11, or mm^2).
+    lower_bound : ndarray, shape (p_max,), or None
+        A floating-point lower bound of every bin's score, with which the search skips the
+        bins that cannot win (robust; Eq. 11 has no useful one).
+    low_spec : ndarray, complex, shape (p_max,), or None
+        Model bins that replace the removed bins 1..p, mm (None: brick-wall high-pass).
+    restoration : _BasinRestoration or None
+        The fitted basins (robust with restoration), for the Wiener-type step.
+    """
+
+    rest: np.ndarray
+    final_op: Baseline
+    crit_op: Baseline
+    score: Score
+    lower_bound: np.ndarray | None
+    low_spec: np.ndarray | None
+    restoration: _BasinRestoration | None
+
+
+def _paper_criterion(
+    acc_g: np.ndarray, speed_mps: float, setup: _FdiSetup, params: dict[str, Any]
+) -> _Criterion:
+    """Paper method: 2 m envelope mask, PLI + 10 m low-pass baseline, Eq. 11 (speed, m/s)."""
+    rest = paper_at_rest_mask(acc_g, setup.fs_hz, speed_mps)
+    final_op = PaperBaseline(rest[:: setup.q], setup.fs_c, setup.base_cut_hz)
+    q = setup.q
+    params.update(mask="envelope_2m_2pct", baseline="pli_lowpass", criterion="eq11")
+    return _Criterion(
+        rest=rest,
+        final_op=final_op,
+        crit_op=final_op,
+        score=lambda d, ps: eq11_objective(d, q),
+        lower_bound=None,
+        low_spec=None,
+        restoration=None,
+    )
+
+
+def _robust_rest_mask(
+    acc_g: np.ndarray,
+    fs_hz: float,
+    speed_mps: float,
+    axles: _AxleRest,
+    params: dict[str, Any],
+) -> np.ndarray:
+    """At-rest samples of the robust method: the axle mask, or without axles the envelope mask.
+
+    Rate in Hz, speed in m/s; the choice (and the zeroed lead-in, s) goes into ``params``.
+    """
+    if axles.rest is not None:
+        params["mask"] = "axles"
+        params["lead_in_zeroed_s"] = axles.n_zeroed / fs_hz
+        return axles.rest
+    rest = paper_at_rest_mask(acc_g, fs_hz, speed_mps)
+    params["mask"] = "envelope_2m_2pct (no impacts found)"
+    return rest
+
+
+def _heldout_rest(
+    rest_c: np.ndarray, fs_c: float, q: int, n_zeroed: int
+) -> tuple[np.ndarray, float]:
+    """Held-out at-rest coarse samples of the robust criterion, and the gap they mimic, s.
+
+    The gap is the median loaded segment on the coarse grid (rate ``fs_c``, Hz; 0.3 s
+    without one), clipped to 0.05-1 s; the ``n_zeroed`` zeroed lead-in samples (full rate,
+    decimation ``q``) are never held out.
+    """
+    loaded = segments(~rest_c)
+    gap_s = float(np.median(loaded[:, 1] - loaded[:, 0])) / fs_c if loaded.size else 0.3
+    gap_s = float(np.clip(gap_s, 0.05, 1.0))
+    held = heldout_mask(rest_c, fs_c, gap_s, pin_s=max(0.05, 0.5 * gap_s))
+    held[: -(-n_zeroed // q)] = False  # zeroed samples tell nothing about the wander
+    return held, gap_s
+
+
+def _robust_score(
+    bias_k: np.ndarray,
+    tail_k: np.ndarray,
+    held: np.ndarray,
+    rest_c: np.ndarray,
+    final_op: Baseline,
+    setup: _FdiSetup,
+    pin_baseline: bool,
+) -> tuple[Baseline, Score, np.ndarray, str]:
+    """Criterion baseline, score (mm^2), the score's lower bound and the criterion's name.
+
+    ``bias_k`` and ``tail_k`` as in :class:`_BasinRestoration` (zeros without restoration),
+    ``held`` the held-out coarse samples of the at-rest ``rest_c``.
+    """
+    # Criterion: expected mean-square error of the result, in mm^2:
+    #   measured residual on held-out at-rest pieces (what the pins leave)
+    # + restoration bias of the bins 1..p (basin misfit, see _restoration_bias)
+    # + integrated noise left above f_p (at-rest noise PSD / omega^4, unpinned).
+    bias = np.concatenate([[0.0], np.cumsum(bias_k)])
+    tail = tail_k
+    # The score minus its held-out term (>= 0): a floating-point lower bound of every bin's
+    # score, with which the search skips the bins that cannot win (same optimum).
+    ps_all = np.arange(1, setup.p_max + 1)
+    lower_bound = bias[ps_all] + tail[ps_all]
+    if not held.any():
+        name = "restoration_bias + noise_tail (no held-out rest)"
+        return final_op, lambda d, ps: bias[ps] + tail[ps], lower_bound, name
+    crit_op = (
+        SplineBaseline(rest_c & ~held, setup.fs_c, setup.base_cut_hz) if pin_baseline else final_op
+    )
+    score = lambda d, ps: (  # noqa: E731
+        heldout_objective(d, held) + bias[ps] + tail[ps]
+    )
+    return crit_op, score, lower_bound, "heldout_rest + restoration_bias + noise_tail"
+
+
+def _robust_criterion(
+    acc_g: np.ndarray,
+    spec: np.ndarray,
+    setup: _FdiSetup,
+    axles: _AxleRest,
+    params: dict[str, Any],
+    *,
+    speed_mps: float,
+    basin_half_length_m: float,
+    basin_restore: bool,
+    basin_band_hz: tuple[float, float] | None,
+    basin_gls: bool,
+    basin_beta_prior: tuple[float, float] | None,
+    basin_delta_prior: tuple[float, float] | None,
+    shrink_fmax_hz: float,
+    uncertain_above: float,
+    pin_baseline: bool,
+) -> _Criterion:
+    """Robust method: axle mask, basin restoration, spline baseline, held-out criterion.
+
+    May set ``spec[0]`` in place (:func:`_restore_basins`); the choices go into ``params``.
+    Options as in :func:`reconstruct_displacement` (m, Hz, m/s).
+    """
+    rest = _robust_rest_mask(acc_g, setup.fs_hz, speed_mps, axles, params)
+    rest_c = rest[:: setup.q]
+    restoration = None
+    if basin_restore and axles.axle_times_s.size:
+        restoration = _restore_basins(
+            spec,
+            acc_g,
+            rest,
+            setup,
+            axles,
+            params,
+            speed_mps=speed_mps,
+            basin_band_hz=basin_band_hz,
+            basin_gls=basin_gls,
+            basin_beta_prior=basin_beta_prior,
+            basin_delta_prior=basin_delta_prior,
+            shrink_fmax_hz=shrink_fmax_hz,
+            uncertain_above=uncertain_above,
+        )
+        bias_k, tail_k = restoration.bias_k, restoration.tail_k
+    else:
+        bias_k, tail_k = np.zeros(setup.p_max), np.zeros(setup.p_max + 1)
+        params["restoration"] = "none"
+    final_op: Baseline = (
+        SplineBaseline(rest_c, setup.fs_c, setup.base_cut_hz) if pin_baseline else _ZeroBaseline()
+    )
+    held, gap_s = _heldout_rest(rest_c, setup.fs_c, setup.q, axles.n_zeroed)
+    params.update(
+        baseline="smoothing_spline" if pin_baseline else "none",
+        n_axles_mask=int(axles.axle_times_s.size),
+        basin_half_length_m=basin_half_length_m,
+        heldout_gap_s=gap_s,
+        heldout_samples=int(held.sum()),
+    )
+    crit_op, score, lower_bound, name = _robust_score(
+        bias_k, tail_k, held, rest_c, final_op, setup, pin_baseline
+    )
+    params["criterion"] = name
+    low_spec = None if restoration is None else restoration.model_all[1 : setup.p_max + 1]
+    return _Criterion(rest, final_op, crit_op, score, lower_bound, low_spec, restoration)
+
+
+def _cutoff_bin(
+    prob: CutoffProblem,
+    setup: _FdiSetup,
+    cutoff_hz: float | None,
+    lower_bound: np.ndarray | None,
+) -> tuple[int, tuple[float, np.ndarray] | None]:
+    """Cut-off bin p: that of the given ``cutoff_hz`` (Hz), else the exhaustive search's best.
+
+    With it, the winner's score and coarse samples when the search has them (else None).
+    """
+    if cutoff_hz is not None:
+        return max(0, int(np.floor(cutoff_hz * setup.n_fft / setup.fs_hz + 1e-9))), None
+    scores = prob.exhaustive(lower=lower_bound)
+    p_opt = int(np.argmin(scores)) + 1
+    # The search already has the winner's score and coarse samples (equal to what
+    # from_full_band recomputes, to rounding).
+    if prob.best_coarse is None:
+        return p_opt, None
+    return p_opt, (float(scores[p_opt - 1]), prob.best_coarse)
+
+
+def _conv_candidate(
+    prob: CutoffProblem,
+    setup: _FdiSetup,
+    p_opt: int,
+    known: tuple[float, np.ndarray] | None,
+    a_det: np.ndarray,
+    spec_conv: np.ndarray,
+) -> tuple[float, np.ndarray, np.ndarray]:
+    """Criterion value, full-rate displacement (mm) and coarse samples of bin ``p_opt``.
+
+    From the length ~2T convolution of the detrended acceleration ``a_det`` (g) whose
+    spectrum is ``spec_conv``; ``known`` as from :func:`_cutoff_bin`.
+    """
+    if p_opt > setup.p_max:
+        raise ValueError("cutoff_hz above fmax_hz on the convolution path")
+    prob.irffts += 1
+    # The candidate's low sinusoids and DC go into the convolution's spectrum (no
+    # evaluation at every sample) where the window weights exist.
+    minus = low_sinusoids_conv_spectrum(
+        prob.low_amplitudes(p_opt), conv_length(setup.n), setup.n_fft
+    )
+    if minus is not None:
+        full = full_band_conv(a_det, setup.fs_hz, setup.n_fft, spec_conv, minus, prob.dc_offset())
+    else:
+        full = full_band_conv(a_det, setup.fs_hz, setup.n_fft, spec_conv)
+    return prob.from_full_band(p_opt, full, known, minus is not None)
+
+
+def _search_cutoff(
+    prob: CutoffProblem,
+    setup: _FdiSetup,
+    lower_bound: np.ndarray | None,
+    cutoff_search: Search,
+    cutoff_hz: float | None,
+    a_det: np.ndarray | None,
+    spec_conv: np.ndarray | None,
+    params: dict[str, Any],
+) -> tuple[int, float, np.ndarray, np.ndarray]:
+    """Cut-off bin p, its criterion value, full-rate displacement (mm) and coarse samples.
+
+    A fixed ``cutoff_hz`` (Hz) or the exhaustive search, evaluated on the convolution path or
+    the padded one; or the two-stage scan (its visited candidates go into ``params``).
+    ``a_det`` and ``spec_conv`` as from :func:`_search_spectrum`.
+    """
+    if cutoff_hz is not None or cutoff_search == "exhaustive":
+        p_opt, known = _cutoff_bin(prob, setup, cutoff_hz, lower_bound)
+        if setup.use_conv:
+            assert a_det is not None and spec_conv is not None  # the convolution path's
+            return (p_opt, *_conv_candidate(prob, setup, p_opt, known, a_det, spec_conv))
+        return (p_opt, *prob.candidate(p_opt))
+    if cutoff_search == "two_stage":
+        p_opt, objective, (d_int, dc), info = prob.two_stage()
+        params["visited"] = info["visited"]
+        return p_opt, objective, d_int, dc
+    raise ValueError(f"unknown cutoff_search {cutoff_search!r}")
+
+
+def _wiener_above_cutoff(
+    d_int: np.ndarray,
+    dc: np.ndarray,
+    spec: np.ndarray,
+    restoration: _BasinRestoration,
+    p_opt: int,
+    setup: _FdiSetup,
+    speed_mps: float,
+    shrink_fmax_hz: float,
+    params: dict[str, Any],
+) -> np.ndarray:
+    """Wiener-type estimate above f_p: added to ``d_int`` (mm) in place; new coarse samples.
+
+    Bins p_opt+1 .. ``shrink_fmax_hz`` (Hz) become model + W (measured - model)
+    (:func:`.basin.shrink_residual`); without such bins ``dc`` is returned as it is.
+    """
+    n, n_fft, fs_hz, q = setup.n, setup.n_fft, setup.fs_hz, setup.q
+    k_hi = min(spec.size - 1, int(np.floor(shrink_fmax_hz * n_fft / fs_hz)))
+    if k_hi <= p_opt + 1:
+        return dc
+    # Above f_p: model + W (measured - model) instead of the raw bins (see basin.py). The
+    # change is band-limited below shrink_fmax_hz, so it is added in the time domain from
+    # one small inverse FFT on a grid >= 16x that band (linear interpolation error < 1 %
+    # of the correction); the search result and its objective are left as they are.
+    k = np.arange(p_opt + 1, k_hi + 1)
+    change, w = shrink_residual(
+        spec[k],
+        restoration.fit,
+        k,
+        n_fft,
+        n,
+        fs_hz,
+        speed_mps,
+        restoration.axle_times_s,
+        restoration.noise_psd,
+        model=restoration.model_all[p_opt + 1 : k_hi + 1],
+    )
+    q2 = min(q, _decimation(fs_hz, 16.0 * shrink_fmax_hz, n_fft))
+    part = np.zeros(n_fft // q2 // 2 + 1, dtype=complex)
+    part[k] = change
+    corr = sfft.irfft(part, n=n_fft // q2, workers=1)[: -(-n // q2)] / q2
+    _add_interpolated(d_int, corr, q2, n)
+    params.update(shrink_fmax_hz=shrink_fmax_hz, shrink_mean_weight=float(np.mean(w)))
+    return dc + corr[:: q // q2][: dc.size]
+
+
+def _add_interpolated(d_int: np.ndarray, corr: np.ndarray, step: int, n: int) -> None:
+    """Add ``corr`` (every ``step``-th of ``n`` samples, mm) to ``d_int`` interpolated, in place.
+
+    np.interp's arithmetic (no search), in blocks of whole grid steps: no full-length
+    temporaries.
+    """
+    blk = (1 << 18) // step
+    for a in range(0, corr.size, blk):
+        lo, hi = a * step, min(n, (a + blk) * step)
+        seg = corr[a : min(corr.size, a + blk + 1)]
+        d_int[lo:hi] += _interp_regular(seg, step, hi - lo)
+
+
 def reconstruct_displacement(
     acc_g: np.ndarray,
     fs_hz: float,
@@ -1401,270 +2080,79 @@ def reconstruct_displacement(
     -------
     Reconstruction
     """
-    acc_g = np.asarray(acc_g, dtype=np.float64)
-    if acc_g.ndim != 1 or acc_g.size < 8:
-        raise ValueError("acc_g must be a 1-D array of at least 8 samples")
-    if not (fs_hz > 0 and speed_mps > 0):
-        raise ValueError("fs_hz and speed_mps must be positive")
-    n = acc_g.size
+    acc_g = _checked_acceleration(acc_g, fs_hz, speed_mps)
     if fmax_hz is None:
         fmax_hz = 2.0 if method == "paper" else 4.0
-    low_spec: np.ndarray | None = None
-    fit = None
-    n_fft = fft_length(n, fs_hz, max_resolution_hz)
-    q = _decimation(fs_hz, coarse_hz, n_fft)
-    fs_c = fs_hz / q
-    p_max = max(1, int(np.floor(fmax_hz * n_fft / fs_hz + 1e-9)))
-    base_cut_hz = speed_mps / baseline_wavelength_m
-    # Bins the search needs: the coarse grid's band (N/(2q)), the basin fit and the bias
-    # (<= 15 Hz) and the candidates (<= fmax).
-    n_bins = min(
-        n_fft // 2 + 1,
-        max(n_fft // (2 * q) + 1, int(np.floor(15.0 * n_fft / fs_hz)) + 2, p_max + 2),
+    setup = _fdi_setup(
+        acc_g.size,
+        fs_hz,
+        speed_mps,
+        fmax_hz,
+        baseline_wavelength_m=baseline_wavelength_m,
+        coarse_hz=coarse_hz,
+        max_resolution_hz=max_resolution_hz,
+        cutoff_search=cutoff_search,
+        cutoff_hz=cutoff_hz,
+        fft_path=fft_path,
     )
-    if fft_path == "auto":
-        use_conv = cutoff_search != "two_stage" and conv_path_pays(n, n_fft, n_bins)
-    elif fft_path in ("padded", "convolution"):
-        use_conv = fft_path == "convolution"
-        if use_conv and (cutoff_search == "two_stage" and cutoff_hz is None):
-            raise ValueError("the two-stage scan needs the padded N-point spectrum")
-        if use_conv and conv_length(n) > n_fft:
-            raise ValueError("convolution path needs 2T - 1 <= N")
-    else:
-        raise ValueError(f"unknown fft_path {fft_path!r}")
-    # Robust: the axle mask and the at-rest noise floor first, so that a loud at-rest lead-in
-    # (wake-up remains: ringing, hiss and a decaying offset that the double integration turns
-    # into metres) is zeroed before the spectrum is taken.
-    rest_axles: np.ndarray | None = None
-    floor_psd, n_zeroed = 0.0, 0
+    axles: _AxleRest | None = None
     if method == "robust":
-        if axle_times_s is None:
-            from app.processing.impacts import find_wheel_impacts
-
-            axle_times_s = find_wheel_impacts(acc_g, fs_hz)
-        axle_times_s = np.asarray(axle_times_s, dtype=np.float64)
-        if axle_times_s.size:
-            rest_axles = axle_at_rest_mask(
-                n, fs_hz, speed_mps, axle_times_s, basin_half_length_m=basin_half_length_m
-            )
-            floor_psd, n_zeroed = _rest_noise_floor(acc_g, fs_hz, rest_axles)
-            if n_zeroed and zero_loud_lead_in:
-                acc_g = _zero_lead_in(acc_g, fs_hz, n_zeroed)
-            else:
-                n_zeroed = 0
-    spec_conv: np.ndarray | None = None
-    if use_conv:
-        a_det = quadratic_detrend(acc_g)
-        # The length-L spectrum of the convolution serves the low bins too (and is reused by
-        # full_band_conv after the search); the chirp-z transform for the rare (L, N) pairs
-        # with too many fractional offsets.
-        spec_conv = sfft.rfft(a_det, n=conv_length(n), workers=1)
-        spec = low_bins_from_conv_spectrum(spec_conv, conv_length(n), n_fft, n_bins)
-        if spec is None:
-            spec = low_bins(a_det, n_fft, n_bins)
-        spec *= _fdi_factor(n_fft, fs_hz, n_bins)
-    else:
-        spec = displacement_spectrum(acc_g, fs_hz, n_fft)
-    params: dict[str, Any] = {
-        "method": method,
-        "cutoff_search": cutoff_search,
-        "fmax_hz": fmax_hz,
-        "n_fft": n_fft,
-        "bin_hz": fs_hz / n_fft,
-        "decimation": q,
-        "baseline_cutoff_hz": base_cut_hz,
-        "fft_path": "convolution" if use_conv else "padded",
-    }
-
-    lower_bound: np.ndarray | None = None  # of the scores (robust); Eq. 11 has no useful one
-    if method == "paper":
-        rest = paper_at_rest_mask(acc_g, fs_hz, speed_mps)
-        rest_c = rest[::q]
-        final_op = PaperBaseline(rest_c, fs_c, base_cut_hz)
-        crit_op = final_op
-        score = lambda d, ps: eq11_objective(d, q)  # noqa: E731
-        params.update(mask="envelope_2m_2pct", baseline="pli_lowpass", criterion="eq11")
-    elif method == "robust":
-        assert axle_times_s is not None  # set above
-        if rest_axles is not None:
-            rest = rest_axles
-            params["mask"] = "axles"
-            params["lead_in_zeroed_s"] = n_zeroed / fs_hz
-        else:
-            rest = paper_at_rest_mask(acc_g, fs_hz, speed_mps)
-            params["mask"] = "envelope_2m_2pct (no impacts found)"
-        rest_c = rest[::q]
-        if basin_restore and axle_times_s.size:
-            if basin_band_hz is None:
-                scale = max(1.0, speed_mps / 40.0)
-                basin_band_hz = (3.0 * scale, 15.0 * scale)
-            noise_psd = floor_psd
-            fit = fit_basins(
-                spec,
-                n_fft,
-                fs_hz,
-                speed_mps,
-                axle_times_s,
-                band_hz=basin_band_hz,
-                noise_psd=noise_psd if basin_gls else 0.0,
-                n_samples=n,
-                beta_prior=basin_beta_prior,
-                delta_prior=basin_delta_prior,
-            )
-            k15 = max(p_max, int(np.floor(15.0 * n_fft / fs_hz)))
-            # One model spectrum for the bias (bins 0..k15) and, after the search, the
-            # Wiener-type estimate (bins p_opt+1..k_hi <= shrink_fmax_hz): sliced, not redone.
-            k_model = max(k15, min(spec.size - 1, int(np.floor(shrink_fmax_hz * n_fft / fs_hz))))
-            model_all = basin_spectrum(
-                fit, np.arange(k_model + 1), n_fft, fs_hz, speed_mps, axle_times_s
-            )
-            model = model_all[: k15 + 1]
-            bias_k, tail_k, rho, noise_psd = _restoration_bias(
-                spec, model, n_fft, n, fs_hz, acc_g, rest, p_max, psd=noise_psd
-            )
-            spec[0] = model[0]  # the DC the integration cannot see
-            low_spec = model[1 : p_max + 1]
-            params.update(
-                restoration="winkler_basins",
-                basin_beta_per_m=fit.beta_per_m,
-                basin_delta_m=fit.delta_m,
-                basin_residual=fit.residual,
-                basin_band_hz=list(basin_band_hz),
-                basin_relative_error=rho,
-                basin_amplitude_rel_std=fit.amplitude_rel_std,
-                basin_beta_std_per_m=fit.beta_std_per_m,
-                basin_beta_own_per_m=fit.beta_own_per_m,
-                basin_delta_std_m=fit.delta_std_m,
-                basin_delta_own_m=fit.delta_own_m,
-                noise_psd_mm2_s4_hz=noise_psd,
-            )
-            if basin_beta_prior is not None:
-                params["basin_beta_prior"] = [float(x) for x in basin_beta_prior]
-            if basin_delta_prior is not None:
-                params["basin_delta_prior"] = [float(x) for x in basin_delta_prior]
-            # Per-passage relative uncertainty of the restored basins: noise propagated
-            # through the fit, combined with the measured model misfit (both relative to the
-            # basin amplitude). A screening aid, see docs/reconstruction.md for how well it
-            # ranks the actual errors.
-            unc = float(np.hypot(fit.amplitude_rel_std, np.sqrt(rho)))
-            params.update(disp_rel_uncertainty=unc, uncertain=bool(not unc <= uncertain_above))
-        else:
-            bias_k = np.zeros(p_max)
-            tail_k = np.zeros(p_max + 1)
-            params["restoration"] = "none"
-        final_op = SplineBaseline(rest_c, fs_c, base_cut_hz) if pin_baseline else _ZeroBaseline()
-        loaded = segments(~rest_c)
-        gap_s = float(np.median(loaded[:, 1] - loaded[:, 0])) / fs_c if loaded.size else 0.3
-        gap_s = float(np.clip(gap_s, 0.05, 1.0))
-        held = heldout_mask(rest_c, fs_c, gap_s, pin_s=max(0.05, 0.5 * gap_s))
-        held[: -(-n_zeroed // q)] = False  # zeroed samples tell nothing about the wander
-        params.update(
-            baseline="smoothing_spline" if pin_baseline else "none",
-            n_axles_mask=int(axle_times_s.size),
-            basin_half_length_m=basin_half_length_m,
-            heldout_gap_s=gap_s,
-            heldout_samples=int(held.sum()),
+        axles, acc_g = _axle_rest(
+            acc_g, fs_hz, speed_mps, axle_times_s, basin_half_length_m, zero_loud_lead_in
         )
-        # Criterion: expected mean-square error of the result, in mm^2:
-        #   measured residual on held-out at-rest pieces (what the pins leave)
-        # + restoration bias of the bins 1..p (basin misfit, see _restoration_bias)
-        # + integrated noise left above f_p (at-rest noise PSD / omega^4, unpinned).
-        bias = np.concatenate([[0.0], np.cumsum(bias_k)])
-        tail = tail_k
-        # The score minus its held-out term (>= 0): a floating-point lower bound of every bin's
-        # score, with which the search skips the bins that cannot win (same optimum).
-        ps_all = np.arange(1, p_max + 1)
-        lower_bound = bias[ps_all] + tail[ps_all]
-        if held.any():
-            crit_op = (
-                SplineBaseline(rest_c & ~held, fs_c, base_cut_hz) if pin_baseline else final_op
-            )
-            score = lambda d, ps: (  # noqa: E731
-                heldout_objective(d, held) + bias[ps] + tail[ps]
-            )
-            params["criterion"] = "heldout_rest + restoration_bias + noise_tail"
-        else:
-            crit_op = final_op
-            score = lambda d, ps: bias[ps] + tail[ps]  # noqa: E731
-            params["criterion"] = "restoration_bias + noise_tail (no held-out rest)"
+    spec, a_det, spec_conv = _search_spectrum(acc_g, setup)
+    params = _base_params(method, cutoff_search, setup)
+    if method == "paper":
+        crit = _paper_criterion(acc_g, speed_mps, setup, params)
+    elif method == "robust":
+        assert axles is not None  # set above
+        crit = _robust_criterion(
+            acc_g,
+            spec,
+            setup,
+            axles,
+            params,
+            speed_mps=speed_mps,
+            basin_half_length_m=basin_half_length_m,
+            basin_restore=basin_restore,
+            basin_band_hz=basin_band_hz,
+            basin_gls=basin_gls,
+            basin_beta_prior=basin_beta_prior,
+            basin_delta_prior=basin_delta_prior,
+            shrink_fmax_hz=shrink_fmax_hz,
+            uncertain_above=uncertain_above,
+            pin_baseline=pin_baseline,
+        )
     else:
         raise ValueError(f"unknown method {method!r}")
 
-    prob = CutoffProblem(spec, n_fft, n, fs_hz, q, p_max, crit_op, score, low_spec)
+    prob = CutoffProblem(
+        spec,
+        setup.n_fft,
+        setup.n,
+        fs_hz,
+        setup.q,
+        setup.p_max,
+        crit.crit_op,
+        crit.score,
+        crit.low_spec,
+    )
     t_search = time.thread_time()
-    known: tuple[float, np.ndarray] | None = None
-    if cutoff_hz is not None or cutoff_search == "exhaustive":
-        if cutoff_hz is not None:
-            p_opt = max(0, int(np.floor(cutoff_hz * n_fft / fs_hz + 1e-9)))
-        else:
-            scores = prob.exhaustive(lower=lower_bound)
-            p_opt = int(np.argmin(scores)) + 1
-            # The search already has the winner's score and coarse samples (equal to what
-            # from_full_band recomputes, to rounding).
-            if prob.best_coarse is not None:
-                known = (float(scores[p_opt - 1]), prob.best_coarse)
-        if use_conv:
-            if p_opt > p_max:
-                raise ValueError("cutoff_hz above fmax_hz on the convolution path")
-            prob.irffts += 1
-            # The candidate's low sinusoids and DC go into the convolution's spectrum (no
-            # evaluation at every sample) where the window weights exist.
-            minus = low_sinusoids_conv_spectrum(prob.low_amplitudes(p_opt), conv_length(n), n_fft)
-            if minus is not None:
-                full = full_band_conv(a_det, fs_hz, n_fft, spec_conv, minus, prob.dc_offset())
-            else:
-                full = full_band_conv(a_det, fs_hz, n_fft, spec_conv)
-            objective, d_int, dc = prob.from_full_band(p_opt, full, known, minus is not None)
-            del full, spec_conv
-        else:
-            objective, d_int, dc = prob.candidate(p_opt)
-    elif cutoff_search == "two_stage":
-        p_opt, objective, (d_int, dc), info = prob.two_stage()
-        params["visited"] = info["visited"]
-    else:
-        raise ValueError(f"unknown cutoff_search {cutoff_search!r}")
-
+    p_opt, objective, d_int, dc = _search_cutoff(
+        prob, setup, crit.lower_bound, cutoff_search, cutoff_hz, a_det, spec_conv, params
+    )
     params["search_s"] = time.thread_time() - t_search  # CPU s, incl. the final inverse FFT
-    k_hi = min(spec.size - 1, int(np.floor(shrink_fmax_hz * n_fft / fs_hz)))
-    if fit is not None and k_hi > p_opt + 1:
-        # Above f_p: model + W (measured - model) instead of the raw bins (see basin.py). The
-        # change is band-limited below shrink_fmax_hz, so it is added in the time domain from
-        # one small inverse FFT on a grid >= 16x that band (linear interpolation error < 1 %
-        # of the correction); the search result and its objective are left as they are.
-        k = np.arange(p_opt + 1, k_hi + 1)
-        change, w = shrink_residual(
-            spec[k],
-            fit,
-            k,
-            n_fft,
-            n,
-            fs_hz,
-            speed_mps,
-            axle_times_s,
-            params["noise_psd_mm2_s4_hz"],
-            model=model_all[p_opt + 1 : k_hi + 1],
+    del spec_conv  # the length-L spectrum is not held through the last steps (peak memory)
+    if crit.restoration is not None:
+        dc = _wiener_above_cutoff(
+            d_int, dc, spec, crit.restoration, p_opt, setup, speed_mps, shrink_fmax_hz, params
         )
-        q2 = min(q, _decimation(fs_hz, 16.0 * shrink_fmax_hz, n_fft))
-        part = np.zeros(n_fft // q2 // 2 + 1, dtype=complex)
-        part[k] = change
-        corr = sfft.irfft(part, n=n_fft // q2, workers=1)[: -(-n // q2)] / q2
-        # Linear interpolation from the regular grid (np.interp's arithmetic, no search), in
-        # blocks of whole grid steps: no full-length temporaries.
-        blk = (1 << 18) // q2
-        for a in range(0, corr.size, blk):
-            lo, hi = a * q2, min(n, (a + blk) * q2)
-            seg = corr[a : min(corr.size, a + blk + 1)]
-            d_int[lo:hi] += _interp_regular(seg, q2, hi - lo)
-        dc = dc + corr[:: q // q2][: dc.size]
-        params.update(shrink_fmax_hz=shrink_fmax_hz, shrink_mean_weight=float(np.mean(w)))
-    base_c = final_op.apply(dc)
-    base = _interp_regular(base_c, q, n)
-    disp = d_int - base
+    disp = d_int - _interp_regular(crit.final_op.apply(dc), setup.q, setup.n)
     params["inverse_ffts"] = prob.irffts
     return Reconstruction(
         disp_mm=disp,
-        at_rest=rest,
-        cutoff_hz=p_opt * fs_hz / n_fft,
+        at_rest=crit.rest,
+        cutoff_hz=p_opt * fs_hz / setup.n_fft,
         objective=objective,
         method=method,
         params=params,
