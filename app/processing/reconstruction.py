@@ -1303,8 +1303,8 @@ def _decimation(fs_hz: float, coarse_hz: float, n_fft: int) -> int:
 # Steps of reconstruct_displacement
 # --------------------------------------------------------------------------------------------
 
-Score = Callable[[np.ndarray, np.ndarray], np.ndarray]
-Baseline = PaperBaseline | SplineBaseline | _ZeroBaseline
+_Score = Callable[[np.ndarray, np.ndarray], np.ndarray]  # (d_bd (K, Tc), bins (K,)) -> (K,)
+_BaselineOp = PaperBaseline | SplineBaseline | _ZeroBaseline
 
 
 def _checked_acceleration(acc_g: np.ndarray, fs_hz: float, speed_mps: float) -> np.ndarray:
@@ -1319,7 +1319,7 @@ def _checked_acceleration(acc_g: np.ndarray, fs_hz: float, speed_mps: float) -> 
 
 @dataclass(frozen=True)
 class _FdiSetup:
-    """FFT length, coarse grid, cut-off range and FFT path of one reconstruction.
+    """Record, FFT length, coarse grid, cut-off range and FFT path of one reconstruction.
 
     Attributes
     ----------
@@ -1327,6 +1327,8 @@ class _FdiSetup:
         Samples of the record, T.
     fs_hz : float
         Sampling rate, Hz.
+    speed_mps : float
+        Train speed, m/s.
     n_fft : int
         Zero-padded FFT length N.
     q : int
@@ -1347,6 +1349,7 @@ class _FdiSetup:
 
     n: int
     fs_hz: float
+    speed_mps: float
     n_fft: int
     q: int
     fs_c: float
@@ -1387,6 +1390,7 @@ def _fdi_setup(
     return _FdiSetup(
         n=n,
         fs_hz=fs_hz,
+        speed_mps=speed_mps,
         n_fft=n_fft,
         q=q,
         fs_c=fs_hz / q,
@@ -1447,19 +1451,19 @@ class _AxleRest:
 
 def _axle_rest(
     acc_g: np.ndarray,
-    fs_hz: float,
-    speed_mps: float,
+    setup: _FdiSetup,
     axle_times_s: np.ndarray | None,
     basin_half_length_m: float,
     zero_loud_lead_in: bool,
 ) -> tuple[_AxleRest, np.ndarray]:
     """Axle mask and noise floor, and the acceleration with a loud lead-in zeroed, g.
 
-    Axle times in s (None: :func:`find_wheel_impacts`), speed in m/s, half-length in m.
+    Axle times in s (None: :func:`find_wheel_impacts`), basin half-length in m.
     Done before any transform, so that a loud at-rest lead-in (wake-up remains: ringing, hiss
     and a decaying offset that the double integration turns into metres) is zeroed before the
     spectrum is taken.
     """
+    fs_hz, speed_mps = setup.fs_hz, setup.speed_mps
     if axle_times_s is None:
         from app.processing.impacts import find_wheel_impacts
 
@@ -1468,7 +1472,7 @@ def _axle_rest(
     if not axle_times_s.size:
         return _AxleRest(axle_times_s, None, 0.0, 0), acc_g
     rest = axle_at_rest_mask(
-        acc_g.size, fs_hz, speed_mps, axle_times_s, basin_half_length_m=basin_half_length_m
+        setup.n, fs_hz, speed_mps, axle_times_s, basin_half_length_m=basin_half_length_m
     )
     floor_psd, n_zeroed = _rest_noise_floor(acc_g, fs_hz, rest)
     if n_zeroed and zero_loud_lead_in:
@@ -1533,8 +1537,8 @@ class _BasinRestoration:
     axle_times_s : ndarray
         Axle times the basins belong to, s.
     model_all : ndarray, complex
-        Model displacement spectrum of bins 0..k_model (k_model >= 15 Hz and fmax, up to
-        ``shrink_fmax_hz``), mm (unnormalised FFT).
+        Model displacement spectrum, mm (unnormalised FFT), of bins 0..k_model: the largest of
+        p_max, the 15 Hz bin and the ``shrink_fmax_hz`` bin (within the spectrum).
     bias_k : ndarray, shape (p_max,)
         Expected mean-square error added by restoring each bin 1..p_max, mm^2.
     tail_k : ndarray, shape (p_max + 1,)
@@ -1559,7 +1563,6 @@ def _restore_basins(
     axles: _AxleRest,
     params: dict[str, Any],
     *,
-    speed_mps: float,
     basin_band_hz: tuple[float, float] | None,
     basin_gls: bool,
     basin_beta_prior: tuple[float, float] | None,
@@ -1571,9 +1574,9 @@ def _restore_basins(
 
     ``spec[0]`` (the DC the integration cannot see) is set to the model's, in place; the fit's
     figures and the relative uncertainty go into ``params``. Options as in
-    :func:`reconstruct_displacement` (Hz, m/s, the priors' units).
+    :func:`reconstruct_displacement` (Hz, the priors' units).
     """
-    fs_hz, n_fft, p_max = setup.fs_hz, setup.n_fft, setup.p_max
+    fs_hz, speed_mps, n_fft, p_max = setup.fs_hz, setup.speed_mps, setup.n_fft, setup.p_max
     if basin_band_hz is None:
         scale = max(1.0, speed_mps / 40.0)
         basin_band_hz = (3.0 * scale, 15.0 * scale)
@@ -1675,19 +1678,31 @@ class _Criterion:
     """
 
     rest: np.ndarray
-    final_op: Baseline
-    crit_op: Baseline
-    score: Score
+    final_op: _BaselineOp
+    crit_op: _BaselineOp
+    score: _Score
     lower_bound: np.ndarray | None
     low_spec: np.ndarray | None
     restoration: _BasinRestoration | None
 
+    def cutoff_problem(self, spec: np.ndarray, setup: _FdiSetup) -> CutoffProblem:
+        """The cut-off candidates of displacement spectrum ``spec`` (mm) under this criterion."""
+        return CutoffProblem(
+            spec,
+            setup.n_fft,
+            setup.n,
+            setup.fs_hz,
+            setup.q,
+            setup.p_max,
+            self.crit_op,
+            self.score,
+            self.low_spec,
+        )
 
-def _paper_criterion(
-    acc_g: np.ndarray, speed_mps: float, setup: _FdiSetup, params: dict[str, Any]
-) -> _Criterion:
-    """Paper method: 2 m envelope mask, PLI + 10 m low-pass baseline, Eq. 11 (speed, m/s)."""
-    rest = paper_at_rest_mask(acc_g, setup.fs_hz, speed_mps)
+
+def _paper_criterion(acc_g: np.ndarray, setup: _FdiSetup, params: dict[str, Any]) -> _Criterion:
+    """Paper method: 2 m envelope mask, PLI + 10 m low-pass baseline, Eq. 11 (acc_g in g)."""
+    rest = paper_at_rest_mask(acc_g, setup.fs_hz, setup.speed_mps)
     final_op = PaperBaseline(rest[:: setup.q], setup.fs_c, setup.base_cut_hz)
     q = setup.q
     params.update(mask="envelope_2m_2pct", baseline="pli_lowpass", criterion="eq11")
@@ -1703,21 +1718,17 @@ def _paper_criterion(
 
 
 def _robust_rest_mask(
-    acc_g: np.ndarray,
-    fs_hz: float,
-    speed_mps: float,
-    axles: _AxleRest,
-    params: dict[str, Any],
+    acc_g: np.ndarray, setup: _FdiSetup, axles: _AxleRest, params: dict[str, Any]
 ) -> np.ndarray:
     """At-rest samples of the robust method: the axle mask, or without axles the envelope mask.
 
-    Rate in Hz, speed in m/s; the choice (and the zeroed lead-in, s) goes into ``params``.
+    The choice (and the zeroed lead-in, s) goes into ``params``; ``acc_g`` in g.
     """
     if axles.rest is not None:
         params["mask"] = "axles"
-        params["lead_in_zeroed_s"] = axles.n_zeroed / fs_hz
+        params["lead_in_zeroed_s"] = axles.n_zeroed / setup.fs_hz
         return axles.rest
-    rest = paper_at_rest_mask(acc_g, fs_hz, speed_mps)
+    rest = paper_at_rest_mask(acc_g, setup.fs_hz, setup.speed_mps)
     params["mask"] = "envelope_2m_2pct (no impacts found)"
     return rest
 
@@ -1744,10 +1755,10 @@ def _robust_score(
     tail_k: np.ndarray,
     held: np.ndarray,
     rest_c: np.ndarray,
-    final_op: Baseline,
+    final_op: _BaselineOp,
     setup: _FdiSetup,
     pin_baseline: bool,
-) -> tuple[Baseline, Score, np.ndarray, str]:
+) -> tuple[_BaselineOp, _Score, np.ndarray, str]:
     """Criterion baseline, score (mm^2), the score's lower bound and the criterion's name.
 
     ``bias_k`` and ``tail_k`` as in :class:`_BasinRestoration` (zeros without restoration),
@@ -1769,9 +1780,10 @@ def _robust_score(
     crit_op = (
         SplineBaseline(rest_c & ~held, setup.fs_c, setup.base_cut_hz) if pin_baseline else final_op
     )
-    score = lambda d, ps: (  # noqa: E731
-        heldout_objective(d, held) + bias[ps] + tail[ps]
-    )
+
+    def score(d: np.ndarray, ps: np.ndarray) -> np.ndarray:
+        return heldout_objective(d, held) + bias[ps] + tail[ps]
+
     return crit_op, score, lower_bound, "heldout_rest + restoration_bias + noise_tail"
 
 
@@ -1782,7 +1794,6 @@ def _robust_criterion(
     axles: _AxleRest,
     params: dict[str, Any],
     *,
-    speed_mps: float,
     basin_half_length_m: float,
     basin_restore: bool,
     basin_band_hz: tuple[float, float] | None,
@@ -1796,9 +1807,9 @@ def _robust_criterion(
     """Robust method: axle mask, basin restoration, spline baseline, held-out criterion.
 
     May set ``spec[0]`` in place (:func:`_restore_basins`); the choices go into ``params``.
-    Options as in :func:`reconstruct_displacement` (m, Hz, m/s).
+    Options as in :func:`reconstruct_displacement` (m, Hz).
     """
-    rest = _robust_rest_mask(acc_g, setup.fs_hz, speed_mps, axles, params)
+    rest = _robust_rest_mask(acc_g, setup, axles, params)
     rest_c = rest[:: setup.q]
     restoration = None
     if basin_restore and axles.axle_times_s.size:
@@ -1809,7 +1820,6 @@ def _robust_criterion(
             setup,
             axles,
             params,
-            speed_mps=speed_mps,
             basin_band_hz=basin_band_hz,
             basin_gls=basin_gls,
             basin_beta_prior=basin_beta_prior,
@@ -1821,7 +1831,7 @@ def _robust_criterion(
     else:
         bias_k, tail_k = np.zeros(setup.p_max), np.zeros(setup.p_max + 1)
         params["restoration"] = "none"
-    final_op: Baseline = (
+    final_op: _BaselineOp = (
         SplineBaseline(rest_c, setup.fs_c, setup.base_cut_hz) if pin_baseline else _ZeroBaseline()
     )
     held, gap_s = _heldout_rest(rest_c, setup.fs_c, setup.q, axles.n_zeroed)
@@ -1848,7 +1858,7 @@ def _cutoff_bin(
 ) -> tuple[int, tuple[float, np.ndarray] | None]:
     """Cut-off bin p: that of the given ``cutoff_hz`` (Hz), else the exhaustive search's best.
 
-    With it, the winner's score and coarse samples when the search has them (else None).
+    Returned with the winner's (score, coarse samples) when the search has them, else None.
     """
     if cutoff_hz is not None:
         return max(0, int(np.floor(cutoff_hz * setup.n_fft / setup.fs_hz + 1e-9))), None
@@ -1908,7 +1918,7 @@ def _search_cutoff(
     if cutoff_hz is not None or cutoff_search == "exhaustive":
         p_opt, known = _cutoff_bin(prob, setup, cutoff_hz, lower_bound)
         if setup.use_conv:
-            assert a_det is not None and spec_conv is not None  # the convolution path's
+            assert a_det is not None and spec_conv is not None  # the convolution path has them
             return (p_opt, *_conv_candidate(prob, setup, p_opt, known, a_det, spec_conv))
         return (p_opt, *prob.candidate(p_opt))
     if cutoff_search == "two_stage":
@@ -1925,7 +1935,6 @@ def _wiener_above_cutoff(
     restoration: _BasinRestoration,
     p_opt: int,
     setup: _FdiSetup,
-    speed_mps: float,
     shrink_fmax_hz: float,
     params: dict[str, Any],
 ) -> np.ndarray:
@@ -1950,7 +1959,7 @@ def _wiener_above_cutoff(
         n_fft,
         n,
         fs_hz,
-        speed_mps,
+        setup.speed_mps,
         restoration.axle_times_s,
         restoration.noise_psd,
         model=restoration.model_all[p_opt + 1 : k_hi + 1],
@@ -2098,12 +2107,12 @@ def reconstruct_displacement(
     axles: _AxleRest | None = None
     if method == "robust":
         axles, acc_g = _axle_rest(
-            acc_g, fs_hz, speed_mps, axle_times_s, basin_half_length_m, zero_loud_lead_in
+            acc_g, setup, axle_times_s, basin_half_length_m, zero_loud_lead_in
         )
     spec, a_det, spec_conv = _search_spectrum(acc_g, setup)
     params = _base_params(method, cutoff_search, setup)
     if method == "paper":
-        crit = _paper_criterion(acc_g, speed_mps, setup, params)
+        crit = _paper_criterion(acc_g, setup, params)
     elif method == "robust":
         assert axles is not None  # set above
         crit = _robust_criterion(
@@ -2112,7 +2121,6 @@ def reconstruct_displacement(
             setup,
             axles,
             params,
-            speed_mps=speed_mps,
             basin_half_length_m=basin_half_length_m,
             basin_restore=basin_restore,
             basin_band_hz=basin_band_hz,
@@ -2125,18 +2133,7 @@ def reconstruct_displacement(
         )
     else:
         raise ValueError(f"unknown method {method!r}")
-
-    prob = CutoffProblem(
-        spec,
-        setup.n_fft,
-        setup.n,
-        fs_hz,
-        setup.q,
-        setup.p_max,
-        crit.crit_op,
-        crit.score,
-        crit.low_spec,
-    )
+    prob = crit.cutoff_problem(spec, setup)
     t_search = time.thread_time()
     p_opt, objective, d_int, dc = _search_cutoff(
         prob, setup, crit.lower_bound, cutoff_search, cutoff_hz, a_det, spec_conv, params
@@ -2145,7 +2142,7 @@ def reconstruct_displacement(
     del spec_conv  # the length-L spectrum is not held through the last steps (peak memory)
     if crit.restoration is not None:
         dc = _wiener_above_cutoff(
-            d_int, dc, spec, crit.restoration, p_opt, setup, speed_mps, shrink_fmax_hz, params
+            d_int, dc, spec, crit.restoration, p_opt, setup, shrink_fmax_hz, params
         )
     disp = d_int - _interp_regular(crit.final_op.apply(dc), setup.q, setup.n)
     params["inverse_ffts"] = prob.irffts
