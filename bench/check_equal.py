@@ -114,6 +114,12 @@ def invalid_calls() -> dict[str, tuple[np.ndarray, float, float, dict]]:
         "method": (a, p.fs_hz, p.speed_mps, {"method": "exact"}),
         "search": (a, p.fs_hz, p.speed_mps, {"cutoff_search": "grid"}),
         "cut_above_fmax": (a, p.fs_hz, p.speed_mps, {"cutoff_hz": 9.0}),
+        "cut_above_fmax_padded": (
+            a,
+            p.fs_hz,
+            p.speed_mps,
+            {"cutoff_hz": 9.0, "fft_path": "padded"},
+        ),
     }
 
 
