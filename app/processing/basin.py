@@ -207,8 +207,10 @@ def fit_basins(
     BasinFit
     """
     t = np.asarray(axle_times_s, dtype=np.float64)
+    if t.size == 0:  # nothing to fit (the phasors of no axles cannot even be formed)
+        return BasinFit(1.0, 0.0, np.zeros(0), 1.0)
     band = _basin_band(spec, n_fft, fs_hz, speed_mps, t, band_hz, weight_exponent, max_bins)
-    if float(np.sum(band.wt * np.abs(band.y) ** 2)) <= 0 or t.size == 0:
+    if float(np.sum(band.wt * np.abs(band.y) ** 2)) <= 0:
         return BasinFit(1.0, 0.0, np.zeros(t.size), 1.0)
     grid = _band_grid(band)
     # Coarse grid, then a finer one around the best (the residual is smooth in both).

@@ -46,6 +46,15 @@ def test_fit_recovers_basins_without_noise() -> None:
     assert np.isnan(fit.amplitude_rel_std)  # no noise PSD given: no uncertainty estimate
 
 
+def test_fit_without_axles_returns_an_empty_fit() -> None:
+    # A recording with no impact found has nothing to fit; it used to fail inside the phasors.
+    spec, psd, n, n_fft = _spectra(0.0)
+    for kw in ({}, {"noise_psd": float(psd[0]), "n_samples": n}):
+        fit = fit_basins(spec, n_fft, FS, V, np.array([]), **kw)
+        assert fit.amplitude_mm.size == 0
+        assert fit.residual == 1.0
+
+
 def test_gls_fit_under_noise_and_its_uncertainty() -> None:
     stds = []
     errs = []
