@@ -1317,6 +1317,23 @@ def _checked_acceleration(acc_g: np.ndarray, fs_hz: float, speed_mps: float) -> 
     return acc_g
 
 
+def _check_options(
+    method: str, cutoff_search: str, cutoff_hz: float | None, fmax_hz: float
+) -> None:
+    """ValueError for an unknown method or search, or a fixed cut-off (Hz) outside
+    [0, fmax_hz], before any transform is computed."""
+    if method not in ("robust", "paper"):
+        raise ValueError(f"unknown method {method!r}")
+    if cutoff_search not in ("exhaustive", "two_stage"):
+        raise ValueError(f"unknown cutoff_search {cutoff_search!r}")
+    if not fmax_hz > 0:
+        raise ValueError(f"fmax_hz must be positive, got {fmax_hz!r}")
+    if cutoff_hz is not None and not 0 <= cutoff_hz <= fmax_hz:
+        raise ValueError(
+            f"cutoff_hz must be within [0, fmax_hz = {fmax_hz:g} Hz], got {cutoff_hz!r}"
+        )
+
+
 @dataclass(frozen=True)
 class _FdiSetup:
     """Record, FFT length, coarse grid, cut-off range and FFT path of one reconstruction.
@@ -2092,6 +2109,7 @@ def reconstruct_displacement(
     acc_g = _checked_acceleration(acc_g, fs_hz, speed_mps)
     if fmax_hz is None:
         fmax_hz = 2.0 if method == "paper" else 4.0
+    _check_options(method, cutoff_search, cutoff_hz, fmax_hz)
     setup = _fdi_setup(
         acc_g.size,
         fs_hz,

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -335,3 +337,26 @@ def test_spline_baseline_equals_dense_normal_equations() -> None:
     assert got.shape == m.shape
     assert np.max(np.abs(got - ref)) <= 1e-8 * np.max(np.abs(ref))
     assert np.allclose(op.apply(m[2]), got[2], rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("kw", "names"),
+    [
+        ({"method": "literal"}, "unknown method 'literal'"),
+        ({"cutoff_search": "grid"}, "unknown cutoff_search 'grid'"),
+        ({"cutoff_search": "grid", "cutoff_hz": 1.0}, "unknown cutoff_search 'grid'"),
+        ({"cutoff_hz": 5.0}, "cutoff_hz must be within [0, fmax_hz = 4 Hz], got 5.0"),
+        ({"cutoff_hz": 3.0, "method": "paper"}, "fmax_hz = 2 Hz], got 3.0"),
+        ({"cutoff_hz": -0.5}, "got -0.5"),
+        ({"fmax_hz": 0.0}, "fmax_hz must be positive"),
+    ],
+)
+@pytest.mark.parametrize("fft_path", ["padded", "auto"])
+def test_invalid_options_are_refused_with_what_is_wrong(
+    kw: dict, names: str, fft_path: str
+) -> None:
+    # Before: a cut-off above fmax on the padded path failed with numpy's broadcast error, and
+    # an unknown search with a fixed cut-off was accepted and recorded.
+    _t, a_g = _six_axle_record(8, 0.05)
+    with pytest.raises(ValueError, match=re.escape(names)):
+        reconstruct_displacement(a_g, FS, 40.0, fft_path=fft_path, **kw)
