@@ -550,6 +550,48 @@ class NoiseParams:
     quantise_bits: int | None = None
     quantise_range_g: float = 50.0
 
+    def __post_init__(self) -> None:
+        """Refuse values outside their range with a ValueError that names each of them."""
+        problems = [
+            f"{name} must be {rule}, got {value!r}"
+            for name, value, ok, rule in (
+                ("noise_rms_ratio", self.noise_rms_ratio, self.noise_rms_ratio >= 0, ">= 0"),
+                ("sine_ratio", self.sine_ratio, self.sine_ratio >= 0, ">= 0"),
+                ("pulsation", self.pulsation, self.pulsation > 0, "> 0"),
+                ("white_band_hz", self.white_band_hz, self.white_band_hz > 0, "> 0"),
+                (
+                    "sine_reference",
+                    self.sine_reference,
+                    self.sine_reference in ("peak", "rms"),
+                    "'peak' or 'rms'",
+                ),
+                ("bias_g", self.bias_g, math.isfinite(self.bias_g), "finite"),
+                (
+                    "wakeup_duration_s",
+                    self.wakeup_duration_s,
+                    self.wakeup_duration_s is None or self.wakeup_duration_s >= 0,
+                    ">= 0 or None",
+                ),
+                (
+                    "wakeup_amplitude_g",
+                    self.wakeup_amplitude_g,
+                    self.wakeup_amplitude_g is None or self.wakeup_amplitude_g >= 0,
+                    ">= 0 or None",
+                ),
+                ("clip_g", self.clip_g, self.clip_g is None or self.clip_g > 0, "> 0 or None"),
+                (
+                    "quantise_bits",
+                    self.quantise_bits,
+                    self.quantise_bits is None or 2 <= self.quantise_bits <= 32,
+                    "2-32 or None",
+                ),
+                ("quantise_range_g", self.quantise_range_g, self.quantise_range_g > 0, "> 0"),
+            )
+            if not ok
+        ]
+        if problems:
+            raise ValueError("; ".join(problems))
+
 
 def paper_noise() -> NoiseParams:
     """The paper's section 4.3 noise model alone (the default of :class:`NoiseParams`)."""
@@ -860,8 +902,10 @@ def simulate_passage(
     """
     if track is None:
         track = TrackParams()
-    if speed_mps <= 0:
+    if not speed_mps > 0:
         raise ValueError("speed_mps must be positive")
+    if not fs_hz > 0:
+        raise ValueError(f"fs_hz must be positive, got {fs_hz!r}")
     layout = _passage_layout(train, cars, reverse)
     rng = np.random.default_rng(seed)
     v = float(speed_mps)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import gzip
 import io
 import itertools
+import re
 from dataclasses import replace
 
 import numpy as np
@@ -440,3 +441,27 @@ def test_metadata_cannot_contradict_the_passage(small: syn.SyntheticPassage) -> 
         syn.passage_file_bytes(small, "csv", metadata={"fs_hz": "20000"})
     data = syn.passage_file_bytes(small, "csv", metadata={"FS_HZ": "5000", "Crossing": "X"})
     assert data.decode().count("# fs_hz:") == 1 and "# crossing: X\n" in data.decode()
+
+
+@pytest.mark.parametrize(
+    ("kw", "names"),
+    [
+        ({"noise_rms_ratio": -1.0}, "noise_rms_ratio must be >= 0, got -1.0"),
+        ({"clip_g": 0.0}, "clip_g must be > 0 or None, got 0.0"),
+        ({"quantise_bits": 0}, "quantise_bits must be 2-32 or None, got 0"),
+        ({"quantise_bits": 80}, "quantise_bits must be 2-32 or None, got 80"),
+        ({"wakeup_duration_s": -0.2}, "wakeup_duration_s must be >= 0 or None"),
+        ({"sine_reference": "mean"}, "sine_reference must be 'peak' or 'rms'"),
+        ({"clip_g": -1.0, "pulsation": 0.0}, "pulsation must be > 0, got 0.0; clip_g"),
+    ],
+)
+def test_noise_params_out_of_range_are_refused(kw: dict, names: str) -> None:
+    # Before: accepted, and a negative ratio or a zero range silently made a corrupt passage
+    # (or failed deep inside numpy for a negative wake-up duration).
+    with pytest.raises(ValueError, match=re.escape(names)):
+        NoiseParams(**kw)
+
+
+def test_non_positive_sample_rate_is_refused() -> None:
+    with pytest.raises(ValueError, match=re.escape("fs_hz must be positive, got -5.0")):
+        simulate_passage("X2", 40.0, fs_hz=-5.0)
