@@ -115,7 +115,40 @@ def test_bad_file_is_one_stderr_line_and_others_still_analysed(capsys, files) ->
     assert len(err) == 2
     assert str(files["bad"]) in err[0] and "crossmon analyze" in err[0]
     assert str(missing) in err[1]
-    assert len(out) == 1 and json.loads(out[0])["status"] == "ok"
+    # one JSON object per input file, in order: the unreadable ones say why, with every key
+    rows = [json.loads(line) for line in out]
+    assert [r["file"] for r in rows] == [str(files["bad"]), str(missing), str(files["good"])]
+    assert [r["status"] for r in rows] == ["rejected", "rejected", "ok"]
+    assert (
+        rows[0]["error_code"] == "non_numeric"
+        and "'abc' is not a number" in rows[0]["reject_reason"]
+    )
+    assert rows[1]["reject_reason"].startswith("file refused: cannot read")
+    assert all(set(r) >= REQUIRED_KEYS for r in rows)
+    assert rows[0]["axles"] == [] and rows[0]["flags"] == ["file_refused"]
+
+
+def test_unwritable_output_is_one_stderr_line_and_others_still_analysed(
+    capsys, files, tmp_path
+) -> None:
+    blocked = tmp_path / "out"
+    blocked.mkdir()
+    (blocked / "good.csv.disp.csv").mkdir()  # a directory where the CSV must go
+    code, out, err = run_cli(
+        capsys, str(files["good"]), str(files["other"]), "--json",
+        "--speed-mps", "35", "--displacement-out", str(blocked),
+    )  # fmt: skip
+    assert code == 1
+    assert len(err) == 1 and "good.csv" in err[0] and "cannot write" in err[0]
+    assert [json.loads(line)["status"] for line in out] == ["ok", "ok"]
+    assert (blocked / "other.npz.gz.disp.csv").read_text().startswith("t_s,disp_mm")
+
+
+def test_max_duration_option(capsys, files) -> None:
+    code, out, err = run_cli(capsys, str(files["good"]), "--json", "--max-duration-s", "1.5")
+    assert code == 1
+    assert len(err) == 1 and "longer than 1.5 s" in err[0]
+    assert json.loads(out[0])["error_code"] == "too_long"
 
 
 def test_rejected_passage_is_a_result_not_an_error(capsys, files) -> None:
@@ -207,7 +240,7 @@ def test_console_script_entry_point(files) -> None:
         timeout=60,
     )
     assert proc.returncode == 1
-    assert proc.stdout == ""
+    assert json.loads(proc.stdout)["error_code"] == "non_numeric"
     assert proc.stderr.count("\n") == 1 and "bad.csv" in proc.stderr
 
 

@@ -1,13 +1,16 @@
 """``crossmon analyze FILE...``: displacement, axles and indicators of passage files.
 
-One JSON object per analysed file and line with ``--json``, a readable summary otherwise.
-A file that cannot be read gives one line on stderr naming it; the other files are still
+One JSON object per input file and line with ``--json``, a readable summary otherwise.
+A file that cannot be read gives one line on stderr naming it (and, with ``--json``, a line
+with ``status`` "rejected", ``reject_reason`` "file refused: ..." and its ``error_code``); an
+output that cannot be written gives one line on stderr naming it; the other files are still
 analysed and the exit status is 1. A passage rejected by screening is a result, not an error.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -97,6 +100,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="basin stiffness beta known from earlier passages, 1/m (e.g. 0.9,0.05); "
         "recorded in params.basin_beta_prior",
     )
+    parser.add_argument(
+        "--max-duration-s",
+        type=_positive,
+        default=None,
+        metavar="S",
+        help="longest recording accepted, s (default 120)",
+    )
     parser.add_argument("--json", action="store_true", help="one JSON object per file and line")
     parser.add_argument(
         "--displacement-out",
@@ -123,6 +133,24 @@ def _json_line(file: str, result: Any) -> str:
     ordered = {k: data.get(k) for k in JSON_KEYS}
     ordered.update({k: v for k, v in data.items() if k not in ordered})
     return json.dumps(ordered, allow_nan=False)
+
+
+def _unreadable_json_line(file: str, err: Any) -> str:
+    """The JSON line of a file that could not be read: every key, the reason and its code."""
+    from app.processing.pipeline import ALGORITHM_VERSION
+
+    data: dict[str, Any] = {k: None for k in JSON_KEYS}
+    data.update(
+        file=file,
+        status="rejected",
+        reject_reason=f"file refused: {' '.join(str(err).split())}",
+        error_code=getattr(err, "code", "unreadable"),
+        axles=[],
+        bogies=[],
+        flags=["file_refused"],
+        algorithm_version=ALGORITHM_VERSION,
+    )
+    return json.dumps(data, allow_nan=False)
 
 
 def _fmt(x: float | None, spec: str, unit: str = "") -> str:
@@ -201,6 +229,8 @@ def run(args: argparse.Namespace) -> int:
     from app.processing.pipeline import ProcessingParams, analyse_passage
 
     params = ProcessingParams()
+    if args.max_duration_s is not None:
+        params = dataclasses.replace(params, max_duration_s=args.max_duration_s)
     status = 0
     references = None
     if args.references:
@@ -226,14 +256,12 @@ def run(args: argparse.Namespace) -> int:
     for file in args.files:
         try:
             data = Path(file).read_bytes()
-        except OSError as err:
-            _err(f"{file}: cannot read: {err.strerror or err}")
-            status = 1
-            continue
-        try:
             rec = read_passage(data, fs_hz=args.fs_hz, max_duration_s=params.max_duration_s)
-        except PassageFileError as err:
-            _err(f"{file}: {err}")
+        except (OSError, PassageFileError) as err:
+            why = f"cannot read: {err.strerror or err}" if isinstance(err, OSError) else err
+            _err(f"{file}: {why}")
+            if args.json:
+                print(_unreadable_json_line(file, why), flush=True)
             status = 1
             continue
         result = analyse_passage(
@@ -247,16 +275,28 @@ def run(args: argparse.Namespace) -> int:
             print(_json_line(file, result), flush=True)
         else:
             print(summary(file, result), flush=True)
-        if file in disp_paths:
-            if result.displacement_mm is None:
-                _err(f"{file}: rejected ({result.reject_reason}): no displacement written")
-            else:
-                write_displacement_csv(disp_paths[file], result)
-        if file in plot_paths:
-            from app.web.passage_figure import build_passage_figure, write_passage_html
-
-            fig = build_passage_figure(result, rec.acc_g, title=None)
-            fig.update_layout(title_text=f"{Path(file).name}: {fig.layout.title.text}")
-            plot_paths[file].parent.mkdir(parents=True, exist_ok=True)
-            write_passage_html(fig, plot_paths[file])
+        try:
+            _write_outputs(file, result, rec.acc_g, disp_paths.get(file), plot_paths.get(file))
+        except OSError as err:
+            _err(f"{file}: cannot write {err.filename or ''}: {err.strerror or err}")
+            status = 1
     return status
+
+
+def _write_outputs(
+    file: str, result: Any, acc_g: Any, disp_path: Path | None, plot_path: Path | None
+) -> None:
+    """The displacement CSV and the plot of one result, where asked for (OSError if a path
+    cannot be written)."""
+    if disp_path is not None:
+        if result.displacement_mm is None:
+            _err(f"{file}: rejected ({result.reject_reason}): no displacement written")
+        else:
+            write_displacement_csv(disp_path, result)
+    if plot_path is not None:
+        from app.web.passage_figure import build_passage_figure, write_passage_html
+
+        fig = build_passage_figure(result, acc_g, title=None)
+        fig.update_layout(title_text=f"{Path(file).name}: {fig.layout.title.text}")
+        plot_path.parent.mkdir(parents=True, exist_ok=True)
+        write_passage_html(fig, plot_path)

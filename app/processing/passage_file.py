@@ -373,11 +373,12 @@ def _check_fs_range(fs: float, source: str) -> None:
 def _resolve_fs(fs_arg: float | None, parsed: _Parsed) -> float:
     sources = list(parsed.fs_sources)
     if fs_arg is not None:
-        sources.insert(0, ("the sample rate given with the request (fs_hz)", fs_arg))
+        sources.insert(0, ("the sample rate given with the file (fs_hz, --fs-hz)", fs_arg))
     if not sources:
         raise PassageFileError(
             "missing_fs",
-            "the sample rate is unknown: give fs_hz with the request, a '# fs_hz: 20000' "
+            "the sample rate is unknown: give it with the file (the fs_hz request parameter, "
+            "crossmon analyze --fs-hz), a '# fs_hz: 20000' "
             "metadata line, an fs_hz field (.npz) or a time column t_s",
         )
     first_name, first = sources[0]
