@@ -15,11 +15,9 @@ argparse's). Each case records the exit code, stdout, stderr (the temp directory
 the SHA-256 of every file written. ``--help`` of ``crossmon simulate`` and of ``crossmon`` are
 recorded at ``COLUMNS=100``.
 
-Masked fields (wall-clock or timing, and said so here):
-* ``.npz`` files: ``np.savez`` writes each zip member with the current local time (DOS
-  date/time fields); those 4 bytes of every local and central header are zeroed before
-  hashing (``.npz.gz`` files are decompressed first; their gzip header, mtime 0, is kept).
-* ``--calibration``: the ``time_s_per_passage.simulate_s`` timing is replaced by 0.
+Masked: only the ``--calibration`` timing ``time_s_per_passage.simulate_s`` (replaced by 0).
+Files are hashed as written: ``np.savez`` members carry the fixed zip date 1980-01-01 (Python's
+``ZipInfo`` default) and gzip is written with mtime 0, so no file embeds a wall-clock time.
 
 Figure part: ``build_passage_figure`` on results of ``analyse_passage`` for synthetic
 passages (ok, wake-up transient, rejected, low sample rate, with the title given) and on
@@ -38,18 +36,15 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
-import gzip
 import hashlib
 import io
 import json
 import os
 import shutil
-import struct
 import subprocess
 import sys
 import tempfile
 import time
-import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -270,30 +265,8 @@ CLI_CASES: dict[str, list[str]] = {
 # ------------------------------------------------------------------------------------ CLI
 
 
-def _normalised_zip(data: bytes) -> bytes:
-    """The zip bytes with the DOS date/time of every local and central header zeroed."""
-    buf = bytearray(data)
-    with zipfile.ZipFile(io.BytesIO(data)) as zf:
-        for info in zf.infolist():
-            off = info.header_offset
-            assert buf[off : off + 4] == b"PK\x03\x04"
-            buf[off + 10 : off + 14] = b"\0\0\0\0"
-        pos = zf.start_dir
-    while buf[pos : pos + 4] == b"PK\x01\x02":
-        buf[pos + 12 : pos + 16] = b"\0\0\0\0"
-        n_name, n_extra, n_comment = struct.unpack("<HHH", buf[pos + 28 : pos + 34])
-        pos += 46 + n_name + n_extra + n_comment
-    return bytes(buf)
-
-
 def _file_digest(path: Path) -> str:
-    data = path.read_bytes()
-    name = path.name
-    if name.endswith(".npz.gz"):
-        return "gz[" + data[:10].hex() + "]npz:" + _sha(_normalised_zip(gzip.decompress(data)))
-    if name.endswith(".npz"):
-        return "npz:" + _sha(_normalised_zip(data))
-    return _sha(data)
+    return _sha(path.read_bytes())
 
 
 def _sha(data: bytes) -> str:
