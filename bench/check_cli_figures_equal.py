@@ -9,11 +9,12 @@ CLI part: ``app.cli.main(["simulate", ...])`` is run in-process (one case also t
 gzip, unit, time column, labels, extra metadata, truth files, noise on/off and every
 corruption switch, geometry and track options, counts with drawn speeds, the spec mixes
 (vary-track, wake-up/missing/reverse shares, realistic speeds, per-spec overrides), the
-validation set with its manifest, the calibration print and every error exit (run's and
-argparse's). Each case records the exit code, stdout, stderr (the temp directory replaced by
-``<TMP>``), the parsed namespace (``_run`` by its qualified name), every directory created and
-the SHA-256 of every file written. ``--help`` of ``crossmon simulate`` and of ``crossmon`` are
-recorded at ``COLUMNS=100``.
+validation set with its manifest, the calibration print, every error exit (run's and
+argparse's) and a few uncaught exceptions (recorded by type and message). Each case records
+the exit code, stdout, stderr (the temp directory replaced by ``<TMP>``), the parsed
+namespace (``_run`` by its qualified name), every directory created and the SHA-256 of every
+file written. ``--help`` of ``crossmon simulate`` and of ``crossmon`` are recorded at
+``COLUMNS=100``.
 
 Masked: only the ``--calibration`` timing ``time_s_per_passage.simulate_s`` (replaced by 0).
 Files are hashed as written: ``np.savez`` members carry the fixed zip date 1980-01-01 (Python's
@@ -68,6 +69,22 @@ CLI_CASES: dict[str, list[str]] = {
     "err_pad_choice": ["--pad", "hard", "--out", "{tmp}/a.csv"],
     "err_count_type": ["--count", "two", "--out", "{tmp}/a.csv"],
     "err_unknown_opt": ["--colour", "red", "--out", "{tmp}/a.csv"],
+    # exceptions (uncaught: recorded by type and message), before and after the directory
+    "exc_seed": ["--seed", "-1", "--out-dir", "{tmp}/d"],
+    "exc_speed": [*SMALL, "--speed-mps", "-3", "--out-dir", "{tmp}/d"],
+    "exc_npy_mps2": [*SMALL, "--format", "npy", "--unit", "mps2", "--out-dir", "{tmp}/d"],
+    "exc_meta_contradicts": [*SMALL, "--labelled", "--meta", "train_type=X31", "--out", "{tmp}/a"],
+    "exc_voids": [*SMALL, "--voided-sleepers", "12", "--out-dir", "{tmp}/d"],
+    "exc_missing": [*SMALL, "--count", "2", "--missing-bogies", "20", "--out-dir", "{tmp}/d"],
+    "exc_validation_missing": [
+        "--validation",
+        "--count",
+        "2",
+        "--missing-bogies",
+        "30",
+        "--out-dir",
+        "{tmp}/d",
+    ],
     # one passage, formats
     "default_out": ["--out", "{tmp}/a.csv"],
     "csv_small": [*SMALL, "--out", "{tmp}/a.csv"],
@@ -297,7 +314,7 @@ def _namespace(argv: list[str], tmp: str) -> str:
     return json.dumps(items).replace(tmp, "<TMP>")
 
 
-def _run_main(argv: list[str]) -> tuple[int, str, str]:
+def _run_main(argv: list[str]) -> tuple[int | str, str, str]:
     from app.cli import main
 
     out, err = io.StringIO(), io.StringIO()
@@ -306,6 +323,8 @@ def _run_main(argv: list[str]) -> tuple[int, str, str]:
             code = main(argv)
         except SystemExit as e:
             code = e.code if isinstance(e.code, int) else 1
+        except Exception as e:  # the console script would exit 1 with this traceback
+            code = f"{type(e).__name__}: {e}"
     return code, out.getvalue(), err.getvalue()
 
 
