@@ -6,6 +6,12 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from app.processing.synthetic import NoiseParams, SyntheticPassage, TrackParams
 
 NAME = "simulate"
 HELP = "Write synthetic crossing-passage acceleration files (known true displacement)."
@@ -14,7 +20,18 @@ _EXT = {"csv": ".csv", "tsv": ".tsv", "npy": ".npy", "npz": ".npz"}
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    """Add the options of ``crossmon simulate``."""
+    """Add the options of ``crossmon simulate`` (in this order: it is the ``--help`` order)."""
+    _add_train_options(parser)
+    _add_track_options(parser)
+    _add_sensor_options(parser)
+    _add_file_options(parser)
+    _add_output_options(parser)
+    _add_passage_set_options(parser)
+    _add_metadata_and_mode_options(parser)
+
+
+def _add_train_options(parser: argparse.ArgumentParser) -> None:
+    """Train type, number of vehicles and speed (m/s)."""
     parser.add_argument("--train", default="X2", help="X2, X31, freight, regional or 'mix'")
     parser.add_argument("--cars", type=int, default=None, help="number of cars/coaches/wagons")
     parser.add_argument(
@@ -23,6 +40,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="train speed, m/s (default 44; with --count: drawn 20-60)",
     )
+
+
+def _add_track_options(parser: argparse.ArgumentParser) -> None:
+    """Ballast stiffness (MN/m/m), rail pad, direction, voided sleepers and crossing geometry."""
     parser.add_argument(
         "--ballast",
         type=float,
@@ -59,6 +80,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--crossing-seed", type=int, default=0, help="shape of the crossing irregularity"
     )
+
+
+def _add_sensor_options(parser: argparse.ArgumentParser) -> None:
+    """Noise, bias (g), wake-up, clipping range (g), quantisation, missing bogies, rate (Hz)."""
     parser.add_argument(
         "--noise",
         action=argparse.BooleanOptionalAction,
@@ -76,6 +101,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--missing-bogies", type=int, default=0, help="leading bogies missing from the recording"
     )
     parser.add_argument("--fs-hz", type=float, default=20000.0)
+
+
+def _add_file_options(parser: argparse.ArgumentParser) -> None:
+    """File format, compression, unit, time column, labels and the truth file beside."""
     parser.add_argument("--format", choices=sorted(_EXT), default="csv", dest="fmt")
     parser.add_argument("--gzip", action="store_true")
     parser.add_argument("--unit", choices=["g", "mps2"], default="g")
@@ -90,10 +119,19 @@ def configure(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="also write the true displacement beside (<name>.truth.csv)",
     )
+
+
+def _add_output_options(parser: argparse.ArgumentParser) -> None:
+    """Seed, number of passages and where they go."""
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--count", type=int, default=1, help="number of passages")
     parser.add_argument("--out", type=Path, default=None, help="output file (one passage)")
     parser.add_argument("--out-dir", type=Path, default=None, help="output directory")
+
+
+def _add_passage_set_options(parser: argparse.ArgumentParser) -> None:
+    """How a set of passages varies: speeds, track, shares of wake-ups, missing bogies,
+    reversed trains, and the load spread (relative)."""
     parser.add_argument(
         "--speed-profile",
         choices=["uniform", "realistic"],
@@ -129,6 +167,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
         default=0.0,
         help="relative spread of each vehicle's load (e.g. 0.05); mixes use 0.03",
     )
+
+
+def _add_metadata_and_mode_options(parser: argparse.ArgumentParser) -> None:
+    """Extra metadata lines, the validation set and the calibration print."""
     parser.add_argument(
         "--meta",
         action="append",
@@ -149,6 +191,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
 
 
+class _UsageError(Exception):
+    """A wrong combination of options: printed after ``crossmon simulate:``, exit status 2."""
+
+
 def run(args: argparse.Namespace) -> int:
     """Simulate ``--count`` passages and write them."""
     import numpy as np
@@ -158,35 +204,68 @@ def run(args: argparse.Namespace) -> int:
     if args.calibration:
         print(json.dumps(syn.calibration_figures(), indent=2))
         return 0
+    try:
+        _check_outputs(args)
+        rng = np.random.default_rng(args.seed)
+        _check_train(args.train)
+        noise = _noise_params(args)
+        track = _crossing_track(args)
+        if args.out_dir is not None:
+            args.out_dir.mkdir(parents=True, exist_ok=True)
+        extra_meta = _extra_metadata(args.meta)
+        jobs = _passage_jobs(args, noise, track, rng)
+    except _UsageError as e:
+        print(f"crossmon simulate: {e}", file=sys.stderr)
+        return 2
+    _write_passages(args, jobs, extra_meta)
+    return 0
+
+
+def _check_outputs(args: argparse.Namespace) -> None:
+    """Raise :class:`_UsageError` unless the count and the output file/directory fit."""
     if args.count < 1:
-        print("crossmon simulate: --count must be >= 1", file=sys.stderr)
-        return 2
+        raise _UsageError("--count must be >= 1")
     if args.count > 1 and args.out is not None:
-        print("crossmon simulate: use --out-dir with --count > 1", file=sys.stderr)
-        return 2
+        raise _UsageError("use --out-dir with --count > 1")
     if args.out is None and args.out_dir is None:
-        print("crossmon simulate: give --out FILE or --out-dir DIR", file=sys.stderr)
-        return 2
-    rng = np.random.default_rng(args.seed)
-    kinds = sorted(syn.TRAINS)
-    if args.train != "mix" and args.train not in kinds and args.train != "freight_y25":
-        print(f"crossmon simulate: unknown train {args.train!r}", file=sys.stderr)
-        return 2
-    noise = None
+        raise _UsageError("give --out FILE or --out-dir DIR")
+
+
+def _check_train(train: str) -> None:
+    """Raise :class:`_UsageError` unless ``train`` is a simulated train type or ``mix``."""
+    from app.processing import synthetic as syn
+
+    if train != "mix" and train not in syn.TRAINS and train != "freight_y25":
+        raise _UsageError(f"unknown train {train!r}")
+
+
+def _noise_params(args: argparse.Namespace) -> NoiseParams | None:
+    """The sensor corruption asked for (noise RMS ratio, bias g, wake-up, clip g, bits), or
+    None when every switch is off (clean acceleration)."""
+    from app.processing import synthetic as syn
+
     if args.noise or args.wakeup or args.bias_g or args.clip_g or args.quantise_bits:
-        noise = syn.NoiseParams(
+        return syn.NoiseParams(
             noise_rms_ratio=args.noise_ratio if args.noise else 0.0,
             bias_g=args.bias_g,
             wakeup=args.wakeup,
             clip_g=args.clip_g,
             quantise_bits=args.quantise_bits,
         )
+    return None
+
+
+def _crossing_track(args: argparse.Namespace) -> TrackParams:
+    """The track of the options: ballast (MN/m/m), pad, direction, voids (gap mm) and the
+    named crossing geometry with its degradation factor and irregularity RMS (mm) overridden."""
+    from app.processing import synthetic as syn
+
     geometry = dict(syn.CROSSING_GEOMETRIES[args.geometry])
     if args.geometry_factor is not None:
         geometry["geometry_factor"] = args.geometry_factor
     if args.irregularity_mm is not None:
         geometry["irregularity_rms_mm"] = args.irregularity_mm
-    track = syn.crossing_track(
+    return syn.crossing_track(
         "nominal",
         ballast_stiffness_mn_m2=args.ballast,
         pad=args.pad,
@@ -196,106 +275,176 @@ def run(args: argparse.Namespace) -> int:
         crossing_seed=args.crossing_seed,
         **geometry,
     )
-    if args.out_dir is not None:
-        args.out_dir.mkdir(parents=True, exist_ok=True)
+
+
+def _extra_metadata(items: list[str]) -> dict[str, str]:
+    """The ``--meta KEY=VALUE`` lines as a dict (keys stripped and lower-cased)."""
     extra_meta: dict[str, str] = {}
-    for item in args.meta:
+    for item in items:
         key, sep, value = item.partition("=")
         if not sep or not key.strip():
-            print(f"crossmon simulate: --meta wants KEY=VALUE, got {item!r}", file=sys.stderr)
-            return 2
+            raise _UsageError(f"--meta wants KEY=VALUE, got {item!r}")
         extra_meta[key.strip().lower()] = value.strip()
-    jobs: list[dict] = []
+    return extra_meta
+
+
+def _passage_jobs(
+    args: argparse.Namespace,
+    noise: NoiseParams | None,
+    track: TrackParams,
+    rng: np.random.Generator,
+) -> list[dict]:
+    """Keyword arguments of ``simulate_passage`` for every passage: the validation set, a
+    drawn mix of specifications, or ``--count`` passages of the given train and track."""
     mixed = args.vary_track or args.wakeup_share or args.missing_share or args.reverse_share
     if args.validation:
         if args.out_dir is None:
-            print("crossmon simulate: --validation needs --out-dir", file=sys.stderr)
-            return 2
-        for spec in syn.validation_specs(args.count, args.seed):
-            spec["noise"] = noise
-            jobs.append(spec)
-    elif mixed or args.speed_profile != "uniform":
-        specs = syn.mix_specs(
-            args.count,
-            args.seed,
-            trains=None if args.train == "mix" else [args.train],
-            speed_profile=args.speed_profile,
-            vary_track=args.vary_track,
-            base_track=track,
-            noise=noise if noise is not None else syn.NoiseParams(noise_rms_ratio=0.0),
-            wakeup_share=args.wakeup_share,
-            missing_share=args.missing_share,
-            reverse_share=args.reverse_share,
+            raise _UsageError("--validation needs --out-dir")
+        return _validation_jobs(args, noise)
+    if mixed or args.speed_profile != "uniform":
+        return _mixed_jobs(args, noise, track)
+    return _plain_jobs(args, noise, track, rng)
+
+
+def _validation_jobs(args: argparse.Namespace, noise: NoiseParams | None) -> list[dict]:
+    """The validation set ``validation_specs(count, seed)``, every passage with ``noise``."""
+    from app.processing import synthetic as syn
+
+    jobs: list[dict] = []
+    for spec in syn.validation_specs(args.count, args.seed):
+        spec["noise"] = noise
+        jobs.append(spec)
+    return jobs
+
+
+def _mixed_jobs(
+    args: argparse.Namespace, noise: NoiseParams | None, track: TrackParams
+) -> list[dict]:
+    """``mix_specs`` drawn around ``track``, with the speed (m/s, rounded to 0.01), missing
+    bogies, load spread and reversal of the options imposed on every passage."""
+    from app.processing import synthetic as syn
+
+    specs = syn.mix_specs(
+        args.count,
+        args.seed,
+        trains=None if args.train == "mix" else [args.train],
+        speed_profile=args.speed_profile,
+        vary_track=args.vary_track,
+        base_track=track,
+        noise=noise if noise is not None else syn.NoiseParams(noise_rms_ratio=0.0),
+        wakeup_share=args.wakeup_share,
+        missing_share=args.missing_share,
+        reverse_share=args.reverse_share,
+    )
+    jobs: list[dict] = []
+    for spec in specs:
+        if args.speed_mps is not None:
+            spec["speed_mps"] = args.speed_mps
+        if args.missing_bogies:
+            spec["first_bogies_missing"] = args.missing_bogies
+        spec["speed_mps"] = round(spec["speed_mps"], 2)
+        if args.load_spread:
+            spec["load_spread"] = args.load_spread
+        if args.reverse:
+            spec["reverse"] = True
+        jobs.append(spec)
+    return jobs
+
+
+def _plain_jobs(
+    args: argparse.Namespace,
+    noise: NoiseParams | None,
+    track: TrackParams,
+    rng: np.random.Generator,
+) -> list[dict]:
+    """``--count`` passages on one track, seeds ``seed, seed + 1, ...``; with ``mix`` the train
+    is drawn per passage, and without ``--speed-mps`` the speed is 44 m/s for one passage or
+    drawn U(20, 60) m/s (rounded to 0.01) for several."""
+    import numpy as np
+
+    from app.processing import synthetic as syn
+
+    kinds = sorted(syn.TRAINS)
+    jobs: list[dict] = []
+    for i in range(args.count):
+        train = str(rng.choice(kinds)) if args.train == "mix" else args.train
+        if args.speed_mps is not None:
+            speed = args.speed_mps
+        elif args.count > 1:
+            speed = float(np.round(rng.uniform(20.0, 60.0), 2))
+        else:
+            speed = 44.0
+        jobs.append(
+            {
+                "train": train,
+                "speed_mps": speed,
+                "track": track,
+                "noise": noise,
+                "first_bogies_missing": args.missing_bogies,
+                "seed": args.seed + i,
+                "load_spread": args.load_spread,
+                "reverse": args.reverse,
+            }
         )
-        for spec in specs:
-            if args.speed_mps is not None:
-                spec["speed_mps"] = args.speed_mps
-            if args.missing_bogies:
-                spec["first_bogies_missing"] = args.missing_bogies
-            spec["speed_mps"] = round(spec["speed_mps"], 2)
-            if args.load_spread:
-                spec["load_spread"] = args.load_spread
-            if args.reverse:
-                spec["reverse"] = True
-            jobs.append(spec)
-    else:
-        for i in range(args.count):
-            train = str(rng.choice(kinds)) if args.train == "mix" else args.train
-            if args.speed_mps is not None:
-                speed = args.speed_mps
-            elif args.count > 1:
-                speed = float(np.round(rng.uniform(20.0, 60.0), 2))
-            else:
-                speed = 44.0
-            jobs.append(
-                {
-                    "train": train,
-                    "speed_mps": speed,
-                    "track": track,
-                    "noise": noise,
-                    "first_bogies_missing": args.missing_bogies,
-                    "seed": args.seed + i,
-                    "load_spread": args.load_spread,
-                    "reverse": args.reverse,
-                }
-            )
+    return jobs
+
+
+def _write_passages(args: argparse.Namespace, jobs: list[dict], extra_meta: dict[str, str]) -> None:
+    """Simulate and write every job (and the validation manifest), one stdout line each."""
     manifest = None
     if args.validation:
         manifest = (args.out_dir / "manifest.jsonl").open("w", encoding="utf-8")
     for job in jobs:
-        train, speed, seed = job["train"], job["speed_mps"], job["seed"]
-        passage = syn.simulate_passage(fs_hz=args.fs_hz, cars=args.cars, **job)
-        meta = dict(extra_meta)
-        if args.labelled:
-            meta.update(syn.labelled_metadata(passage))
-        data = syn.passage_file_bytes(
-            passage,
-            fmt=args.fmt,
-            gz=args.gzip,
-            metadata=meta or None,
-            unit=args.unit,
-            time_column=args.time_column,
-        )
-        if args.out is not None:
-            path = args.out
-        else:
-            name = f"{train}_{speed:.2f}mps_s{seed}{_EXT[args.fmt]}" + (".gz" if args.gzip else "")
-            path = args.out_dir / name
-        path.write_bytes(data)
-        if args.truth:
-            stem = path.name
-            for suffix in (".gz", _EXT[args.fmt]):
-                stem = stem.removesuffix(suffix)
-            path.with_name(stem + ".truth.csv").write_bytes(syn.truth_csv_bytes(passage))
+        path, passage = _write_passage(args, job, extra_meta)
         if manifest is not None:
             manifest.write(json.dumps(_truth_record(path.name, passage)) + "\n")
         print(
-            f"{path}\t{passage.train}\t{speed:.2f} m/s\t{passage.n_axles} axles\t"
+            f"{path}\t{passage.train}\t{job['speed_mps']:.2f} m/s\t{passage.n_axles} axles\t"
             f"max {passage.disp_mm.max():.3f} mm"
         )
     if manifest is not None:
         manifest.close()
-    return 0
+
+
+def _write_passage(
+    args: argparse.Namespace, job: dict, extra_meta: dict[str, str]
+) -> tuple[Path, SyntheticPassage]:
+    """Simulate one job and write its passage file (and its truth CSV with ``--truth``)."""
+    from app.processing import synthetic as syn
+
+    train, speed, seed = job["train"], job["speed_mps"], job["seed"]
+    passage = syn.simulate_passage(fs_hz=args.fs_hz, cars=args.cars, **job)
+    meta = dict(extra_meta)
+    if args.labelled:
+        meta.update(syn.labelled_metadata(passage))
+    data = syn.passage_file_bytes(
+        passage,
+        fmt=args.fmt,
+        gz=args.gzip,
+        metadata=meta or None,
+        unit=args.unit,
+        time_column=args.time_column,
+    )
+    path = (
+        args.out if args.out is not None else args.out_dir / _passage_name(args, train, speed, seed)
+    )
+    path.write_bytes(data)
+    if args.truth:
+        path.with_name(_truth_name(path.name, args.fmt)).write_bytes(syn.truth_csv_bytes(passage))
+    return path, passage
+
+
+def _passage_name(args: argparse.Namespace, train: str, speed_mps: float, seed: int) -> str:
+    """File name in ``--out-dir``: train, speed (m/s, 0.01) and seed, format suffix, .gz."""
+    return f"{train}_{speed_mps:.2f}mps_s{seed}{_EXT[args.fmt]}" + (".gz" if args.gzip else "")
+
+
+def _truth_name(name: str, fmt: str) -> str:
+    """``<stem>.truth.csv`` beside a passage file: ``.gz`` then the format suffix removed."""
+    stem = name
+    for suffix in (".gz", _EXT[fmt]):
+        stem = stem.removesuffix(suffix)
+    return stem + ".truth.csv"
 
 
 def _truth_record(name: str, passage: object) -> dict:
