@@ -86,7 +86,23 @@ def build_passage_figure(
     acc_g = np.asarray(acc_g, dtype=float)
     t_acc = np.arange(acc_g.size) / fs
     disp = result.displacement_mm
-    fig = make_subplots(
+    fig = _three_row_subplots(result)
+    _add_acceleration_row(fig, result, t_acc, acc_g)
+    if disp is not None:
+        t0 = result.duration_s - disp.size / fs  # arrays start after the transient cut
+        t_disp = t0 + np.arange(disp.size) / fs
+        if result.at_rest is not None:
+            _add_at_rest_segments(fig, result.at_rest, t_disp)
+        _add_displacement_row(fig, result, t_disp, disp)
+        if result.band_disp_mm is not None:
+            _add_band_row(fig, t_disp, result.band_disp_mm)
+    _style_passage_figure(fig, result, title)
+    return fig
+
+
+def _three_row_subplots(result: PassageResult) -> go.Figure:
+    """Empty figure of acceleration, displacement and band-passed rows on one time axis."""
+    return make_subplots(
         rows=3,
         cols=1,
         shared_xaxes=True,
@@ -97,7 +113,14 @@ def build_passage_figure(
             _band_title(result),
         ),
     )
-    t, y = minmax_decimate(t_acc, acc_g)
+
+
+def _add_acceleration_row(
+    fig: go.Figure, result: PassageResult, t_acc_s: np.ndarray, acc_g: np.ndarray
+) -> None:
+    """Row 1: the recorded acceleration (g, decimated) over time (s) and the wake-up
+    transient cut before ``result.transient_end_s`` (s) shaded."""
+    t, y = minmax_decimate(t_acc_s, acc_g)
     fig.add_trace(
         go.Scatter(
             x=t, y=y, mode="lines", name="acceleration", line={"color": ACC_COLOUR, "width": 1}
@@ -117,93 +140,118 @@ def build_passage_figure(
             annotation_position="top left",
             annotation_font_size=10,
         )
-    if disp is not None:
-        t0 = result.duration_s - disp.size / fs  # arrays start after the transient cut
-        t_disp = t0 + np.arange(disp.size) / fs
-        if result.at_rest is not None:
-            for k, (a, b) in enumerate(_runs(result.at_rest)):
-                fig.add_vrect(
-                    x0=t_disp[a],
-                    x1=t_disp[b - 1],
-                    fillcolor=AT_REST_COLOUR,
-                    line_width=0,
-                    layer="below",
-                    row=2,
-                    col=1,
-                )
-                if k == 0:  # one legend entry for all at-rest segments
-                    fig.add_trace(
-                        go.Scatter(
-                            x=[None],
-                            y=[None],
-                            mode="markers",
-                            name="at rest (baseline)",
-                            marker={"symbol": "square", "size": 12, "color": AT_REST_COLOUR},
-                        ),
-                        row=2,
-                        col=1,
-                    )
-        t, y = minmax_decimate(t_disp, disp)
-        fig.add_trace(
-            go.Scatter(
-                x=t,
-                y=y,
-                mode="lines",
-                name="displacement",
-                line={"color": DISP_COLOUR, "width": 1.2},
-            ),
+
+
+def _add_at_rest_segments(fig: go.Figure, at_rest: np.ndarray, t_disp_s: np.ndarray) -> None:
+    """Row 2: the at-rest (baseline) segments of the boolean mask shaded over time (s), with
+    one legend entry for all of them."""
+    for k, (a, b) in enumerate(_runs(at_rest)):
+        fig.add_vrect(
+            x0=t_disp_s[a],
+            x1=t_disp_s[b - 1],
+            fillcolor=AT_REST_COLOUR,
+            line_width=0,
+            layer="below",
             row=2,
             col=1,
         )
-        if result.axles:
+        if k == 0:  # one legend entry for all at-rest segments
             fig.add_trace(
                 go.Scatter(
-                    x=[a.t_s for a in result.axles],
-                    y=[a.disp_mm for a in result.axles],
+                    x=[None],
+                    y=[None],
                     mode="markers",
-                    name=f"axles ({len(result.axles)})",
-                    marker={
-                        "symbol": "circle-open",
-                        "size": 9,
-                        "color": BAND_COLOUR,
-                        "line": {"width": 2},
-                    },
-                    hovertemplate="axle %{x:.3f} s<br>%{y:.2f} mm<extra></extra>",
+                    name="at rest (baseline)",
+                    marker={"symbol": "square", "size": 12, "color": AT_REST_COLOUR},
                 ),
                 row=2,
                 col=1,
             )
-        if result.bogies:
-            # Bogie centres as ticks above the curve (the axis is reversed: min is the top),
-            # so they do not sit on the axle circles.
-            top = float(np.min(disp)) - 0.06 * float(np.ptp(disp) or 1.0)
-            fig.add_trace(
-                go.Scatter(
-                    x=[b.t_s for b in result.bogies],
-                    y=[top] * len(result.bogies),
-                    mode="markers",
-                    name=f"bogie centres ({len(result.bogies)})",
-                    marker={"symbol": "triangle-down", "size": 9, "color": "#8172b2"},
-                    customdata=[b.max_disp_mm for b in result.bogies],
-                    hovertemplate="bogie centre %{x:.3f} s<br>max %{customdata:.2f} mm"
-                    "<extra></extra>",
-                ),
-                row=2,
-                col=1,
-            )
-        if result.band_disp_mm is not None:
-            t, y = minmax_decimate(t_disp, result.band_disp_mm)
-            fig.add_trace(
-                go.Scatter(
-                    x=t,
-                    y=y,
-                    mode="lines",
-                    name="band-passed displacement",
-                    line={"color": BAND_COLOUR, "width": 1},
-                ),
-                row=3,
-                col=1,
-            )
+
+
+def _add_displacement_row(
+    fig: go.Figure, result: PassageResult, t_disp_s: np.ndarray, disp_mm: np.ndarray
+) -> None:
+    """Row 2: the sleeper displacement (mm, decimated) over time (s), the axle peaks and the
+    bogie centres."""
+    t, y = minmax_decimate(t_disp_s, disp_mm)
+    fig.add_trace(
+        go.Scatter(
+            x=t,
+            y=y,
+            mode="lines",
+            name="displacement",
+            line={"color": DISP_COLOUR, "width": 1.2},
+        ),
+        row=2,
+        col=1,
+    )
+    if result.axles:
+        _add_axle_markers(fig, result)
+    if result.bogies:
+        _add_bogie_centres(fig, result, disp_mm)
+
+
+def _add_axle_markers(fig: go.Figure, result: PassageResult) -> None:
+    """Row 2: one open circle per axle at its time (s) and displacement (mm)."""
+    fig.add_trace(
+        go.Scatter(
+            x=[a.t_s for a in result.axles],
+            y=[a.disp_mm for a in result.axles],
+            mode="markers",
+            name=f"axles ({len(result.axles)})",
+            marker={
+                "symbol": "circle-open",
+                "size": 9,
+                "color": BAND_COLOUR,
+                "line": {"width": 2},
+            },
+            hovertemplate="axle %{x:.3f} s<br>%{y:.2f} mm<extra></extra>",
+        ),
+        row=2,
+        col=1,
+    )
+
+
+def _add_bogie_centres(fig: go.Figure, result: PassageResult, disp_mm: np.ndarray) -> None:
+    """Row 2: the bogie centres (s) as ticks above the displacement curve (mm), each with its
+    maximum displacement (mm) in the hover text."""
+    # Bogie centres as ticks above the curve (the axis is reversed: min is the top),
+    # so they do not sit on the axle circles.
+    top = float(np.min(disp_mm)) - 0.06 * float(np.ptp(disp_mm) or 1.0)
+    fig.add_trace(
+        go.Scatter(
+            x=[b.t_s for b in result.bogies],
+            y=[top] * len(result.bogies),
+            mode="markers",
+            name=f"bogie centres ({len(result.bogies)})",
+            marker={"symbol": "triangle-down", "size": 9, "color": "#8172b2"},
+            customdata=[b.max_disp_mm for b in result.bogies],
+            hovertemplate="bogie centre %{x:.3f} s<br>max %{customdata:.2f} mm<extra></extra>",
+        ),
+        row=2,
+        col=1,
+    )
+
+
+def _add_band_row(fig: go.Figure, t_disp_s: np.ndarray, band_disp_mm: np.ndarray) -> None:
+    """Row 3: the band-passed displacement (mm, decimated) over time (s)."""
+    t, y = minmax_decimate(t_disp_s, band_disp_mm)
+    fig.add_trace(
+        go.Scatter(
+            x=t,
+            y=y,
+            mode="lines",
+            name="band-passed displacement",
+            line={"color": BAND_COLOUR, "width": 1},
+        ),
+        row=3,
+        col=1,
+    )
+
+
+def _style_passage_figure(fig: go.Figure, result: PassageResult, title: str | None) -> None:
+    """Axis titles with units (displacement downwards), the title and the legend below."""
     # Positive is DOWN for both quantities: plot displacement downwards, as the track moves.
     fig.update_yaxes(title_text="acceleration (g, + down)", row=1, col=1)
     fig.update_yaxes(title_text="displacement (mm, + down)", autorange="reversed", row=2, col=1)
@@ -218,7 +266,6 @@ def build_passage_figure(
         legend={"orientation": "h", "yanchor": "top", "y": -0.09, "x": 0, "xanchor": "left"},
         hovermode="closest",
     )
-    return fig
 
 
 def _band_title(result: PassageResult) -> str:
