@@ -104,19 +104,45 @@ def trend_figure(
     projection : drawn as a dashed line from now to the projected date
     reference : a horizontal reference line (e.g. the band-RMS baseline x factor)
     """
-    fig = go.Figure()
     if trend.empty:
         return empty_figure(
             title, "no valid passages in this period", x_title="date (UTC)", y_title=y_title
         )
+    fig = go.Figure()
+    # Dates as epoch milliseconds in float64 numpy arrays on a date axis: plotly sends them as
+    # base64 typed arrays (4x smaller JSON, no per-point validation in plotly.py).
+    x_ms = _ms(trend["recorded_at"])
+    _add_passage_points(fig, trend, x_ms, value_name)
+    _add_moving_average(fig, trend, x_ms, window)
+    if daily is not None and not daily.empty:
+        _add_daily_median(fig, daily)
+    x0, x1 = trend["recorded_at"].min(), trend["recorded_at"].max()
+    if x_range is not None:
+        x0, x1 = x_range
+    if projection is not None and projection.date is not None and projection.date > x1:
+        x1 = _add_projection(fig, projection, x1)
+    for y, name, colour, dash in (
+        (limit, limit_name, LIMIT, "solid"),
+        (warning, "warning", WARN, "dash"),
+        (reference, reference_name, WARN, "dash"),
+    ):
+        if y is None or not np.isfinite(y):
+            continue
+        _add_level_line(fig, y, name, colour, dash, x0, x1)
+    fig.update_xaxes(title_text="date (UTC)", type="date")
+    fig.update_yaxes(title_text=y_title, rangemode="tozero")
+    return _layout(fig, title)
+
+
+def _add_passage_points(
+    fig: go.Figure, trend: pd.DataFrame, x_ms: np.ndarray, value_name: str
+) -> None:
+    """One marker per passage at its time (epoch ms), hover text its train type if known."""
     text = (
         trend["train_type"].fillna("unidentified").to_numpy(dtype=object)
         if "train_type" in trend
         else None
     )
-    # Dates as epoch milliseconds in float64 numpy arrays on a date axis: plotly sends them as
-    # base64 typed arrays (4x smaller JSON, no per-point validation in plotly.py).
-    x_ms = _ms(trend["recorded_at"])
     fig.add_trace(
         go.Scattergl(
             x=x_ms,
@@ -128,6 +154,10 @@ def trend_figure(
             hovertemplate="%{x|%Y-%m-%d %H:%M} UTC<br>%{y:.3f}<br>%{text}<extra></extra>",
         )
     )
+
+
+def _add_moving_average(fig: go.Figure, trend: pd.DataFrame, x_ms: np.ndarray, window: int) -> None:
+    """The moving average over ``window`` passages at the passage times (epoch ms)."""
     fig.add_trace(
         go.Scattergl(
             x=x_ms,
@@ -138,66 +168,78 @@ def trend_figure(
             hovertemplate="%{x|%Y-%m-%d %H:%M}<br>MA %{y:.3f}<extra></extra>",
         )
     )
-    if daily is not None and not daily.empty:
-        fig.add_trace(
-            go.Scatter(
-                x=_ms(daily.index + pd.Timedelta(hours=12)),
-                y=daily["median"].to_numpy(float),
-                mode="lines",
-                name="daily median",
-                line={"color": DAILY, "width": 1.5, "dash": "dot"},
-                hovertemplate="%{x|%Y-%m-%d}<br>median %{y:.3f}<extra></extra>",
-            )
+
+
+def _add_daily_median(fig: go.Figure, daily: pd.DataFrame) -> None:
+    """The median of each UTC day (:func:`app.monitoring.trends.daily_stats`) at its noon."""
+    fig.add_trace(
+        go.Scatter(
+            x=_ms(daily.index + pd.Timedelta(hours=12)),
+            y=daily["median"].to_numpy(float),
+            mode="lines",
+            name="daily median",
+            line={"color": DAILY, "width": 1.5, "dash": "dot"},
+            hovertemplate="%{x|%Y-%m-%d}<br>median %{y:.3f}<extra></extra>",
         )
-    x0, x1 = trend["recorded_at"].min(), trend["recorded_at"].max()
-    if x_range is not None:
-        x0, x1 = x_range
-    if projection is not None and projection.date is not None and projection.date > x1:
-        x1p = min(projection.date, x1 + pd.Timedelta(days=180))
-        y1p = projection.level_now_mm + projection.slope_mm_per_day * (
-            (x1p - projection.now).total_seconds() / 86400.0
+    )
+
+
+def _add_projection(fig: go.Figure, projection: LimitProjection, x1: pd.Timestamp) -> pd.Timestamp:
+    """The dashed Theil–Sen line from now to the limit date (set, and after ``x1``, the end of
+    the time axis), at most 180 days past ``x1``, annotated when the date is reached on it.
+
+    Returns
+    -------
+    Timestamp
+        The new end of the time axis (the later of ``x1`` and the line's end).
+    """
+    x1p = min(projection.date, x1 + pd.Timedelta(days=180))
+    y1p = projection.level_now_mm + projection.slope_mm_per_day * (
+        (x1p - projection.now).total_seconds() / 86400.0
+    )
+    fig.add_trace(
+        go.Scatter(
+            x=[_ms1(projection.now), _ms1(x1p)],
+            y=[projection.level_now_mm, y1p],
+            mode="lines",
+            name="Theil–Sen projection",
+            line={"color": LIMIT, "width": 1.5, "dash": "dash"},
         )
-        fig.add_trace(
-            go.Scatter(
-                x=[_ms1(projection.now), _ms1(x1p)],
-                y=[projection.level_now_mm, y1p],
-                mode="lines",
-                name="Theil–Sen projection",
-                line={"color": LIMIT, "width": 1.5, "dash": "dash"},
-            )
+    )
+    if projection.date <= x1p:
+        fig.add_annotation(
+            x=_ms1(projection.date),
+            y=projection.limit_mm,
+            text=(f"limit {projection.date:%Y-%m-%d}"),
+            showarrow=True,
+            arrowhead=2,
+            ax=-40,
+            ay=-30,
+            font={"size": 11, "color": LIMIT},
         )
-        if projection.date <= x1p:
-            fig.add_annotation(
-                x=_ms1(projection.date),
-                y=projection.limit_mm,
-                text=(f"limit {projection.date:%Y-%m-%d}"),
-                showarrow=True,
-                arrowhead=2,
-                ax=-40,
-                ay=-30,
-                font={"size": 11, "color": LIMIT},
-            )
-        x1 = max(x1, x1p)
-    for y, name, colour, dash in (
-        (limit, limit_name, LIMIT, "solid"),
-        (warning, "warning", WARN, "dash"),
-        (reference, reference_name, WARN, "dash"),
-    ):
-        if y is None or not np.isfinite(y):
-            continue
-        fig.add_trace(
-            go.Scatter(
-                x=[_ms1(x0), _ms1(x1)],
-                y=[y, y],
-                mode="lines",
-                name=f"{name} {y:.3g}",
-                line={"color": colour, "width": 1.5, "dash": dash},
-                hoverinfo="skip",
-            )
+    return max(x1, x1p)
+
+
+def _add_level_line(
+    fig: go.Figure,
+    y: float,
+    name: str,
+    colour: str,
+    dash: str,
+    x0: pd.Timestamp,
+    x1: pd.Timestamp,
+) -> None:
+    """A horizontal line at ``y`` (the values' unit) from ``x0`` to ``x1``, named with it."""
+    fig.add_trace(
+        go.Scatter(
+            x=[_ms1(x0), _ms1(x1)],
+            y=[y, y],
+            mode="lines",
+            name=f"{name} {y:.3g}",
+            line={"color": colour, "width": 1.5, "dash": dash},
+            hoverinfo="skip",
         )
-    fig.update_xaxes(title_text="date (UTC)", type="date")
-    fig.update_yaxes(title_text=y_title, rangemode="tozero")
-    return _layout(fig, title)
+    )
 
 
 def _ms(t: pd.Series | pd.DatetimeIndex) -> np.ndarray:
