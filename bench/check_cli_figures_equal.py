@@ -363,7 +363,11 @@ def cli_records() -> dict[str, Any]:
         argv = ["simulate", *SMALL, "--no-noise", "--truth", "--out-dir", f"{tmp}/d"]
         env = dict(os.environ, PYTHONPATH=os.environ.get("PYTHONPATH", "."))
         p = subprocess.run(
-            [sys.executable, "-m", "app.cli", *argv], capture_output=True, text=True, env=env
+            [sys.executable, "-m", "app.cli", *argv],
+            capture_output=True,
+            text=True,
+            env=env,
+            cwd=tmp,  # -m puts the working directory first: PYTHONPATH must choose the code
         )
         rec["subprocess_csv_truth"] = {
             "code": p.returncode,
@@ -574,6 +578,9 @@ def main() -> int:
     rec = {**cli_records(), **figure_records()}
     elapsed = time.perf_counter() - t0
     n_files = sum(len(r.get("files", {})) for r in rec.values())
+    import app.commands.simulate
+
+    print(f"code under test: {Path(app.commands.simulate.__file__).parent.parent.parent}")
     print(f"{len(rec)} cases ({n_files} files written) in {elapsed:.1f} s")
     if args.save:
         args.save.write_text(json.dumps(rec, sort_keys=True), encoding="utf-8")
