@@ -206,6 +206,8 @@ def run(args: argparse.Namespace) -> int:
         return 0
     try:
         _check_outputs(args)
+        if args.seed < 0:
+            raise _UsageError(f"--seed must be >= 0, got {args.seed}")
         rng = np.random.default_rng(args.seed)
         _check_train(args.train)
         noise = _noise_params(args)
@@ -214,10 +216,12 @@ def run(args: argparse.Namespace) -> int:
             args.out_dir.mkdir(parents=True, exist_ok=True)
         extra_meta = _extra_metadata(args.meta)
         jobs = _passage_jobs(args, noise, track, rng)
-    except _UsageError as e:
-        print(f"crossmon simulate: {e}", file=sys.stderr)
+        # A value the simulator refuses (speed, voids, sample rate ...) raises ValueError on
+        # the first passage, before its file is written: a usage error, not a traceback.
+        _write_passages(args, jobs, extra_meta)
+    except (_UsageError, ValueError) as e:
+        print(f"crossmon simulate: {' '.join(str(e).split())}", file=sys.stderr)
         return 2
-    _write_passages(args, jobs, extra_meta)
     return 0
 
 
@@ -236,7 +240,8 @@ def _check_train(train: str) -> None:
     from app.processing import synthetic as syn
 
     if train != "mix" and train not in syn.TRAINS and train != "freight_y25":
-        raise _UsageError(f"unknown train {train!r}")
+        known = ", ".join([*sorted(syn.TRAINS), "freight_y25", "mix"])
+        raise _UsageError(f"unknown train {train!r}; one of {known}")
 
 
 def _noise_params(args: argparse.Namespace) -> NoiseParams | None:

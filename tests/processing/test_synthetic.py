@@ -465,3 +465,26 @@ def test_noise_params_out_of_range_are_refused(kw: dict, names: str) -> None:
 def test_non_positive_sample_rate_is_refused() -> None:
     with pytest.raises(ValueError, match=re.escape("fs_hz must be positive, got -5.0")):
         simulate_passage("X2", 40.0, fs_hz=-5.0)
+
+
+@pytest.mark.parametrize(
+    ("opts", "says"),
+    [
+        (["--noise-ratio", "-1"], "noise_rms_ratio must be >= 0"),
+        (["--clip-g", "0"], "clip_g must be > 0"),
+        (["--seed", "-1"], "--seed must be >= 0"),
+        (["--speed-mps", "-3"], "speed_mps must be positive"),
+        (["--voided-sleepers", "12"], "voided_sleepers must be between 0 and 9"),
+        (["--fs-hz", "-5"], "fs_hz must be positive"),
+        (["--train", "foo"], "unknown train 'foo'; one of X2, X31"),
+    ],
+)
+def test_cli_simulate_refuses_bad_values_with_a_usage_error(tmp_path, capsys, opts, says) -> None:
+    # Before: tracebacks (seed, speed, voids, fs) or silently corrupt passages (noise, clip).
+    from app.cli import main
+
+    rc = main(["simulate", "--out", str(tmp_path / "p.csv"), *opts])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert err.startswith("crossmon simulate: ") and says in err and err.count("\n") == 1
+    assert not (tmp_path / "p.csv").exists()
