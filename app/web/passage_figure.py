@@ -145,7 +145,22 @@ def _add_acceleration_row(
 def _add_at_rest_segments(fig: go.Figure, at_rest: np.ndarray, t_disp_s: np.ndarray) -> None:
     """Row 2: the at-rest (baseline) segments of the boolean mask shaded over time (s), with
     one legend entry for all of them."""
-    for k, (a, b) in enumerate(_runs(at_rest)):
+    runs = _runs(at_rest)
+    if len(runs):
+        # The legend entry goes in first: plotly leaves shapes off a subplot without traces,
+        # which dropped the first segment.
+        fig.add_trace(
+            go.Scatter(
+                x=[None],
+                y=[None],
+                mode="markers",
+                name="at rest (baseline)",
+                marker={"symbol": "square", "size": 12, "color": AT_REST_COLOUR},
+            ),
+            row=2,
+            col=1,
+        )
+    for a, b in runs:
         fig.add_vrect(
             x0=t_disp_s[a],
             x1=t_disp_s[b - 1],
@@ -155,18 +170,6 @@ def _add_at_rest_segments(fig: go.Figure, at_rest: np.ndarray, t_disp_s: np.ndar
             row=2,
             col=1,
         )
-        if k == 0:  # one legend entry for all at-rest segments
-            fig.add_trace(
-                go.Scatter(
-                    x=[None],
-                    y=[None],
-                    mode="markers",
-                    name="at rest (baseline)",
-                    marker={"symbol": "square", "size": 12, "color": AT_REST_COLOUR},
-                ),
-                row=2,
-                col=1,
-            )
 
 
 def _add_displacement_row(
