@@ -50,9 +50,24 @@ def _add_track_options(parser: argparse.ArgumentParser) -> None:
         default=30.0,
         help="ballast stiffness, MN/m per m of sleeper (10-45)",
     )
-    parser.add_argument("--pad", choices=["soft", "nominal", "stiff"], default="nominal")
-    parser.add_argument("--direction", choices=["facing", "trailing"], default="facing")
-    parser.add_argument("--voided-sleepers", type=int, default=0)
+    parser.add_argument(
+        "--pad",
+        choices=["soft", "nominal", "stiff"],
+        default="nominal",
+        help="rail pad: soft (EV-60E), nominal, stiff (UIC60 direct fixing); default nominal",
+    )
+    parser.add_argument(
+        "--direction",
+        choices=["facing", "trailing"],
+        default="facing",
+        help="facing move (impact on the crossing nose) or trailing (on the wing rail)",
+    )
+    parser.add_argument(
+        "--voided-sleepers",
+        type=int,
+        default=0,
+        help="voided sleepers around the sensor sleeper, 0-9 (default 0)",
+    )
     parser.add_argument(
         "--void-gap-mm",
         type=float,
@@ -93,21 +108,29 @@ def _add_sensor_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--noise-ratio", type=float, default=0.2, help="noise RMS / signal RMS (paper 0.2)"
     )
-    parser.add_argument("--bias-g", type=float, default=0.0)
+    parser.add_argument("--bias-g", type=float, default=0.0, help="constant sensor offset, g")
     parser.add_argument("--wakeup", action="store_true", help="add a wake-up transient")
     parser.add_argument("--clip-g", type=float, default=None, help="sensor range, g (e.g. 50)")
     parser.add_argument("--quantise-bits", type=int, default=None, help="e.g. 16 over +-50 g")
     parser.add_argument(
         "--missing-bogies", type=int, default=0, help="leading bogies missing from the recording"
     )
-    parser.add_argument("--fs-hz", type=float, default=20000.0)
+    parser.add_argument("--fs-hz", type=float, default=20000.0, help="sample rate, Hz (20000)")
 
 
 def _add_file_options(parser: argparse.ArgumentParser) -> None:
     """File format, compression, unit, time column, labels and the truth file beside."""
-    parser.add_argument("--format", choices=sorted(_EXT), default="csv", dest="fmt")
-    parser.add_argument("--gzip", action="store_true")
-    parser.add_argument("--unit", choices=["g", "mps2"], default="g")
+    parser.add_argument(
+        "--format",
+        choices=sorted(_EXT),
+        default="csv",
+        dest="fmt",
+        help="file format (default csv; .npy carries no sample rate: analyse it with --fs-hz)",
+    )
+    parser.add_argument("--gzip", action="store_true", help="gzip-compress the file")
+    parser.add_argument(
+        "--unit", choices=["g", "mps2"], default="g", help="acceleration unit (default g)"
+    )
     parser.add_argument("--time-column", action="store_true", help="write t_s,acc_g")
     parser.add_argument(
         "--labelled",
@@ -123,7 +146,7 @@ def _add_file_options(parser: argparse.ArgumentParser) -> None:
 
 def _add_output_options(parser: argparse.ArgumentParser) -> None:
     """Seed, number of passages and where they go."""
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0, help="random seed, >= 0 (default 0)")
     parser.add_argument("--count", type=int, default=1, help="number of passages")
     parser.add_argument("--out", type=Path, default=None, help="output file (one passage)")
     parser.add_argument("--out-dir", type=Path, default=None, help="output directory")
