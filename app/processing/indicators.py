@@ -79,7 +79,7 @@ def fft_filter(
     if high_hz is not None:
         keep &= f <= high_hz
     coef[~keep] = 0.0
-    return sfft.idct(coef, type=2)
+    return sfft.idct(coef, type=2, overwrite_x=True)  # coef is ours: no second n-array
 
 
 def _mirrored_spectrum(x: np.ndarray, fs_hz: float) -> tuple[np.ndarray, np.ndarray]:
@@ -182,14 +182,26 @@ def _band_and_quasi_static(
     band_wavelengths_m: tuple[float, float],
     quasi_static_m: float,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Both spatial filters of :func:`compute_indicators` from one forward FFT."""
+    """Both spatial filters of :func:`compute_indicators` from one forward FFT.
+
+    Memory: the bins are masked in place and each inverse transform overwrites its input, so
+    at most two full-length float arrays (plus the transform's own buffers) are alive at once
+    (a 120 s / 20 kHz record is 19 MB per array).
+    """
     n = disp_mm.size
     if n == 0:
         return disp_mm.copy(), disp_mm.copy()
     coef, f = _mirrored_spectrum(disp_mm, fs_hz)
     lo_hz, hi_hz = speed_mps / band_wavelengths_m[1], speed_mps / band_wavelengths_m[0]
-    band = sfft.idct(np.where((f >= lo_hz) & (f <= hi_hz), coef, 0.0), type=2)
-    quasi = sfft.idct(np.where(f <= speed_mps / quasi_static_m, coef, 0.0), type=2)
+    band_cut = ~((f >= lo_hz) & (f <= hi_hz))
+    quasi_cut = ~(f <= speed_mps / quasi_static_m)
+    del f
+    band_coef = coef.copy()
+    band_coef[band_cut] = 0.0
+    band = sfft.idct(band_coef, type=2, overwrite_x=True)
+    del band_coef
+    coef[quasi_cut] = 0.0  # the last use of the coefficients: the quasi-static part
+    quasi = sfft.idct(coef, type=2, overwrite_x=True)
     return band, quasi
 
 
