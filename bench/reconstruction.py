@@ -12,7 +12,8 @@
 2. Per-class figures of the default on the noisy sets.
 3. Exhaustive vs two-stage cut-off search on the same criterion: optimum never worse.
 4. Timing (single-threaded): median ms per 5 s / 20 kHz passage, exhaustive vs two-stage.
-5. Peak memory for a 120 s / 20 kHz recording, in a subprocess.
+5. Peak memory for a 120 s / 20 kHz recording, in subprocesses: reconstruct_displacement alone,
+   the whole analysis (read_passage + analyse_passage) and ``crossmon analyze`` on a .npz file.
 """
 
 from __future__ import annotations
@@ -314,6 +315,44 @@ print(f"{peak/2**20:.1f} {rss:.1f} {base:.1f} {dt:.2f} {r.params['n_fft']}")
 """
 
 
+ANALYSIS_CHILD = r"""
+import sys
+from pathlib import Path
+from app.processing.passage_file import read_passage
+from app.processing.pipeline import ProcessingParams, analyse_passage
+def hwm():
+    for line in open("/proc/self/status"):
+        if line.startswith("VmHWM"):
+            return float(line.split()[1]) / 1024
+try:
+    open("/proc/self/clear_refs", "w").write("5")  # reset the peak RSS (Linux)
+except OSError:
+    pass
+base = hwm()
+rec = read_passage(Path(sys.argv[1]).read_bytes(), max_duration_s=ProcessingParams().max_duration_s)
+r = analyse_passage(rec)
+print(f"{hwm():.1f} {base:.1f} {r.status}")
+"""
+
+# A fresh process whose only child is the CLI: RUSAGE_CHILDREN's peak is then the CLI's.
+CLI_CHILD = r"""
+import resource, subprocess, sys
+subprocess.run(sys.argv[1:], check=True, stdout=subprocess.DEVNULL)
+print(f"{resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024:.1f}")
+"""
+
+
+def _child(code: str, *args: str) -> list[str]:
+    """Run ``python -c code args`` from the repository root; its stdout split in words."""
+    return subprocess.run(
+        [sys.executable, "-c", code, *args],
+        capture_output=True,
+        text=True,
+        check=True,
+        cwd=Path(__file__).resolve().parents[1],
+    ).stdout.split()
+
+
 def memory() -> None:
     v = 20.0
     p = syn.simulate_passage(
@@ -324,20 +363,25 @@ def memory() -> None:
     with tempfile.TemporaryDirectory() as d:
         f = Path(d) / "acc.npy"
         np.save(f, acc)
-        out = subprocess.run(
-            [sys.executable, "-c", MEM_CHILD, str(f), str(p.fs_hz), str(v)],
-            capture_output=True,
-            text=True,
-            check=True,
-            cwd=Path(__file__).resolve().parents[1],
-        ).stdout.split()
-    peak, rss, base, dt, nfft = out
+        peak, rss, base, dt, nfft = _child(MEM_CHILD, str(f), str(p.fs_hz), str(v))
+        # The whole analysis as a user runs it: the passage file, speed not given.
+        npz = Path(d) / "passage.npz"
+        np.savez(npz, acc_g=acc, fs_hz=p.fs_hz)
+        a_rss, a_base, a_status = _child(ANALYSIS_CHILD, str(npz))
+        cli = [sys.executable, "-m", "app.cli", "analyze", str(npz), "--json"]
+        (cli_rss,) = _child(CLI_CHILD, *cli)
     print("\n== memory: 120 s recording at 20 kHz (default method, subprocess)")
     print(
-        f"tracemalloc peak {peak} MB (numpy buffers), peak RSS {rss} MB "
-        f"(of which {base} MB before the call: interpreter, numpy/scipy, the input), "
+        f"reconstruct_displacement: tracemalloc peak {peak} MB (numpy buffers), peak RSS "
+        f"{rss} MB (of which {base} MB before the call: interpreter, numpy/scipy, the input), "
         f"N = {nfft}, {dt} s; target < 300 MB"
     )
+    print(
+        f"whole analysis (read_passage of the .npz + analyse_passage, speed estimated, "
+        f"{a_status}): peak RSS {a_rss} MB (of which {a_base} MB before: interpreter, imports); "
+        f"target < 300 MB"
+    )
+    print(f"crossmon analyze FILE.npz --json: peak RSS {cli_rss} MB; target < 300 MB")
 
 
 def main() -> None:
