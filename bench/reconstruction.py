@@ -342,6 +342,9 @@ print(f"{resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024:.1f}")
 """
 
 
+PRIME_N = 2_399_993
+
+
 def _child(code: str, *args: str) -> list[str]:
     """Run ``python -c code args`` from the repository root; its stdout split in words."""
     return subprocess.run(
@@ -370,6 +373,10 @@ def memory() -> None:
         a_rss, a_base, a_status = _child(ANALYSIS_CHILD, str(npz))
         cli = [sys.executable, "-m", "app.cli", "analyze", str(npz), "--json"]
         (cli_rss,) = _child(CLI_CHILD, *cli)
+        # 2 399 993 samples (a prime): scipy's DCT of the indicators then runs Bluestein, as
+        # it does for most record lengths (any with a large prime factor).
+        np.savez(npz, acc_g=acc[:PRIME_N], fs_hz=p.fs_hz)
+        b_rss, _, b_status = _child(ANALYSIS_CHILD, str(npz))
     print("\n== memory: 120 s recording at 20 kHz (default method, subprocess)")
     print(
         f"reconstruct_displacement: tracemalloc peak {peak} MB (numpy buffers), peak RSS "
@@ -382,6 +389,10 @@ def memory() -> None:
         f"target < 300 MB"
     )
     print(f"crossmon analyze FILE.npz --json: peak RSS {cli_rss} MB; target < 300 MB")
+    print(
+        f"whole analysis of the first {PRIME_N} samples ({PRIME_N / p.fs_hz:.4f} s, a prime "
+        f"length, {b_status}): peak RSS {b_rss} MB; target < 300 MB"
+    )
 
 
 def main() -> None:
