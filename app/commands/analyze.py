@@ -255,8 +255,10 @@ def run(args: argparse.Namespace) -> int:
         return 2
     for file in args.files:
         try:
-            data = Path(file).read_bytes()
-            rec = read_passage(data, fs_hz=args.fs_hz, max_duration_s=params.max_duration_s)
+            # the file's bytes are not kept through the analysis (a 120 s .npz is 19 MB)
+            rec = read_passage(
+                Path(file).read_bytes(), fs_hz=args.fs_hz, max_duration_s=params.max_duration_s
+            )
         except (OSError, PassageFileError) as err:
             why = f"cannot read: {err.strerror or err}" if isinstance(err, OSError) else err
             _err(f"{file}: {why}")
