@@ -432,6 +432,12 @@ def _write_passages(args: argparse.Namespace, jobs: list[dict], extra_meta: dict
         )
     if manifest is not None:
         manifest.close()
+    if args.fmt == "npy":
+        print(
+            f"crossmon simulate: note: a .npy file carries no sample rate; analyse it with "
+            f"--fs-hz {args.fs_hz:g}",
+            file=sys.stderr,
+        )
 
 
 def _write_passage(

@@ -488,3 +488,14 @@ def test_cli_simulate_refuses_bad_values_with_a_usage_error(tmp_path, capsys, op
     assert rc == 2
     assert err.startswith("crossmon simulate: ") and says in err and err.count("\n") == 1
     assert not (tmp_path / "p.csv").exists()
+
+
+def test_cli_simulate_npy_says_it_carries_no_sample_rate(tmp_path, capsys) -> None:
+    from app.cli import main
+
+    assert (
+        main(["simulate", "--format", "npy", "--fs-hz", "10000", "--out", str(tmp_path / "p.npy")])
+        == 0
+    )
+    err = capsys.readouterr().err
+    assert "carries no sample rate" in err and "--fs-hz 10000" in err
