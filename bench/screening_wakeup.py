@@ -5,6 +5,8 @@
     python bench/screening_wakeup.py --sets X [--seeds 11,5,77]       (mid-train, no burst, ~1 min)
     python bench/screening_wakeup.py --sets Xc,W [--seeds 11,5,77]    (the same noise-free; weak
                                                                        short bursts at rest)
+    python bench/screening_wakeup.py --sets L [--seeds 11,5,77]       (long bursts at rest,
+                                                                       0.7-1.0 s, ~20 s per seed)
 
 Four situations per simulated passage (validation_specs: all trains, 20-60 m/s, all pads):
 
@@ -72,6 +74,25 @@ of it above 1 kHz is not a wake-up). Tuned on seeds 11+5, seed 77 held out:
   V, M, D (seeds 11, 5, 77): no cut position or flag changed (burst, no-burst twin and clean
      passage of every recording compared); single seed 11: C 1/200 -> 0/200 (axles cut 1 -> 0),
      A, B, D unchanged.
+
+Burst over the first axles, not flagged (2026-12-12, a clean-clone audit: 0.7 / 0.9 s bursts cut
+at 0.47 / 0.545 s, unflagged, mean per-axle displacement error -2.7 -> -6.7 %). Set L = V with
+long bursts (0.7 s, 0.9 s, 0.7 s x 5 g, 0.9 s x 5 g, 1.0 s, cycling). Every large check now also
+prints "burst reaches the first axle (wakeup_end_s > first axle - 0.05 s), not flagged", "cut
+> 50 ms before wakeup_end_s with burst left > 3x floor (25 ms RMS)", and the same two against the
+effective end (5 ms RMS of the burst above the floor). Current main (ec929c1), accepted passages:
+  seeds 11+5: L reach 68/72, all 68 unflagged; short with left > 3x floor 2 (unflagged 2);
+     vs the effective end: reach 9 (unflagged 9), short 3.  V: reach 21 unflagged 21, short 0;
+     effective end: 0, 0.  M: reach 43 unflagged 19, short 5 (5); effective 31 (7), short 9.
+     D: reach 24 unflagged 24, short 0; effective 0, 0.
+  seed 77 (held out): L reach 34/35 unflagged 34, short 0; effective 8 (8), short 4.
+     V: reach 5 (5), short 0; effective 0, 1.  M: reach 21 (13), short 3 (3); effective 13 (5), 3.
+So the unflagged overlap against wakeup_end_s is the rule for long bursts, but almost all of it
+is burst left below the at-rest noise floor: the synthetic burst decays smoothly to zero at
+wakeup_end_s and its last ~40 % has a 5 ms RMS under the floor (L seed 11, passages 0-11 at 0.7 /
+0.9 s: burst left between the cut and the first axle 0.5-1.1x the floor at its loudest 5 ms block
+in 21 of 24, 2.8x once). An energy test against the recording's own floor cannot see that part
+(it is not louder than the noise); no fix was made.
 """
 
 from __future__ import annotations
@@ -101,7 +122,28 @@ def burst(n: int, fs: float, rng: np.random.Generator) -> tuple[np.ndarray, floa
     return noisy[0], float(noisy[1])
 
 
+# Overlap figures (large_check): the burst reaches the first axle when wakeup_end_s is later than
+# this long before it (its approach, screening._APPROACH_S); a cut is short when it ends more
+# than _SHORT_S before wakeup_end_s while the burst left after it still has a 25 ms RMS above
+# _LEFT_K x the at-rest floor.
+_OVERLAP_MARGIN_S = 0.05
+_SHORT_S = 0.05
+_LEFT_K = 3.0
+_LONG_BURSTS = ((0.7, None), (0.9, None), (0.7, 5.0), (0.9, 5.0), (1.0, None))
+
+
 def _set_specs(kind: str, seed: int) -> list[dict]:
+    if kind == "L":
+        # long bursts at rest (the clean-clone audit's 0.7 / 0.9 / 1.0 s): the burst usually
+        # reaches the first axles; duration and amplitude cycle over _LONG_BURSTS
+        out = []
+        for i, s in enumerate(syn.validation_specs(40, seed)):
+            dur_s, amp_g = _LONG_BURSTS[i % len(_LONG_BURSTS)]
+            noise = dataclasses.replace(
+                syn.sensor_noise(), wakeup_duration_s=dur_s, wakeup_amplitude_g=amp_g
+            )
+            out.append(dict(s, noise=noise))
+        return out
     if kind == "V":
         return [dict(s, noise=syn.sensor_noise()) for s in syn.validation_specs(40, seed)]
     if kind == "M":
@@ -134,6 +176,8 @@ def large_check(kind: str, seeds: list[int]) -> None:
     """Sensor-noise set ``kind`` (V, M or D): detection, cut vs truth, junk, false cuts."""
     n = acc_n = det = 0
     early = junk10 = vres05 = axc = late = flag_ok = fp = fp_axles = fp_n = clean_fp = 0
+    reach = reach_unflagged = short = short_unflagged = 0
+    reach_eff = reach_eff_unflagged = short_eff = 0
     d_wake: list[float] = []
     d_eff: list[float] = []
     for seed in seeds if kind != "D" else [0]:
@@ -176,6 +220,24 @@ def large_check(kind: str, seeds: list[int]) -> None:
             axc += cut_axles
             late += int(np.sum((ax < cut) & (ax > max(p.wakeup_end_s, eff))))
             flag_ok += (cut_axles > 0) == ("transient_overlaps_axles" in r.flags)
+            flagged = "transient_overlaps_axles" in r.flags
+            reaches = p.wakeup_end_s > ax[0] - _OVERLAP_MARGIN_S
+            reach += reaches
+            reach_unflagged += reaches and not flagged
+            w = max(1, round(0.025 * fs))
+            left_rms = (
+                float(np.max(np.sqrt(np.convolve(left * left, np.ones(w) / w, mode="valid"))))
+                if left.size >= w
+                else 0.0
+            )
+            is_short = cut < p.wakeup_end_s - _SHORT_S and left_rms > _LEFT_K * floor
+            short += is_short
+            short_unflagged += is_short and not flagged
+            # the same against the effective end (the burst's 5 ms RMS above the floor)
+            reaches_eff = eff > ax[0] - _OVERLAP_MARGIN_S
+            reach_eff += reaches_eff
+            reach_eff_unflagged += reaches_eff and not flagged
+            short_eff += cut < eff - _SHORT_S
     qw = np.percentile(d_wake, [10, 50, 90])
     qe = np.percentile(d_eff, [10, 50, 90])
     print(f"[{kind}] {n} passages with a burst, {acc_n} accepted: cut {det}/{acc_n}")
@@ -190,6 +252,16 @@ def large_check(kind: str, seeds: list[int]) -> None:
     print(
         f"   too late: axles cut after the burst's end {late} (axles cut {axc}); overlap flag "
         f"== 'an axle was cut': {flag_ok}/{acc_n}"
+    )
+    print(
+        f"   burst reaches the first axle (wakeup_end_s > first axle - "
+        f"{_OVERLAP_MARGIN_S:g} s): {reach}, not flagged {reach_unflagged}; cut > "
+        f"{1e3 * _SHORT_S:g} ms before wakeup_end_s with burst left > {_LEFT_K:g}x floor "
+        f"(25 ms RMS): {short}, not flagged {short_unflagged}"
+    )
+    print(
+        f"   against the effective end: burst reaches the first axle {reach_eff}, not flagged "
+        f"{reach_eff_unflagged}; cut > {1e3 * _SHORT_S:g} ms before it {short_eff}"
     )
     print(
         f"   no-burst twins: false cuts {fp}/{fp_n} accepted (axles cut {fp_axles})"
@@ -300,7 +372,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=40)
     ap.add_argument("--seed", type=int, default=11)
-    ap.add_argument("--sets", default="", help="V,M,D,X,Xc,W: the larger checks instead")
+    ap.add_argument("--sets", default="", help="V,M,D,L,X,Xc,W: the larger checks instead")
     ap.add_argument("--seeds", default="11,5,77")
     args = ap.parse_args()
     if args.sets:
