@@ -89,10 +89,16 @@ effective end (5 ms RMS of the burst above the floor). Current main (ec929c1), a
      V: reach 5 (5), short 0; effective 0, 1.  M: reach 21 (13), short 3 (3); effective 13 (5), 3.
 So the unflagged overlap against wakeup_end_s is the rule for long bursts, but almost all of it
 is burst left below the at-rest noise floor: the synthetic burst decays smoothly to zero at
-wakeup_end_s and its last ~40 % has a 5 ms RMS under the floor (L seed 11, passages 0-11 at 0.7 /
-0.9 s: burst left between the cut and the first axle 0.5-1.1x the floor at its loudest 5 ms block
-in 21 of 24, 2.8x once). An energy test against the recording's own floor cannot see that part
-(it is not louder than the noise); no fix was made.
+wakeup_end_s and its last ~40 % has a 5 ms RMS under the floor (ad-hoc probe, not in this
+script: validation_specs(40, 11) passages 0-11, NoiseParams(wakeup=True, wakeup_duration_s=0.7
+and 0.9), burst (recording - no-burst twin) between the cut and the first axle at its loudest
+5 ms block 0.46-1.13x the at-rest floor in 23 of 24, 2.8x once). An energy test against the
+recording's own floor cannot see that part (it is not louder than the noise). A second ad-hoc
+probe, the decaying offset (largest |mean| of 50 ms windows from the cut to 50 ms before the
+first axle, over the same statistic in the rest after the last axle), did not separate burst
+from twin either (V, L seed 11, passages 0-19: the twins read 1.4-10.7x as well, the approach
+of the first wheel and a bias that differs between lead-in and trailing rest; no trailing rest
+in 12 of 20). No fix was made.
 """
 
 from __future__ import annotations
