@@ -182,7 +182,7 @@ def large_check(kind: str, seeds: list[int]) -> None:
     """Sensor-noise set ``kind`` (V, M or D): detection, cut vs truth, junk, false cuts."""
     n = acc_n = det = 0
     early = junk10 = vres05 = axc = late = flag_ok = fp = fp_axles = fp_n = clean_fp = 0
-    reach = reach_unflagged = short = short_unflagged = 0
+    reach = reach_unflagged = short = short_unflagged = far_flagged = 0
     reach_eff = reach_eff_unflagged = short_eff = 0
     d_wake: list[float] = []
     d_eff: list[float] = []
@@ -230,6 +230,7 @@ def large_check(kind: str, seeds: list[int]) -> None:
             reaches = p.wakeup_end_s > ax[0] - _OVERLAP_MARGIN_S
             reach += reaches
             reach_unflagged += reaches and not flagged
+            far_flagged += flagged and not reaches
             w = max(1, round(0.025 * fs))
             left_rms = (
                 float(np.max(np.sqrt(np.convolve(left * left, np.ones(w) / w, mode="valid"))))
@@ -261,7 +262,8 @@ def large_check(kind: str, seeds: list[int]) -> None:
     )
     print(
         f"   burst reaches the first axle (wakeup_end_s > first axle - "
-        f"{_OVERLAP_MARGIN_S:g} s): {reach}, not flagged {reach_unflagged}; cut > "
+        f"{_OVERLAP_MARGIN_S:g} s): {reach}, not flagged {reach_unflagged} (flagged although "
+        f"it does not: {far_flagged}); cut > "
         f"{1e3 * _SHORT_S:g} ms before wakeup_end_s with burst left > {_LEFT_K:g}x floor "
         f"(25 ms RMS): {short}, not flagged {short_unflagged}"
     )

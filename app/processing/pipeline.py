@@ -24,13 +24,16 @@ from app.processing.passage_file import Recording
 from app.processing.result import Axle, Bogie, PassageResult, SpeedSource
 
 # Bump the suffix on ANY change that alters results (stored results are keyed by it).
+# robust-12: a wake-up burst at rest whose own decay, extrapolated to the first wheel's
+# approach, is still above 0.3x the floor is flagged transient_overlaps_axles (flags only,
+# no cut moves; screening.py).
 # robust-11: mid-train wake-up bursts found by their sustained energy, a start on the ringing
 # tail of an impact is not taken for a wake-up (screening.py), a cut into the train
 # never ends inside an impact; faster search (same results to 2e-12 mm); the worker's beta
 # prior pools only the 6 newest fits when the crossing's betas scatter (voided sleepers).
 # robust-10: wake-up detector between wheel impacts (screening.py); robust-9: at-rest noise
 # floor, loud lead-in zeroed, displacement_uncertain flag.
-ALGORITHM_VERSION = "crossmon-0.1.0+robust-11"
+ALGORITHM_VERSION = "crossmon-0.1.0+robust-12"
 
 
 @dataclass(frozen=True)

@@ -51,7 +51,12 @@ wheel, and (a burst running into the train) never ends inside an impact's masked
 after it. If a wheel impact lies inside the cut, or (train on the sensor) the envelope rises
 well above the decaying trend or a sample spikes far above it like an impact, the transient
 overlaps axles: it is still cut (paper 2.1: "the corrupted part of the signal was discarded")
-and the passage is flagged ``transient_overlaps_axles``. Figures: bench/screening_wakeup.py.
+and the passage is flagged ``transient_overlaps_axles``. At rest the cut ends where the burst
+sinks into the floor, but a long one goes on under the noise: its excess power decays
+exponentially (a log-linear fit over its loud blocks), and if that decay, extrapolated to the
+approach of the first wheel after the cut, is still above 0.3x the floor the burst reaches the
+axles and is flagged too (no cut moves; synthetic 0.8-1.0 s bursts before a first axle at
+0.61 s). Figures: bench/screening_wakeup.py.
 
 Clipping and the weak-signal test are judged on the part that is kept (after the cut), so a
 burst that saturated the sensor during wake-up does not reject an otherwise good passage.
@@ -113,6 +118,10 @@ _RISE_FACTOR = 2.0  # a new event: envelope this far above the running minimum o
 _SPIKE_FACTOR = 4.0  # an impact inside the transient: sample peak / local trend RMS
 _EXTEND_FACTOR = 1.5  # the residual tail: cut 1.5x as long, but never into the next event
 _NEXT_EVENT_OVER_FLOOR = 5.0  # where the next event (an axle) starts
+# At rest, the burst's exponential decay (fit over its loud blocks, at least this many)
+# extrapolated to the first wheel's approach: above this x the floor it overlaps the axles.
+_MIN_DECAY_BLOCKS = 4
+_RESIDUAL_AT_WHEEL = 0.3
 _MIN_KEPT_S = 1.0  # as read_passage's minimum duration
 # A recording that starts on the ringing tail of an impact just before its first sample (the
 # sensor woken by that impact) looks like a short burst at rest. It is compared with this
@@ -359,6 +368,8 @@ def detect_wakeup_transient(acc_g: np.ndarray, fs_hz: float) -> WakeupTransient 
     unmasked = _sliding_rms(m.env[: h + width], width)[:h]
     end_block = _stretch_cut(end_block, from_trend, unmasked, floor, width, m, h)
     overlaps = _overlaps_axles(blocks, unmasked, trend, floor, m, ref, end_block, n_onset)
+    if ref.starts_at_rest and not overlaps:
+        overlaps = _decay_reaches_wheel(smooth, floor, m.wheels_s, end_block, n_onset)
     return WakeupTransient(end_index=min(acc_g.size, end_block * block), overlaps_axles=overlaps)
 
 
@@ -640,6 +651,33 @@ def _overlaps_axles(
         # (at rest, before the first wheel's approach, a rise or a peak is that approach)
         overlaps = overlaps or sustained_rise or bool(np.any(spikes))
     return overlaps
+
+
+def _decay_reaches_wheel(
+    smooth: np.ndarray, floor: float, wheels_s: np.ndarray, end_block: int, n_onset: int
+) -> bool:
+    """At rest: does the burst, decaying at its own rate, still reach the first wheel?
+
+    The cut ends where the burst's 25 ms RMS (``smooth``, g) sinks into the floor (``floor``,
+    g), but it goes on below the noise: a long burst cut shortly before the first wheel leaves
+    energy over the first axles that no envelope test can see. Its excess power above the floor
+    decays exponentially (a log-linear fit over the loud blocks after the onset); extrapolated
+    to the approach of the first wheel after the cut, its RMS must be below
+    _RESIDUAL_AT_WHEEL x the floor, else the transient overlaps the axles.
+    """
+    later = wheels_s[wheels_s > end_block * _BLOCK_S]
+    if later.size == 0:
+        return False
+    k = np.arange(n_onset, min(end_block, smooth.size))
+    k = k[smooth[k] > _REST_END_OVER_FLOOR * floor]
+    if k.size < _MIN_DECAY_BLOCKS:
+        return False
+    t_s = (k + 0.5) * _BLOCK_S
+    slope, icpt = np.polyfit(t_s, np.log(smooth[k] ** 2 - floor**2), 1)
+    if slope >= 0:
+        return False
+    at_s = later[0] - _APPROACH_S
+    return bool(0.5 * (icpt + slope * at_s) > np.log(_RESIDUAL_AT_WHEEL * floor))
 
 
 def _impact_tail_spans(

@@ -58,3 +58,28 @@ def test_cut_stops_before_the_first_wheel_of_a_late_burst() -> None:
     assert "wakeup_transient" in r.flags
     assert np.all(p.axle_times_s > r.start_index / p.fs_hz)
     assert "transient_overlaps_axles" not in r.flags
+
+
+@pytest.mark.parametrize("duration_s", [0.8, 0.9, 1.0])
+def test_long_burst_still_decaying_at_the_first_wheel_is_flagged(duration_s: float) -> None:
+    # First axle at 0.61 s: a 0.8-1.0 s burst sinks into the floor and is cut before it (at
+    # 0.47-0.555 s), but its decay goes on under the noise over the first axles (the audit's
+    # case: left unflagged before).
+    spec = _SPECS[9]
+    noise = dataclasses.replace(syn.sensor_noise(), wakeup_duration_s=duration_s)
+    p = syn.simulate_passage(noise=noise, **spec)
+    r = screen(p.acc_g, p.fs_hz)
+    assert p.wakeup_end_s > p.axle_times_s[0]
+    assert "wakeup_transient" in r.flags
+    assert np.all(p.axle_times_s > r.start_index / p.fs_hz)  # no axle is cut ...
+    assert "transient_overlaps_axles" in r.flags  # ... but the burst reaches them
+
+
+def test_short_burst_dead_before_the_first_wheel_is_not_flagged() -> None:
+    # The same passage with a burst that has died away long before the first axle.
+    spec = _SPECS[9]
+    noise = dataclasses.replace(syn.sensor_noise(), wakeup_duration_s=0.3)
+    p = syn.simulate_passage(noise=noise, **spec)
+    r = screen(p.acc_g, p.fs_hz)
+    assert "wakeup_transient" in r.flags
+    assert "transient_overlaps_axles" not in r.flags
