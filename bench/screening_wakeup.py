@@ -98,7 +98,22 @@ probe, the decaying offset (largest |mean| of 50 ms windows from the cut to 50 m
 first axle, over the same statistic in the rest after the last axle), did not separate burst
 from twin either (V, L seed 11, passages 0-19: the twins read 1.4-10.7x as well, the approach
 of the first wheel and a bias that differs between lead-in and trailing rest; no trailing rest
-in 12 of 20). No fix was made.
+in 12 of 20).
+What does see it (robust-12, screening._decay_reaches_wheel): the burst's own exponential decay
+(log-linear fit of its 25 ms excess power over the loud blocks), extrapolated to the approach of
+the first wheel after the cut; above 0.3x the floor the passage is flagged (flags only, no cut
+moves). Threshold from validation seed 11 (probe), checked on 11+5, seed 77 held out; before ->
+after, "reaches the first axle, not flagged" (flagged although it does not):
+  11+5: L 68 -> 24 (0 -> 0), V 21 -> 16 (0 -> 0), M 19 -> 18 (0 -> 0), D 24 -> 8 (0 -> 0)
+  77:   L 34 -> 10 (0 -> 0), V 5 -> 4 (0 -> 0), M 13 -> 10 (0 -> 0)
+  (vs the effective end, L: 9 -> 0 (11+5), 8 -> 0 (77)). "Overlap flag == 'an axle was cut'" now
+  counts these new flags as wrong (no axle is cut: the burst is over the axles, not the cut).
+bench/check_screening_equal.py (old = main's screening.py), seeds 11,5 and 77: 45 and 20 of
+1646 / 572 recordings differ, every one a flag added with the same cut (start_index equal); none
+on a no-burst twin, a clean passage or set X. Against the truth (burst end > first axle -
+0.05 s) all are right except at 2 kHz (F2000: 7 of 11 false, bursts ending 0.08-0.4 s before
+the first axle, where the at-rest cut already ends late; the 2 kHz detector errs to the flag
+side before too); F10000: 3 right; default mode (D, late wake-up): 9, all right.
 """
 
 from __future__ import annotations
