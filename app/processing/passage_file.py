@@ -537,7 +537,9 @@ def _npy_array(buf: bytes, what: str, limits: _Limits, *, max_count: int) -> np.
             f"{what} has {have - need} unexpected bytes after its {count} declared values",
         )
     flat = np.frombuffer(buf, dtype=dtype, count=count, offset=offset)
-    return flat.astype(np.float64).reshape(shape)
+    # a signalling NaN warns when cast; it is refused as non-finite right after, by name
+    with np.errstate(invalid="ignore"):
+        return flat.astype(np.float64).reshape(shape)
 
 
 def _as_acc_vector(arr: np.ndarray, what: str) -> np.ndarray:

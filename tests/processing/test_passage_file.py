@@ -8,6 +8,7 @@ from __future__ import annotations
 import gzip
 import io
 import re
+import warnings
 import zipfile
 from pathlib import Path
 
@@ -249,6 +250,15 @@ def test_nan_in_npy_and_npz() -> None:
     acc[7] = np.nan
     expect_error(npy_bytes(acc), "non_finite", "NaN", "sample 7", fs_hz=FS)
     expect_error(npz_bytes(acc_g=acc, fs_hz=FS), "non_finite", "acc_g", "sample 7")
+
+
+def test_signalling_nan_in_float32_npy_is_refused_without_a_warning() -> None:
+    # Before: numpy's "invalid value encountered in cast" RuntimeWarning escaped first.
+    acc = signal().astype(np.float32)
+    acc.view(np.uint32)[7] = 0x7F800001  # a signalling NaN
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        expect_error(npy_bytes(acc), "non_finite", "NaN", "sample 7", fs_hz=FS)
 
 
 def test_2d_arrays() -> None:
