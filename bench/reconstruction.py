@@ -291,19 +291,25 @@ def timing(repeats: int) -> None:
     )
 
 
+# Put before every child script (_child): hwm() is the peak RSS in MB since reset_peak() (Linux).
+PEAK_RSS = r"""
+def hwm():
+    for line in open("/proc/self/status"):
+        if line.startswith("VmHWM"):
+            return float(line.split()[1]) / 1024
+def reset_peak():
+    try:
+        open("/proc/self/clear_refs", "w").write("5")
+    except OSError:
+        pass
+"""
+
 MEM_CHILD = r"""
 import sys, tracemalloc, time
 import numpy as np
 from app.processing.reconstruction import reconstruct_displacement
 acc = np.load(sys.argv[1]); fs = float(sys.argv[2]); v = float(sys.argv[3])
-def hwm():
-    for line in open("/proc/self/status"):
-        if line.startswith("VmHWM"):
-            return float(line.split()[1]) / 1024
-try:
-    open("/proc/self/clear_refs", "w").write("5")  # reset the peak RSS (Linux)
-except OSError:
-    pass
+reset_peak()
 base = hwm()
 tracemalloc.start()
 t0 = time.perf_counter()
@@ -320,14 +326,7 @@ import sys
 from pathlib import Path
 from app.processing.passage_file import read_passage
 from app.processing.pipeline import ProcessingParams, analyse_passage
-def hwm():
-    for line in open("/proc/self/status"):
-        if line.startswith("VmHWM"):
-            return float(line.split()[1]) / 1024
-try:
-    open("/proc/self/clear_refs", "w").write("5")  # reset the peak RSS (Linux)
-except OSError:
-    pass
+reset_peak()
 base = hwm()
 rec = read_passage(Path(sys.argv[1]).read_bytes(), max_duration_s=ProcessingParams().max_duration_s)
 r = analyse_passage(rec)
@@ -346,9 +345,10 @@ PRIME_N = 2_399_993
 
 
 def _child(code: str, *args: str) -> list[str]:
-    """Run ``python -c code args`` from the repository root; its stdout split in words."""
+    """Run ``python -c PEAK_RSS+code args`` from the repository root; its stdout split in
+    words."""
     return subprocess.run(
-        [sys.executable, "-c", code, *args],
+        [sys.executable, "-c", PEAK_RSS + code, *args],
         capture_output=True,
         text=True,
         check=True,

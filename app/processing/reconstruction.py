@@ -1572,6 +1572,20 @@ class _BasinRestoration:
     noise_psd: float
 
 
+@dataclass(frozen=True)
+class _BasinOptions:
+    """The basin-restoration options of :func:`reconstruct_displacement` (its ``basin_band_hz``,
+    ``basin_gls``, ``basin_beta_prior``, ``basin_delta_prior``, ``shrink_fmax_hz`` and
+    ``uncertain_above``, same units)."""
+
+    band_hz: tuple[float, float] | None
+    gls: bool
+    beta_prior: tuple[float, float] | None
+    delta_prior: tuple[float, float] | None
+    shrink_fmax_hz: float
+    uncertain_above: float
+
+
 def _restore_basins(
     spec: np.ndarray,
     acc_g: np.ndarray,
@@ -1579,21 +1593,15 @@ def _restore_basins(
     setup: _FdiSetup,
     axles: _AxleRest,
     params: dict[str, Any],
-    *,
-    basin_band_hz: tuple[float, float] | None,
-    basin_gls: bool,
-    basin_beta_prior: tuple[float, float] | None,
-    basin_delta_prior: tuple[float, float] | None,
-    shrink_fmax_hz: float,
-    uncertain_above: float,
+    opts: _BasinOptions,
 ) -> _BasinRestoration:
     """Fit the basins, their model spectrum and the restoration bias (robust method).
 
     ``spec[0]`` (the DC the integration cannot see) is set to the model's, in place; the fit's
-    figures and the relative uncertainty go into ``params``. Options as in
-    :func:`reconstruct_displacement` (Hz, the priors' units).
+    figures and the relative uncertainty go into ``params``.
     """
     fs_hz, speed_mps, n_fft, p_max = setup.fs_hz, setup.speed_mps, setup.n_fft, setup.p_max
+    basin_band_hz = opts.band_hz
     if basin_band_hz is None:
         scale = max(1.0, speed_mps / 40.0)
         basin_band_hz = (3.0 * scale, 15.0 * scale)
@@ -1605,15 +1613,15 @@ def _restore_basins(
         speed_mps,
         axles.axle_times_s,
         band_hz=basin_band_hz,
-        noise_psd=noise_psd if basin_gls else 0.0,
+        noise_psd=noise_psd if opts.gls else 0.0,
         n_samples=setup.n,
-        beta_prior=basin_beta_prior,
-        delta_prior=basin_delta_prior,
+        beta_prior=opts.beta_prior,
+        delta_prior=opts.delta_prior,
     )
     k15 = max(p_max, int(np.floor(15.0 * n_fft / fs_hz)))
     # One model spectrum for the bias (bins 0..k15) and, after the search, the
     # Wiener-type estimate (bins p_opt+1..k_hi <= shrink_fmax_hz): sliced, not redone.
-    k_model = max(k15, min(spec.size - 1, int(np.floor(shrink_fmax_hz * n_fft / fs_hz))))
+    k_model = max(k15, min(spec.size - 1, int(np.floor(opts.shrink_fmax_hz * n_fft / fs_hz))))
     model_all = basin_spectrum(
         fit, np.arange(k_model + 1), n_fft, fs_hz, speed_mps, axles.axle_times_s
     )
@@ -1622,11 +1630,7 @@ def _restore_basins(
         spec, model, n_fft, setup.n, fs_hz, acc_g, rest, p_max, psd=noise_psd
     )
     spec[0] = model[0]  # the DC the integration cannot see
-    params.update(
-        _restoration_params(
-            fit, basin_band_hz, rho, noise_psd, basin_beta_prior, basin_delta_prior, uncertain_above
-        )
-    )
+    params.update(_restoration_params(fit, basin_band_hz, rho, noise_psd, opts))
     return _BasinRestoration(fit, axles.axle_times_s, model_all, bias_k, tail_k, noise_psd)
 
 
@@ -1635,9 +1639,7 @@ def _restoration_params(
     basin_band_hz: tuple[float, float],
     rho: float,
     noise_psd: float,
-    basin_beta_prior: tuple[float, float] | None,
-    basin_delta_prior: tuple[float, float] | None,
-    uncertain_above: float,
+    opts: _BasinOptions,
 ) -> dict[str, Any]:
     """The ``params`` of the basin restoration: fit (1/m, m), band (Hz), PSD, uncertainty.
 
@@ -1658,16 +1660,16 @@ def _restoration_params(
         basin_delta_own_m=fit.delta_own_m,
         noise_psd_mm2_s4_hz=noise_psd,
     )
-    if basin_beta_prior is not None:
-        out["basin_beta_prior"] = [float(x) for x in basin_beta_prior]
-    if basin_delta_prior is not None:
-        out["basin_delta_prior"] = [float(x) for x in basin_delta_prior]
+    if opts.beta_prior is not None:
+        out["basin_beta_prior"] = [float(x) for x in opts.beta_prior]
+    if opts.delta_prior is not None:
+        out["basin_delta_prior"] = [float(x) for x in opts.delta_prior]
     # Per-passage relative uncertainty of the restored basins: noise propagated
     # through the fit, combined with the measured model misfit (both relative to the
     # basin amplitude). A screening aid, see docs/reconstruction.md for how well it
     # ranks the actual errors.
     unc = float(np.hypot(fit.amplitude_rel_std, np.sqrt(rho)))
-    out.update(disp_rel_uncertainty=unc, uncertain=bool(not unc <= uncertain_above))
+    out.update(disp_rel_uncertainty=unc, uncertain=bool(not unc <= opts.uncertain_above))
     return out
 
 
@@ -1813,12 +1815,7 @@ def _robust_criterion(
     *,
     basin_half_length_m: float,
     basin_restore: bool,
-    basin_band_hz: tuple[float, float] | None,
-    basin_gls: bool,
-    basin_beta_prior: tuple[float, float] | None,
-    basin_delta_prior: tuple[float, float] | None,
-    shrink_fmax_hz: float,
-    uncertain_above: float,
+    basin: _BasinOptions,
     pin_baseline: bool,
 ) -> _Criterion:
     """Robust method: axle mask, basin restoration, spline baseline, held-out criterion.
@@ -1830,20 +1827,7 @@ def _robust_criterion(
     rest_c = rest[:: setup.q]
     restoration = None
     if basin_restore and axles.axle_times_s.size:
-        restoration = _restore_basins(
-            spec,
-            acc_g,
-            rest,
-            setup,
-            axles,
-            params,
-            basin_band_hz=basin_band_hz,
-            basin_gls=basin_gls,
-            basin_beta_prior=basin_beta_prior,
-            basin_delta_prior=basin_delta_prior,
-            shrink_fmax_hz=shrink_fmax_hz,
-            uncertain_above=uncertain_above,
-        )
+        restoration = _restore_basins(spec, acc_g, rest, setup, axles, params, basin)
         bias_k, tail_k = restoration.bias_k, restoration.tail_k
     else:
         bias_k, tail_k = np.zeros(setup.p_max), np.zeros(setup.p_max + 1)
@@ -2141,12 +2125,14 @@ def reconstruct_displacement(
             params,
             basin_half_length_m=basin_half_length_m,
             basin_restore=basin_restore,
-            basin_band_hz=basin_band_hz,
-            basin_gls=basin_gls,
-            basin_beta_prior=basin_beta_prior,
-            basin_delta_prior=basin_delta_prior,
-            shrink_fmax_hz=shrink_fmax_hz,
-            uncertain_above=uncertain_above,
+            basin=_BasinOptions(
+                basin_band_hz,
+                basin_gls,
+                basin_beta_prior,
+                basin_delta_prior,
+                shrink_fmax_hz,
+                uncertain_above,
+            ),
             pin_baseline=pin_baseline,
         )
     else:
