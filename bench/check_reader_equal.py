@@ -47,6 +47,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from app.processing import synthetic as syn
 from app.processing.passage_file import G_MPS2, Recording, read_passage
+from tests.processing.test_passage_file import FS, N, csv_bytes, npz_bytes, signal
+from tests.processing.test_passage_file_fuzz import _seed_files as _fuzz_seed_files
 
 Case = tuple[str, bytes | object, dict]
 
@@ -54,10 +56,6 @@ Case = tuple[str, bytes | object, dict]
 def gz(data: bytes, compresslevel: int = 9) -> bytes:
     """gzip with mtime 0: the corpus must be the same bytes in every run."""
     return gzip.compress(data, compresslevel=compresslevel, mtime=0)
-
-
-FS = 2000.0
-N = 3000  # the unit tests' 1.5 s at 2 kHz
 
 
 # --------------------------------------------------------------------------------------------
@@ -101,48 +99,10 @@ def good_cases() -> Iterator[Case]:
 # The unit tests' malformed inputs
 
 
-def signal(n: int = N, seed: int = 0) -> np.ndarray:
-    return np.random.default_rng(seed).normal(0.0, 3.0, n)
-
-
-def csv_bytes(
-    acc: np.ndarray,
-    *,
-    fs_hz: float | None = FS,
-    column: str = "acc_g",
-    time: str | None = None,
-    delimiter: str = ",",
-    meta: dict[str, str] | None = None,
-    header: bool = True,
-    fmt: str = "%.9g",
-) -> bytes:
-    """As tests/processing/test_passage_file.py's csv_bytes."""
-    lines = []
-    if fs_hz is not None:
-        lines.append(f"# fs_hz: {fs_hz:g}")
-    for k, v in (meta or {}).items():
-        lines.append(f"# {k}: {v}")
-    if time is not None:
-        if header:
-            lines.append(f"{time}{delimiter}{column}")
-        t = np.arange(acc.size) / (fs_hz or FS)
-        lines += [f"{ti:.7f}{delimiter}{fmt % a}" for ti, a in zip(t, acc, strict=True)]
-    else:
-        if header:
-            lines.append(column)
-        lines += [fmt % a for a in acc]
-    return ("\n".join(lines) + "\n").encode()
-
-
 def npy_bytes(arr: np.ndarray, allow_pickle: bool = False) -> bytes:
+    """The unit tests' npy_bytes, plus object arrays (``allow_pickle``) for the refusal case."""
     bio = io.BytesIO()
     np.save(bio, arr, allow_pickle=allow_pickle)
-    return bio.getvalue()
-
-
-def npz_bytes(compressed: bool = False, **arrays: object) -> bytes:
-    bio = io.BytesIO()
-    (np.savez_compressed if compressed else np.savez)(bio, **arrays)
     return bio.getvalue()
 
 
@@ -367,33 +327,10 @@ def test_cases() -> Iterator[Case]:
 
 
 def seed_files() -> dict[str, bytes]:
-    """As tests/processing/test_passage_file_fuzz.py's _seed_files."""
-    n = 2500
-    rng = np.random.default_rng(7)
-    acc = rng.normal(0.0, 4.0, n)
-    t = np.arange(n) / FS
-    rows = "\n".join(f"{ti:.6f},{a:.5f}" for ti, a in zip(t, acc, strict=True))
-    csv = (
-        "# fs_hz: 2000\n# crossing: HOR-22A\n# recorded_at: 2017-10-02T08:14:00Z\n"
-        "# unit: g\n# speed_mps: 44.4\nt_s,acc_g\n" + rows + "\n"
-    ).encode()
-    npy = io.BytesIO()
-    np.save(npy, acc.astype(np.float32))
-    npz = io.BytesIO()
-    np.savez(npz, acc_g=acc, fs_hz=FS, crossing="STE-21A", speed_mps=38.0)
-    npzc = io.BytesIO()
-    np.savez_compressed(npzc, acc_mps2=acc, t_s=t, train_type="X31")
-    plain = {
-        "csv": csv,
-        "tsv": csv.replace(b",", b"\t"),
-        "single": ("# fs_hz: 2000\nacc_mps2\n" + "\n".join(f"{a:.4f}" for a in acc)).encode(),
-        "npy": npy.getvalue(),
-        "npz": npz.getvalue(),
-        "npzc": npzc.getvalue(),
-    }
-    out = dict(plain)
-    out.update({f"{k}.gz": gz(v, compresslevel=1) for k, v in plain.items()})
-    return out
+    """The fuzz tests' seed files, their .gz twins made again with mtime 0 (the fuzz module's
+    gzip stamps the current time, and the corpus must be the same bytes in every run)."""
+    plain = {k: v for k, v in _fuzz_seed_files().items() if not k.endswith(".gz")}
+    return {**plain, **{f"{k}.gz": gz(v, compresslevel=1) for k, v in plain.items()}}
 
 
 _KWARG_CHOICES = {

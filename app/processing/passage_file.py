@@ -632,6 +632,16 @@ def _npz_acc_key(members: dict[str, zipfile.ZipInfo]) -> str:
     return acc_keys[0]
 
 
+def _read_npz_member(zf: zipfile.ZipFile, info: zipfile.ZipInfo, key: str) -> bytes:
+    """The bytes of member ``key`` (``info``); a damaged member is a ``corrupt_npz`` error."""
+    try:
+        return zf.read(info)
+    except Exception as e:
+        raise PassageFileError(
+            "corrupt_npz", f"the .npz member '{key}' cannot be read ({_short(e)})"
+        ) from None
+
+
 def _load_npz_member(
     zf: zipfile.ZipFile, info: zipfile.ZipInfo, key: str, limits: _Limits, max_count: int
 ) -> np.ndarray:
@@ -642,12 +652,7 @@ def _load_npz_member(
             f"the .npz member '{key}' expands to {info.file_size} bytes; at most "
             f"{limits.bytes} bytes are accepted",
         )
-    try:
-        raw = zf.read(info)
-    except Exception as e:
-        raise PassageFileError(
-            "corrupt_npz", f"the .npz member '{key}' cannot be read ({_short(e)})"
-        ) from None
+    raw = _read_npz_member(zf, info, key)
     return _npy_array(raw, f"the .npz member '{key}'", limits, max_count=max_count)
 
 
@@ -713,12 +718,7 @@ def _npz_scalar_text(
     """A scalar metadata member as text; non-scalar extra arrays are ignored (not read)."""
     if info.file_size > 64 * 1024:
         return None  # an extra data array, not metadata
-    try:
-        raw = zf.read(info)
-    except Exception as e:
-        raise PassageFileError(
-            "corrupt_npz", f"the .npz member '{key}' cannot be read ({_short(e)})"
-        ) from None
+    raw = _read_npz_member(zf, info, key)
     what = f"the .npz member '{key}'"
     shape, dtype, offset = _npy_header(raw, what)
     if math.prod(shape) != 1 or any(s < 0 for s in shape):
