@@ -115,19 +115,31 @@ def _three_row_subplots(result: PassageResult) -> go.Figure:
     )
 
 
+def _add_decimated_line(
+    fig: go.Figure,
+    t_s: np.ndarray,
+    values: np.ndarray,
+    name: str,
+    colour: str,
+    width: float,
+    *,
+    row: int,
+) -> None:
+    """One signal over time (s) as a min-max decimated line in ``row``."""
+    t, y = minmax_decimate(t_s, values)
+    fig.add_trace(
+        go.Scatter(x=t, y=y, mode="lines", name=name, line={"color": colour, "width": width}),
+        row=row,
+        col=1,
+    )
+
+
 def _add_acceleration_row(
     fig: go.Figure, result: PassageResult, t_acc_s: np.ndarray, acc_g: np.ndarray
 ) -> None:
     """Row 1: the recorded acceleration (g, decimated) over time (s) and the wake-up
     transient cut before ``result.transient_end_s`` (s) shaded."""
-    t, y = minmax_decimate(t_acc_s, acc_g)
-    fig.add_trace(
-        go.Scatter(
-            x=t, y=y, mode="lines", name="acceleration", line={"color": ACC_COLOUR, "width": 1}
-        ),
-        row=1,
-        col=1,
-    )
+    _add_decimated_line(fig, t_acc_s, acc_g, "acceleration", ACC_COLOUR, 1, row=1)
     if result.transient_end_s:
         fig.add_vrect(
             x0=0,
@@ -177,18 +189,7 @@ def _add_displacement_row(
 ) -> None:
     """Row 2: the sleeper displacement (mm, decimated) over time (s), the axle peaks and the
     bogie centres."""
-    t, y = minmax_decimate(t_disp_s, disp_mm)
-    fig.add_trace(
-        go.Scatter(
-            x=t,
-            y=y,
-            mode="lines",
-            name="displacement",
-            line={"color": DISP_COLOUR, "width": 1.2},
-        ),
-        row=2,
-        col=1,
-    )
+    _add_decimated_line(fig, t_disp_s, disp_mm, "displacement", DISP_COLOUR, 1.2, row=2)
     if result.axles:
         _add_axle_markers(fig, result)
     if result.bogies:
@@ -239,17 +240,8 @@ def _add_bogie_centres(fig: go.Figure, result: PassageResult, disp_mm: np.ndarra
 
 def _add_band_row(fig: go.Figure, t_disp_s: np.ndarray, band_disp_mm: np.ndarray) -> None:
     """Row 3: the band-passed displacement (mm, decimated) over time (s)."""
-    t, y = minmax_decimate(t_disp_s, band_disp_mm)
-    fig.add_trace(
-        go.Scatter(
-            x=t,
-            y=y,
-            mode="lines",
-            name="band-passed displacement",
-            line={"color": BAND_COLOUR, "width": 1},
-        ),
-        row=3,
-        col=1,
+    _add_decimated_line(
+        fig, t_disp_s, band_disp_mm, "band-passed displacement", BAND_COLOUR, 1, row=3
     )
 
 
